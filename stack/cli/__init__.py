@@ -1,0 +1,1 @@
+"""omnizen.stack.cli."""

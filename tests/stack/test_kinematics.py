@@ -252,27 +252,31 @@ def test_covariance_grows_with_distance_and_does_not_depend_on_the_encoder_rate(
     assert np.allclose(coarse.covariance, moving.covariance, rtol=0.05)
 
 
-def test_covariance_propagation_matches_monte_carlo() -> None:
-    """One update, with uncertain start pose and noisy wheels, against sampled truth."""
+@pytest.mark.parametrize("source", ["start", "wheels", "both"])
+def test_covariance_propagation_matches_monte_carlo(source: str) -> None:
+    """One update with an uncertain start pose and/or noisy wheels, against sampled truth."""
     rng = np.random.default_rng(7)
     cov0 = np.array([[4e-4, 1e-4, 0.0], [1e-4, 9e-4, 2e-4], [0.0, 2e-4, 2.5e-3]])
+    if source == "wheels":
+        cov0 = np.zeros((3, 3))
+    slip, floor = (0.0, 0.0) if source == "start" else (2e-3, 1e-4)
     pose0 = np.array([0.5, -1.0, 0.7])
     odo = WheelOdometry(
-        KIN, pose=pose0, covariance=cov0, slip_variance=2e-3, floor_variance_rate=1e-4
+        KIN, pose=pose0, covariance=cov0, slip_variance=slip, floor_variance_rate=floor
     )
     dphi = KIN.inverse_body([0.5, 0.2, 1.5]) * 0.8
     odo.update(0.0, [0.0, 0.0, 0.0])
     odo.update(0.8, dphi)
 
     n = 200_000
-    q = odo.slip_variance * np.abs(dphi) + odo.floor_variance_rate * 0.8
+    q = slip * np.abs(dphi) + floor * 0.8
     noisy = dphi + rng.standard_normal((n, 3)) * np.sqrt(q)
     starts = pose0 + rng.multivariate_normal(np.zeros(3), cov0, n)
     ends = compose(starts, se2_exp(KIN.forward_body(noisy)))
     err = ends - odo.pose
     err[:, 2] = wrap_angle(err[:, 2])
     sampled = np.cov(err.T)
-    assert np.linalg.norm(sampled - odo.covariance) / np.linalg.norm(sampled) < 0.05
+    assert np.linalg.norm(sampled - odo.covariance) / np.linalg.norm(sampled) < 0.03
     assert np.abs(err.mean(axis=0)).max() < 0.01
 
 

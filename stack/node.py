@@ -1,0 +1,340 @@
+"""The Node base class every omnizen process is built on.
+
+A node owns one Zenoh session (a peer), publishes and subscribes typed messages under its
+namespace, runs timers on its clock (sim time or wall time), reads declared parameters,
+announces itself with a liveliness token `{ns}/@node/<name>`, and shuts down cleanly.
+
+Threading: Zenoh delivers samples on its own threads. The node decodes them there, then
+hands them to one executor thread (the one that calls `spin()`), which also runs the timers.
+So a node's own callbacks never run concurrently and need no locks.
+
+Sketch of a node::
+
+    class Doubler(Node):
+        def __init__(self, **kw):
+            super().__init__("doubler", **kw)
+            self.gain = self.declare_param("gain", 2.0, "output / input")
+            self.out = self.publisher("cmd/twist", Twist)
+            self.subscribe("teleop", self.on_twist, Twist)
+            self.timer(0.1, self.on_tick)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic, TypeVar
+
+import zenoh
+import zenoh.ext as zext
+
+from omnizen.stack import msgs
+from omnizen.stack.clock import Clock
+from omnizen.stack.errors import DecodeError
+from omnizen.stack.log import NodeLogger, RateLimited
+from omnizen.stack.params import Params
+from omnizen.stack.transport import TransportConfig
+
+M = TypeVar("M", bound=msgs.Message)
+
+DEFAULT_NAMESPACE = "sbu"
+# Topics whose last value a late joiner must receive.
+LATCHED_TOPICS = frozenset({"map", "robot_description"})
+
+
+def topic_key(ns: str, topic: str) -> str:
+    """The Zenoh key of a topic: `{ns}/{topic}`."""
+    return f"{ns.strip('/')}/{topic.strip('/')}"
+
+
+def node_token_key(ns: str, name: str) -> str:
+    return f"{ns.strip('/')}/@node/{name}"
+
+
+def endpoint_token_key(ns: str, role: str, node: str, type_name: str, topic: str) -> str:
+    """Liveliness key announcing a publisher (role 'pub') or subscriber ('sub') of a topic."""
+    return f"{ns.strip('/')}/@{role}/{node}/{type_name}/{topic.strip('/')}"
+
+
+@dataclass
+class Timer:
+    """A periodic callback on the node clock."""
+
+    period: float
+    callback: Callable[[], None]
+    next_due: float = 0.0
+    armed: bool = False
+
+
+@dataclass
+class NodeStats:
+    received: int = 0
+    published: int = 0
+    decode_errors: dict[str, int] = field(default_factory=dict)
+    callback_errors: int = 0
+
+
+class TypedPublisher(Generic[M]):
+    """Publishes one message type on one topic, stamping header.stamp/seq/frame."""
+
+    def __init__(self, node: Node, topic: str, msg_type: type[M], frame: str, latched: bool) -> None:
+        self.node = node
+        self.topic = topic
+        self.msg_type = msg_type
+        self.frame = frame
+        self.key = topic_key(node.ns, topic)
+        self._seq = 0
+        self._pub: Any
+        if latched:
+            self._pub = zext.declare_advanced_publisher(
+                node.session, self.key, cache=zext.CacheConfig(max_samples=1), publisher_detection=True
+            )
+        else:
+            self._pub = node.session.declare_publisher(self.key)
+        self._token = node.session.liveliness().declare_token(
+            endpoint_token_key(node.ns, "pub", node.name, msg_type.TYPE, topic)
+        )
+
+    def publish(self, msg: M, stamp: float | None = None) -> None:
+        """Send `msg`; its header gets the node's time (or `stamp`), the next seq and the frame."""
+        if not isinstance(msg, self.msg_type):
+            raise TypeError(f"{self.topic} carries {self.msg_type.TYPE}, got {type(msg).__name__}")
+        self._seq += 1
+        msg.header.stamp = self.node.now() if stamp is None else stamp
+        msg.header.seq = self._seq
+        if not msg.header.frame:
+            msg.header.frame = self.frame
+        self._pub.put(msg.encode())
+        self.node.stats.published += 1
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self._token.undeclare()
+            self._pub.undeclare()
+
+
+_SHUTDOWN = object()
+_WAKE = object()
+
+
+class Node:
+    """Base class of omnizen nodes. See the module docstring."""
+
+    def __init__(
+        self,
+        name: str,
+        *,
+        ns: str = DEFAULT_NAMESPACE,
+        params: dict[str, Any] | None = None,
+        transport: TransportConfig | None = None,
+        use_sim_time: bool = False,
+    ) -> None:
+        self.name = name
+        self.ns = ns.strip("/")
+        self.params = Params(params, where=f"node '{name}'")
+        self.clock = Clock(use_sim_time)
+        self.log = NodeLogger(name, self.clock.now)
+        self.stats = NodeStats()
+        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._timers: list[Timer] = []
+        self._closers: list[Callable[[], None]] = []
+        self._stop = threading.Event()
+        self._decode_log = RateLimited(2.0)
+        self._callback_log = RateLimited(2.0)
+        self.transport = transport or TransportConfig.from_env()
+        self.session = zenoh.open(self.transport.zenoh_config())
+        self._token = self.session.liveliness().declare_token(node_token_key(self.ns, name))
+        if use_sim_time:
+            self._clock_sub = self.session.declare_subscriber(
+                topic_key(self.ns, "clock"), self._on_clock_sample
+            )
+
+    # ------------------------------------------------------------------ declarations
+    def declare_param(self, name: str, default: Any, doc: str = "", kind: type | None = None) -> Any:
+        """Declare a parameter; returns the configured value or the default."""
+        return self.params.declare(name, default, doc, kind)
+
+    def publisher(
+        self, topic: str, msg_type: type[M] | None = None, *, frame: str = "", latched: bool | None = None
+    ) -> TypedPublisher[M]:
+        """A typed publisher on `{ns}/{topic}`; the type defaults to the topic map's."""
+        kind: Any = msg_type or msgs.topic_type(topic)
+        pub: TypedPublisher[M] = TypedPublisher(
+            self, topic, kind, frame, topic in LATCHED_TOPICS if latched is None else latched
+        )
+        self._closers.append(pub.close)
+        return pub
+
+    def subscribe(
+        self,
+        topic: str,
+        callback: Callable[[M], None],
+        msg_type: type[M] | None = None,
+        *,
+        latched: bool | None = None,
+    ) -> None:
+        """Call `callback(msg)` on the executor thread for each valid message on the topic.
+
+        Invalid payloads are counted per topic, logged (rate-limited) and dropped.
+        """
+        kind: Any = msg_type or msgs.topic_type(topic)
+        key = topic_key(self.ns, topic)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = kind.decode(sample.payload.to_bytes())
+            except DecodeError as exc:
+                self._count_decode_error(topic, exc)
+                return
+            self.stats.received += 1
+            self._queue.put((callback, msg))
+
+        if topic in LATCHED_TOPICS if latched is None else latched:
+            sub: Any = zext.declare_advanced_subscriber(
+                self.session, key, on_sample, history=zext.HistoryConfig(detect_late_publishers=True)
+            )
+        else:
+            sub = self.session.declare_subscriber(key, on_sample)
+        token = self.session.liveliness().declare_token(
+            endpoint_token_key(self.ns, "sub", self.name, kind.TYPE, topic)
+        )
+        self._closers.append(lambda: (token.undeclare(), sub.undeclare()))
+
+    def timer(self, period: float, callback: Callable[[], None]) -> Timer:
+        """Run `callback()` every `period` seconds of node-clock time."""
+        if not period > 0:
+            raise ValueError(f"timer period must be > 0, got {period}")
+        t = Timer(period, callback)
+        self._timers.append(t)
+        return t
+
+    def call_soon(self, callback: Callable[[], None]) -> None:
+        """Run `callback()` on the executor thread (safe from any thread)."""
+        self._queue.put((lambda _msg: callback(), None))
+
+    # ------------------------------------------------------------------ time
+    def now(self) -> float:
+        """The node clock: sim time under a simulator, wall time otherwise."""
+        return self.clock.now()
+
+    def _on_clock_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            tick = msgs.Clock.decode(sample.payload.to_bytes())
+        except DecodeError as exc:
+            self._count_decode_error("clock", exc)
+            return
+        if tick.time < self.clock.now() - 1.0:
+            # The simulator restarted: follow it back in time.
+            self.clock.reset_sim_time(tick.time)
+            for t in self._timers:
+                t.armed = False
+        else:
+            self.clock.set_sim_time(tick.time)
+        self._queue.put(_WAKE)
+
+    # ------------------------------------------------------------------ errors
+    def _count_decode_error(self, topic: str, exc: DecodeError) -> None:
+        counts = self.stats.decode_errors
+        counts[topic] = counts.get(topic, 0) + 1
+        if self._decode_log.ready():
+            self.log.warning(
+                "dropped invalid message", topic=topic, error=str(exc), total=counts[topic],
+                suppressed=self._decode_log.take_suppressed(),
+            )
+
+    def _run_callback(self, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception as exc:  # a node's bug in one callback must not kill the process
+            self.stats.callback_errors += 1
+            if self._callback_log.ready():
+                self.log.error(
+                    "callback failed", callback=getattr(fn, "__qualname__", repr(fn)),
+                    error=f"{exc.__class__.__name__}: {exc}", total=self.stats.callback_errors,
+                )
+
+    # ------------------------------------------------------------------ executor
+    def _run_due_timers(self) -> float | None:
+        """Fire due timers; return the earliest next due time (clock seconds) or None."""
+        if not self.clock.started:
+            return None
+        now = self.clock.now()
+        earliest: float | None = None
+        for t in self._timers:
+            if not t.armed:
+                t.next_due, t.armed = now + t.period, True
+            elif now >= t.next_due:
+                self._run_callback(t.callback)
+                # Skip missed periods rather than bursting to catch up.
+                t.next_due += t.period * max(1, int((now - t.next_due) // t.period) + 1)
+            earliest = t.next_due if earliest is None else min(earliest, t.next_due)
+        return earliest
+
+    def spin_once(self, timeout: float = 0.05) -> None:
+        """Process queued messages and due timers for at most about `timeout` wall seconds."""
+        deadline = time.monotonic() + timeout
+        while True:
+            due = self._run_due_timers()
+            wait = deadline - time.monotonic()
+            wall = self.clock.wall_seconds_until(due) if due is not None else None
+            if wall is not None:
+                wait = min(wait, wall)
+            try:
+                item = self._queue.get(timeout=max(0.0, wait))
+            except queue.Empty:
+                if time.monotonic() >= deadline:
+                    self._run_due_timers()
+                    return
+                continue
+            if item is _SHUTDOWN:
+                self._stop.set()
+                return
+            if item is not _WAKE:
+                callback, msg = item
+                self._run_callback(callback, msg)
+
+    def spin(self, until: Callable[[], bool] | None = None) -> None:
+        """Run the executor until shutdown is requested (or `until()` turns true)."""
+        self.params.check_unknown()
+        self.on_start()
+        while not self._stop.is_set() and not (until and until()):
+            self.spin_once(0.1)
+
+    def on_start(self) -> None:
+        """Hook run once before spinning (after parameters are checked)."""
+
+    def request_shutdown(self) -> None:
+        """Ask spin() to return (safe from signal handlers and other threads)."""
+        self._stop.set()
+        self._queue.put(_SHUTDOWN)
+
+    @property
+    def shutting_down(self) -> bool:
+        return self._stop.is_set()
+
+    def on_shutdown(self) -> None:
+        """Hook run before the session closes: e.g. publish a final stop command."""
+
+    def close(self) -> None:
+        """Undeclare everything and close the session. Idempotent."""
+        if getattr(self, "_closed", False):
+            return
+        self._closed = True
+        self._run_callback(self.on_shutdown)
+        for closer in reversed(self._closers):
+            with contextlib.suppress(Exception):
+                closer()
+        with contextlib.suppress(Exception):
+            self._token.undeclare()
+        with contextlib.suppress(Exception):
+            self.session.close()
+
+    def __enter__(self) -> Node:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

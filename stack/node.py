@@ -221,6 +221,12 @@ class Node:
         """The node clock: sim time under a simulator, wall time otherwise."""
         return self.clock.now()
 
+    def drive_clock(self, t: float) -> None:
+        """For the simulator, which owns time: set this node's sim time to `t` and wake timers."""
+        self.clock.use_sim_time = True
+        self.clock.set_sim_time(t)
+        self._queue.put(_WAKE)
+
     def _on_clock_sample(self, sample: zenoh.Sample) -> None:
         try:
             tick = msgs.Clock.decode(sample.payload.to_bytes())

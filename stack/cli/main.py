@@ -1,0 +1,193 @@
+"""`omnizen <noun> <verb>`: the command-line entry point, in the style of the `ros2` CLI."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Callable
+
+from omnizen.stack.errors import ConfigError, DecodeError, OmnizenError
+
+# Nouns implemented in other packages: noun -> (module, function taking argv).
+DELEGATED: dict[str, tuple[str, str, str]] = {
+    "world": ("omnizen.sim.cli", "main_world", "generate and inspect world files"),
+    "sim": ("omnizen.sim.cli", "main_sim", "simulator tools (render)"),
+    "map": ("omnizen.stack.map_cli", "main_map", "save and serve occupancy maps"),
+    "driver": ("omnizen.drivers.cli", "main_driver", "hardware driver tools (probe)"),
+    "scenario": ("omnizen.stack.cli.scenario", "main", "run a behaviour in a simulated world"),
+    "router": ("omnizen.stack.router", "main", "run a Zenoh router for this machine"),
+    "bridge": ("omnizen.bridge.cli", "main_bridge", "ROS 2 bridge tools"),
+}
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ns", default=os.environ.get("OMNIZEN_NS", "sbu"), help="namespace (default sbu)")
+    p.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
+
+
+def _transport(args: argparse.Namespace):  # noqa: ANN202 - small local helper
+    from omnizen.stack.transport import TransportConfig
+
+    return TransportConfig.from_env().with_overrides(connect=args.connect)
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    from omnizen.stack.group import load_group
+    from omnizen.stack.params import parse_overrides
+    from omnizen.stack.supervisor import Supervisor
+
+    overrides: dict[str, dict[str, object]] = {}
+    for item in args.param:
+        node, sep, rest = item.partition(".")
+        if not sep:
+            raise ConfigError(f"--param {item!r}: expected node.key=value")
+        overrides.setdefault(node, {}).update(parse_overrides([rest]))
+    group = load_group(args.group, overrides)
+    if args.ns:
+        group.namespace = args.ns
+    return Supervisor(group, _transport(args), grace=args.grace, log_dir=args.log_dir).run()
+
+
+def cmd_node_list(args: argparse.Namespace) -> int:
+    from omnizen.stack.introspect import list_nodes, open_session
+
+    with open_session(_transport(args)) as s:
+        names = list_nodes(s, args.ns, args.timeout)
+    print("\n".join(names) if names else "(no nodes)")
+    return 0
+
+
+def cmd_node_run(args: argparse.Namespace) -> int:
+    from omnizen.stack import noderun
+
+    return noderun.main(args.rest)
+
+
+def cmd_topic_list(args: argparse.Namespace) -> int:
+    from omnizen.stack.introspect import format_topics, list_topics, open_session
+
+    with open_session(_transport(args)) as s:
+        print(format_topics(list_topics(s, args.ns, args.timeout)))
+    return 0
+
+
+def cmd_topic_echo(args: argparse.Namespace) -> int:
+    from omnizen.stack.introspect import echo, open_session
+
+    with open_session(_transport(args)) as s:
+        n = echo(s, args.ns, args.topic, once=args.once, count=args.count, as_json=args.json,
+                 timeout=args.timeout)
+    return 0 if n or not (args.once or args.count) else 1
+
+
+def cmd_topic_hz(args: argparse.Namespace) -> int:
+    from omnizen.stack.introspect import hz, open_session
+
+    with open_session(_transport(args)) as s:
+        stats = hz(s, args.ns, args.topic, window=args.window, duration=args.duration)
+    return 0 if stats else 1
+
+
+def cmd_topic_pub(args: argparse.Namespace) -> int:
+    from omnizen.stack.introspect import build_message, open_session, publish
+
+    msg = build_message(args.topic, args.json)
+    with open_session(_transport(args)) as s:
+        publish(s, args.ns, args.topic, msg, rate=args.rate, count=args.count if args.rate else max(args.count, 1))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="omnizen", description="omnizen robot stack")
+    nouns = p.add_subparsers(dest="noun", metavar="<noun>")
+
+    launch = nouns.add_parser("launch", help="start a process group from a TOML config")
+    launch.add_argument("group", help="configs/<group>.toml")
+    launch.add_argument("--param", "-p", action="append", default=[], metavar="NODE.KEY=VALUE")
+    launch.add_argument("--grace", type=float, default=3.0, help="s between SIGTERM and SIGKILL")
+    launch.add_argument("--log-dir", help="folder for per-node log files")
+    launch.add_argument("--ns", default=None, help="override the group's namespace")
+    launch.add_argument("--connect", action="append", help="router endpoint")
+    launch.set_defaults(func=cmd_launch)
+
+    node = nouns.add_parser("node", help="list or run nodes")
+    node_verbs = node.add_subparsers(dest="verb", metavar="<verb>", required=True)
+    nl = node_verbs.add_parser("list", help="nodes alive on the network")
+    _add_common(nl)
+    nl.add_argument("--timeout", type=float, default=1.0)
+    nl.set_defaults(func=cmd_node_list)
+    nr = node_verbs.add_parser("run", help="run one node class (see omnizen.stack.noderun)")
+    nr.add_argument("rest", nargs=argparse.REMAINDER)
+    nr.set_defaults(func=cmd_node_run)
+
+    topic = nouns.add_parser("topic", help="inspect and publish topics")
+    tv = topic.add_subparsers(dest="verb", metavar="<verb>", required=True)
+    tl = tv.add_parser("list", help="live topics with types, publishers and subscribers")
+    _add_common(tl)
+    tl.add_argument("--timeout", type=float, default=1.0)
+    tl.set_defaults(func=cmd_topic_list)
+    te = tv.add_parser("echo", help="print decoded messages")
+    _add_common(te)
+    te.add_argument("topic", help="topic under the namespace, wildcards allowed (e.g. 'sensors/**')")
+    te.add_argument("--once", action="store_true")
+    te.add_argument("--count", type=int, default=0)
+    te.add_argument("--json", action="store_true", help="one JSON object per line")
+    te.add_argument("--timeout", type=float, default=None, help="give up after S seconds")
+    te.set_defaults(func=cmd_topic_echo)
+    th = tv.add_parser("hz", help="message rate and period statistics")
+    _add_common(th)
+    th.add_argument("topic")
+    th.add_argument("--window", type=int, default=1000)
+    th.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    th.set_defaults(func=cmd_topic_hz)
+    tp = tv.add_parser("pub", help="publish a message given as JSON (validated)")
+    _add_common(tp)
+    tp.add_argument("topic")
+    tp.add_argument("json", nargs="?", default="{}", help="fields, e.g. '{\"vx\": 0.1}'")
+    tp.add_argument("--rate", type=float, default=0.0, help="Hz; repeat until Ctrl-C or --count")
+    tp.add_argument("--count", type=int, default=0)
+    tp.set_defaults(func=cmd_topic_pub)
+
+    for noun, (_, _, helptext) in DELEGATED.items():
+        d = nouns.add_parser(noun, help=helptext, add_help=False)
+        d.add_argument("rest", nargs=argparse.REMAINDER)
+    return p
+
+
+def _delegate(noun: str, argv: list[str]) -> int:
+    module_name, func_name, _ = DELEGATED[noun]
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        print(f"error: 'omnizen {noun}' is not available in this build ({exc})", file=sys.stderr)
+        return 2
+    func: Callable[[list[str]], int] = getattr(module, func_name)
+    return int(func(argv) or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] in DELEGATED:
+        try:
+            return _delegate(argv[0], argv[1:])
+        except OmnizenError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except (ConfigError, DecodeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,213 @@
+"""The planner facade: one `Planner` that plans with RRT* or A* on the inflated map.
+
+`Planner.set_map(grid)` builds the clearance field once per map; `plan(start, goal)` returns a
+`PlanResult` with poses (x, y, yaw): the geometric path from the chosen algorithm, smoothed
+against the distance field, with headings from the path tangent (the goal heading at the end).
+
+A* always runs first when it is the algorithm, the fallback, or the RRT* reference: it is
+complete on the grid, so "no path" from A* means the goal is unreachable at this inflation
+and RRT* is not tried. RRT* then searches with an early stop at (1 + tol) × the A* length, and
+A* answers if RRT* fails within its budget.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from omnizen.planners.astar import astar_grid, compress_collinear
+from omnizen.planners.clearance import ClearanceMap, InflationConfig
+from omnizen.planners.rrtstar import RRTStarConfig, plan_rrtstar
+from omnizen.planners.smoothing import headings, path_length, smooth_path
+from omnizen.stack.gridmap import GridMap
+
+FloatArray = npt.NDArray[np.float64]
+
+ALGORITHMS = ("rrtstar", "astar")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    algorithm: str = "rrtstar"
+    inflation: InflationConfig = field(default_factory=InflationConfig)
+    rrtstar: RRTStarConfig = field(default_factory=RRTStarConfig)
+    fallback_to_astar: bool = True
+    astar_reference: bool = True  # run A* first and stop RRT* near its cost
+    smooth: bool = True
+    tighten_rounds: int = 4
+    start_snap: float = 0.3  # m: a start inside the inflation zone moves to free space this near
+    goal_snap: float = 0.2  # m: likewise for the goal
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"planner algorithm {self.algorithm!r}: expected one of {ALGORITHMS}")
+
+
+@dataclass
+class PlanResult:
+    ok: bool
+    poses: FloatArray  # (N, 3) x, y, yaw; empty when not ok
+    algorithm: str  # what produced the path: "rrtstar", "astar", "astar (fallback)", ""
+    message: str  # "" when ok, else why not (starts with "no path" when unreachable)
+    length: float = math.inf  # m, of the returned path
+    raw_length: float = math.inf  # m, before smoothing
+    astar_length: float = math.inf  # m, raw A* length when A* ran
+    elapsed: float = 0.0  # s, whole query
+    details: dict[str, float | str] = field(default_factory=dict)
+
+    @property
+    def xy(self) -> FloatArray:
+        return self.poses[:, :2]
+
+
+def _fail(message: str, t0: float, **details: float | str) -> PlanResult:
+    return PlanResult(
+        False,
+        np.zeros((0, 3)),
+        "",
+        message,
+        elapsed=time.perf_counter() - t0,
+        details=dict(details),
+    )
+
+
+class Planner:
+    """Plans collision-free paths for the robot's centre on the current map."""
+
+    def __init__(self, config: PlannerConfig | None = None) -> None:
+        self.config = config or PlannerConfig()
+        self.cmap: ClearanceMap | None = None
+
+    def set_map(self, grid: GridMap) -> ClearanceMap:
+        self.cmap = ClearanceMap(grid, self.config.inflation)
+        return self.cmap
+
+    def _endpoint(self, xy: FloatArray, snap: float) -> FloatArray | None:
+        assert self.cmap is not None
+        if self.cmap.is_valid_xy(xy):
+            return xy
+        return self.cmap.nearest_traversable(xy, snap) if snap > 0 else None
+
+    def astar(self, start: FloatArray, goal: FloatArray) -> FloatArray | None:
+        """Raw A* polyline (turn cells only) between two valid points, endpoints exact."""
+        assert self.cmap is not None
+        grid = self.cmap.grid
+        s_rc = tuple(int(v) for v in grid.world_to_cell(start[0], start[1]))
+        g_rc = tuple(int(v) for v in grid.world_to_cell(goal[0], goal[1]))
+        cells = astar_grid(self.cmap.traversable, (s_rc[0], s_rc[1]), (g_rc[0], g_rc[1]))
+        if cells is None:
+            return None
+        turns = compress_collinear(cells)
+        cx, cy = grid.cell_to_world(turns[:, 0], turns[:, 1])
+        pts = np.column_stack([cx, cy])
+        # Replace the first/last cell centres by the exact endpoints when that stays valid.
+        pts[0], pts[-1] = start, goal
+        if not self.cmap.path_valid(pts):
+            full = np.column_stack(
+                grid.cell_to_world(np.asarray(cells)[:, 0], np.asarray(cells)[:, 1])
+            )
+            pts = np.vstack([start, full, goal])
+        return pts
+
+    def plan(
+        self,
+        start: npt.ArrayLike,
+        goal: npt.ArrayLike,
+        algorithm: str | None = None,
+    ) -> PlanResult:
+        """Plan from start (x, y[, yaw]) to goal (x, y[, yaw]; yaw NaN or absent: any heading)."""
+        t0 = time.perf_counter()
+        cfg = self.config
+        algo = algorithm or cfg.algorithm
+        if algo not in ALGORITHMS:
+            raise ValueError(f"planner algorithm {algo!r}: expected one of {ALGORITHMS}")
+        if self.cmap is None:
+            return _fail("no map", t0)
+        s_in = np.asarray(start, dtype=np.float64)
+        g_in = np.asarray(goal, dtype=np.float64)
+        goal_yaw = float(g_in[2]) if len(g_in) > 2 and math.isfinite(g_in[2]) else None
+        start_yaw = float(s_in[2]) if len(s_in) > 2 else None
+        s_xy = self._endpoint(s_in[:2], cfg.start_snap)
+        if s_xy is None:
+            return _fail("no path: start is in collision", t0)
+        g_xy = self._endpoint(g_in[:2], cfg.goal_snap)
+        if g_xy is None:
+            return _fail("no path: goal is in collision or off the map", t0)
+
+        raw: FloatArray | None = None
+        used = ""
+        details: dict[str, float | str] = {}
+        astar_path: FloatArray | None = None
+        astar_len = math.inf
+        if algo == "astar" or cfg.astar_reference:
+            ta = time.perf_counter()
+            astar_path = self.astar(s_xy, g_xy)
+            details["astar_time"] = time.perf_counter() - ta
+            if astar_path is None:
+                return _fail("no path: goal unreachable", t0, **details)
+            astar_len = path_length(astar_path)
+        if algo == "rrtstar":
+            res = plan_rrtstar(
+                self.cmap,
+                s_xy,
+                g_xy,
+                cfg.rrtstar,
+                reference_cost=astar_len if cfg.astar_reference else None,
+            )
+            details.update(
+                rrt_status=res.status, rrt_time=res.elapsed, rrt_iterations=float(res.iterations)
+            )
+            if res.path is not None:
+                raw, used = res.path, "rrtstar"
+            elif cfg.fallback_to_astar:
+                if astar_path is None:
+                    astar_path = self.astar(s_xy, g_xy)
+                    astar_len = path_length(astar_path) if astar_path is not None else math.inf
+                raw, used = astar_path, "astar (fallback)"
+        else:
+            raw, used = astar_path, "astar"
+        if raw is None:
+            return _fail("no path: planner found none", t0, **details)
+
+        raw_len = path_length(raw)
+        xy = smooth_path(raw, self.cmap, cfg.tighten_rounds) if cfg.smooth else raw
+        # Snapped endpoints: the path starts where the robot is, and ends at the requested goal
+        # when the robot physically fits there (inside the safety margin, not in an obstacle).
+        if not np.array_equal(s_xy, s_in[:2]):
+            xy = np.vstack([s_in[:2], xy])
+        if not np.array_equal(g_xy, g_in[:2]) and self._fits(xy[-1], g_in[:2]):
+            xy = np.vstack([xy, g_in[:2]])
+        yaw = headings(xy, goal_yaw, start_yaw)
+        return PlanResult(
+            True,
+            np.column_stack([xy, yaw]),
+            used,
+            "",
+            length=path_length(xy),
+            raw_length=raw_len,
+            astar_length=astar_len,
+            elapsed=time.perf_counter() - t0,
+            details=details,
+        )
+
+    def _fits(self, a: npt.ArrayLike, b: npt.ArrayLike) -> bool:
+        """The robot's footprint (no safety margin) stays clear along a → b."""
+        assert self.cmap is not None
+        return bool(self.cmap.segments_min_clearance(a, b)[0] >= self.config.inflation.robot_radius)
+
+    def path_blocked(self, poses: npt.ArrayLike, from_index: int = 0) -> bool:
+        """Whether a planned path (from vertex `from_index` on) now runs the robot's footprint
+        into obstacles of the current map: the re-plan trigger. Only the footprint counts, not
+        the safety margin, so a path that merely grazes the margin does not thrash re-planning.
+        """
+        if self.cmap is None:
+            return False
+        p = np.asarray(poses, dtype=np.float64)[from_index:, :2]
+        if len(p) < 2:
+            return False
+        clear = self.cmap.segments_min_clearance(p[:-1], p[1:])
+        return bool((clear < self.config.inflation.robot_radius).any())

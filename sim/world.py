@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.stack.errors import ConfigError
+from omnizen.stack.gridmap import GridMap
 from omnizen.stack.robot import config_path
 
 FloatArray = npt.NDArray[np.float64]
@@ -141,6 +142,10 @@ class OccupancyGrid:
         ys = self.origin[1] + (np.arange(ny) + 0.5) * self.resolution
         gx, gy = np.meshgrid(xs, ys)
         return gx, gy
+
+    def to_gridmap(self) -> GridMap:
+        """The same raster as the stack's GridMap (occupied 100, free 0, frame map)."""
+        return GridMap.from_occupancy(self.grid, self.resolution, (self.origin[0], self.origin[1], 0.0))
 
     def inflated(self, radius: float) -> OccupancyGrid:
         """The grid with every obstacle grown by `radius` (m): the robot's configuration space."""
@@ -420,7 +425,7 @@ def parse_world(doc: dict[str, Any], source: str = "<world>", base_dir: Path | N
         )
     image, image_boxes = None, ()
     if "image" in doc:
-        from omnizen.sim.mapimage import load_map_image, occupied_boxes
+        from omnizen.sim.mapimage import map_boxes
 
         im = _Reader(doc["image"], source, "[image]")
         im.check_keys({"map", "height"})
@@ -428,7 +433,7 @@ def parse_world(doc: dict[str, Any], source: str = "<world>", base_dir: Path | N
         p = Path(image)
         if not p.is_absolute():
             p = (base_dir or Path.cwd()) / p
-        image_boxes = tuple(occupied_boxes(load_map_image(p), im.number("height", wall_height, positive=True)))
+        image_boxes = tuple(map_boxes(p, im.number("height", wall_height, positive=True)))
     return World(
         name=w.string("name", Path(source).stem),
         size=(size[0], size[1]),

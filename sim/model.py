@@ -179,6 +179,7 @@ def build_mjcf(robot: RobotSpec, world: World, wheel_model: str = "capsule") -> 
     vis = _sub(root, "visual")
     _sub(vis, "global", offwidth="1920", offheight="1440")
     _sub(vis, "quality", shadowsize="2048")
+    _sub(vis, "headlight", ambient="0.25 0.25 0.25", diffuse="0.35 0.35 0.35", specular="0 0 0")
     asset = _sub(root, "asset")
     _sub(asset, "texture", name="grid", type="2d", builtin="checker", width="512", height="512",
          rgb1="0.82 0.82 0.80", rgb2="0.74 0.74 0.72")

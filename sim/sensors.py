@@ -313,8 +313,13 @@ class Truth(Sensor):
 
 
 class Contacts(Sensor):
-    """Robot-world contacts, checked every `period` (a bump shorter than that can be missed)."""
+    """Robot-world contacts, checked every `period` (a bump shorter than that can be missed).
 
+    An event (episode) begins at the first contact and ends only once the robot is RELEASE
+    away from everything, so pressing against a wall (contacts flickering) counts once.
+    """
+
+    RELEASE = 0.01  # m
     def __init__(self, period: float, index: ModelIndex, world: World, chassis_radius: float) -> None:
         super().__init__("contacts", _steps(period, index.model.opt.timestep))
         self.index, self.world, self.chassis_radius = index, world, chassis_radius
@@ -331,7 +336,7 @@ class Contacts(Sensor):
     def reset(self, seed: int) -> None:
         super().reset(seed)
         self.events = 0
-        self.was_active = False
+        self.touching = False
 
     def _robot_world(self, d: mujoco.MjData) -> npt.NDArray[np.intp]:
         if d.ncon == 0:
@@ -367,10 +372,12 @@ class Contacts(Sensor):
 
     def sample(self, d: mujoco.MjData, t: float, step: int) -> ContactReading:
         reading = self.snapshot(d, t)
-        if reading.active and not self.was_active:
+        if reading.active and not self.touching:
             self.events += 1
+            self.touching = True
             reading = ContactReading(t, reading.active, self.events, reading.points, reading.clearance)
-        self.was_active = reading.active > 0
+        elif not reading.active and reading.clearance > self.RELEASE:
+            self.touching = False
         return reading
 
 

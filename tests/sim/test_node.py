@@ -1,0 +1,130 @@
+"""The sim node: message conversion, pacing gate, deadman, and the throttle against a live
+controller in another Zenoh session."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from omnizen.sim.node import ControlGate, SimNode, parse_speed, to_message
+from omnizen.sim.simulator import Simulator
+from omnizen.stack import msgs
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.node import topic_key
+from omnizen.stack.testing import isolated_transport
+from omnizen.stack.transport import TransportConfig, free_tcp_port
+
+
+def test_every_reading_becomes_a_valid_message() -> None:
+    sim = Simulator("moving", lidar=True)
+    sim.set_wheel_speeds([2.0, -2.0, 0.5])
+    seen = set()
+    for name, reading in sim.step(0.3):
+        msg = to_message(reading)
+        msg.header.stamp = reading.stamp
+        back = msgs.decode(msg.encode())
+        assert type(back) is type(msg)
+        seen.add(name)
+    assert seen == {"sonar", "ir", "encoders", "compass", "gps", "scan", "truth", "contacts"}
+
+
+def test_speed_parameter() -> None:
+    assert parse_speed("max") == math.inf and parse_speed(0) == math.inf and parse_speed(5) == 5.0
+    for bad in (-1, "fast", True):
+        with pytest.raises(ConfigError, match="'speed'"):
+            parse_speed(bad)
+
+
+def test_gate_throttles_only_a_live_lagging_stream_and_expires() -> None:
+    gate = ControlGate(max_control_lag=0.05, stream_timeout=0.5, deadman=0.5)
+    assert not gate.must_wait(sim_time=10.0, wall=0.0)  # no controller: run freely
+    assert gate.expired(0.0)
+    gate.command(stamp=1.00, sim_time=1.00, wall=100.0)
+    assert not gate.must_wait(1.04, 100.01)
+    assert gate.must_wait(1.06, 100.01)  # controller 60 ms behind: wait
+    assert not gate.must_wait(1.06, 100.6)  # controller silent 0.6 s wall: ignore it
+    assert not gate.expired(1.4) and gate.expired(1.51)
+
+
+def test_node_steps_applies_commands_and_stops_on_silence() -> None:
+    node = SimNode(params={"world": "empty", "speed": "max"}, transport=isolated_transport())
+    try:
+        cmd = msgs.WheelSpeeds(speeds=[2.0, 2.0, 2.0])
+        cmd.header.stamp = node.sim.time
+        node.on_wheels(cmd)
+        for _ in range(20):
+            node.advance()
+        assert node.now() == pytest.approx(0.2)
+        assert np.allclose(node.sim.wheel_setpoints(), 2.0)
+        for _ in range(40):  # 0.4 s more: 0.6 s after the command
+            node.advance()
+        assert np.allclose(node.sim.wheel_setpoints(), 0.0)
+    finally:
+        node.close()
+
+
+@pytest.mark.timeout(60)
+def test_max_speed_sim_waits_for_a_slow_controller_and_runs_on_when_it_dies() -> None:
+    port = free_tcp_port()
+    ns = f"simtest{port}"
+    node = SimNode(ns=ns, params={"world": "empty", "speed": "max", "stream_timeout": 0.3},
+                   transport=TransportConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    spinner = threading.Thread(target=node.spin, daemon=True)
+    conf = TransportConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]).zenoh_config()
+    session = zenoh.open(conf)
+    lags: list[float] = []
+    latest = {"t": 0.0}
+    pub = session.declare_publisher(topic_key(ns, "cmd/wheels"))
+
+    def on_clock(sample: zenoh.Sample) -> None:
+        latest["t"] = msgs.Clock.decode(sample.payload.to_bytes()).time
+
+    sub = session.declare_subscriber(topic_key(ns, "clock"), on_clock)
+    try:
+        spinner.start()
+        time.sleep(0.3)  # free running: no controller yet
+        free_run = latest["t"]
+        assert free_run > 0.5
+        # A controller that answers every ~20 ms of wall time, stamped with the sim time it saw.
+        for _ in range(50):
+            t = latest["t"]
+            lags.append(t)
+            msg = msgs.WheelSpeeds(speeds=[1.0, 1.0, 1.0])
+            msg.header.stamp = t
+            pub.put(msg.encode())
+            time.sleep(0.02)
+        # while it runs, sim time advances at most ~(lag + step) per command
+        advance = np.diff(lags[5:])
+        assert advance.max() < 0.05 + 0.05 and advance.sum() < 45 * 0.1
+        stalled_at = latest["t"]
+        time.sleep(1.0)  # controller died: after stream_timeout the sim runs again
+        assert latest["t"] > stalled_at + 1.0
+        assert np.allclose(node.sim.wheel_setpoints(), 0.0)  # and the deadman stopped the wheels
+    finally:
+        node.request_shutdown()
+        spinner.join(5)
+        sub.undeclare()
+        session.close()
+        node.close()
+
+
+@pytest.mark.timeout(60)
+def test_speed_factor_paces_sim_time_against_wall_time() -> None:
+    node = SimNode(params={"world": "empty", "speed": 4.0}, transport=isolated_transport())
+    spinner = threading.Thread(target=node.spin, daemon=True)
+    try:
+        spinner.start()
+        time.sleep(0.2)
+        t0, w0 = node.sim.time, time.monotonic()
+        time.sleep(1.0)
+        rate = (node.sim.time - t0) / (time.monotonic() - w0)
+        assert rate == pytest.approx(4.0, rel=0.15)
+    finally:
+        node.request_shutdown()
+        spinner.join(5)
+        node.close()

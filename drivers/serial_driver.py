@@ -79,6 +79,11 @@ class SerialLink:
     def is_open(self) -> bool:
         return self._port is not None
 
+    @property
+    def last_error(self) -> str:
+        """Why the port last failed to open or broke ('' after a good open)."""
+        return self._last_error
+
     # -------------------------------------------------------------- the loop
     def _run(self) -> None:
         while not self._stop.is_set():

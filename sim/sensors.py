@@ -116,20 +116,57 @@ Reading = RangeReading | EncoderReading | CompassReading | GpsReading | ScanRead
 # --------------------------------------------------------------------------- state access
 
 
+class State:
+    """Cached views into one MjData for the robot's base and wheels.
+
+    MjData arrays are views of MuJoCo's own memory, so slicing them once here and reading
+    them at every sample avoids rebuilding them (the Python layer is most of a sample's cost).
+    The robot is treated as planar for sensing: it stays flat on the floor.
+    """
+
+    def __init__(self, index: ModelIndex, d: mujoco.MjData) -> None:
+        self.d = d
+        self.qpos = d.qpos[index.base_qpos : index.base_qpos + 7]
+        self.qvel = d.qvel[index.base_qvel : index.base_qvel + 6]
+        w = index.wheel_qpos
+        contiguous = bool(np.all(np.diff(w) == 1))
+        self._wheels = d.qpos[w[0] : w[-1] + 1] if contiguous else None  # a view when possible
+        self._wheel_idx = w
+
+    def pose(self) -> tuple[float, float, float]:
+        """(x, y, yaw) of base_link in the world."""
+        q = self.qpos
+        w, x, y, z = q[3], q[4], q[5], q[6]
+        return float(q[0]), float(q[1]), math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+    def twist(self) -> FloatArray:
+        """(vx, vy, wz) in the body frame (a free joint's linear velocity is in the world frame)."""
+        yaw = self.pose()[2]
+        c, s = math.cos(yaw), math.sin(yaw)
+        v = self.qvel
+        return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[5]])
+
+    def wheel_angles(self) -> FloatArray:
+        """True wheel angles (rad), a fresh copy."""
+        return self._wheels.copy() if self._wheels is not None else self.d.qpos[self._wheel_idx]
+
+
 def base_pose(index: ModelIndex, d: mujoco.MjData) -> FloatArray:
     """(x, y, yaw) of base_link in the world."""
-    q = d.qpos[index.base_qpos : index.base_qpos + 7]
-    w, x, y, z = q[3], q[4], q[5], q[6]
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return np.array([q[0], q[1], yaw])
+    return np.array(State(index, d).pose())
 
 
 def base_twist(index: ModelIndex, d: mujoco.MjData) -> FloatArray:
-    """(vx, vy, wz) in the body frame (free joint: linear velocity is in the world frame)."""
-    v = d.qvel[index.base_qvel : index.base_qvel + 6]
-    rot = d.xmat[index.base_body].reshape(3, 3)
-    lin = rot.T @ v[:3]
-    return np.array([lin[0], lin[1], v[5]])
+    """(vx, vy, wz) in the body frame."""
+    return State(index, d).twist()
+
+
+def _planar_dirs(angles: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """Unit ray directions (n, 3) in the horizontal plane for world angles (n,), flattened."""
+    buf = np.zeros((len(angles), 3)) if out is None else out[: len(angles)]
+    buf[:, 0] = np.cos(angles)
+    buf[:, 1] = np.sin(angles)
+    return buf.reshape(-1)
 
 
 # --------------------------------------------------------------------------- sensors
@@ -155,7 +192,7 @@ class Sensor:
     def reset(self, seed: int) -> None:
         self.rng = np.random.default_rng([seed, zlib.crc32(self.name.encode())])
 
-    def sample(self, d: mujoco.MjData, t: float, step: int) -> Reading:  # pragma: no cover
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> Reading:  # pragma: no cover
         raise NotImplementedError
 
 
@@ -164,21 +201,23 @@ def _steps(period: float, timestep: float) -> int:
 
 
 class RangeRing(Sensor):
-    """Sonar or IR ring. With `sequenced`, one beam pings per period/count slot (sonars)."""
+    """Sonar or IR ring. With `sequenced`, one beam pings per period/count slot (sonars).
+
+    Noise model per ping: true range + N(0, noise_std + noise_rel·range), quantised to
+    `resolution`, clipped to [min_range, max_range]. No echo (valid False, reads max_range)
+    when nothing is within max_range or with probability dropout_prob.
+    """
 
     def __init__(self, name: str, spec: RangeSensorSpec, index: ModelIndex, sequenced: bool) -> None:
         n = spec.count
         super().__init__(name, _steps(spec.period / n if sequenced else spec.period, index.model.opt.timestep))
         self.spec, self.index, self.sequenced = spec, index, sequenced
-        yaw = np.asarray(spec.yaw)
-        self.origins = np.stack(
-            [spec.mount_radius * np.cos(yaw), spec.mount_radius * np.sin(yaw), np.full(n, spec.height)], axis=-1
-        )
+        self.yaw = np.asarray(spec.yaw)
         fan = np.linspace(-0.5 * spec.cone, 0.5 * spec.cone, spec.fan_rays) if spec.fan_rays > 1 else np.zeros(1)
-        ang = yaw[:, None] + fan[None, :]  # (n, rays)
-        self.dirs = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=-1)  # (n, rays, 3)
+        self.fan = fan
         self._geomid = np.zeros(max(len(fan), n), dtype=np.int32)
         self._dist = np.zeros(max(len(fan), n))
+        self._vec = np.zeros((max(len(fan), n), 3))
         self.reset(0)
 
     def reset(self, seed: int) -> None:
@@ -188,67 +227,66 @@ class RangeRing(Sensor):
         self.stamps = np.zeros(self.spec.count)
         self.slot = 0
 
-    def true_ranges(self, d: mujoco.MjData, beams: list[int]) -> FloatArray:
+    def true_ranges(self, st: State, pose: tuple[float, float, float], beams: list[int]) -> FloatArray:
         """Noise-free readings of some beams: nearest hit over each fan, inf when none."""
         m, ix, spec = self.index.model, self.index, self.spec
-        rot = d.xmat[ix.base_body].reshape(3, 3)
-        n, nray = len(beams), self.dirs.shape[1]
+        x, y, yaw = pose
+        n, nray = len(beams), len(self.fan)
         if nray == 1:
             # Mounts are radial (mount = radius · boresight), so a ray from the ring's centre
             # along the boresight, minus the mount radius, is the beam: one call for all.
-            origin = d.xpos[ix.base_body] + rot[:, 2] * spec.height
-            vec = (self.dirs[beams, 0] @ rot.T).ravel()
-            mujoco.mj_multiRay(m, d, origin, vec, _OBSTACLES_ONLY, 1, ix.base_body, self._geomid[:n],
-                               self._dist[:n], None, n, spec.max_range + spec.mount_radius + 1.0)
+            vec = _planar_dirs(yaw + self.yaw[beams], self._vec)
+            mujoco.mj_multiRay(m, st.d, np.array([x, y, spec.height]), vec, _OBSTACLES_ONLY, 1, ix.base_body,
+                               self._geomid[:n], self._dist[:n], None, n, spec.max_range + spec.mount_radius + 1.0)
             dist = self._dist[:n]
             return np.where(dist >= 0, dist - spec.mount_radius, math.inf)
         out = np.full(n, math.inf)
         for j, i in enumerate(beams):
-            origin = d.xpos[ix.base_body] + rot @ self.origins[i]
-            mujoco.mj_multiRay(m, d, origin, (self.dirs[i] @ rot.T).ravel(), _OBSTACLES_ONLY, 1, ix.base_body,
+            a = yaw + self.yaw[i]
+            origin = np.array([x + spec.mount_radius * math.cos(a), y + spec.mount_radius * math.sin(a), spec.height])
+            mujoco.mj_multiRay(m, st.d, origin, _planar_dirs(a + self.fan, self._vec), _OBSTACLES_ONLY, 1, ix.base_body,
                                self._geomid, self._dist, None, nray, spec.max_range + 1.0)
             hits = self._dist[self._dist >= 0]
             if hits.size:
                 out[j] = hits.min()
         return out
 
-    def _measure(self, true: float) -> tuple[float, bool]:
-        s = self.spec
-        if not true <= s.max_range or self.rng.random() < s.dropout_prob:
-            return s.max_range, False
-        noisy = true + self.rng.normal(0.0, s.noise_std + s.noise_rel * true)
+    def measure(self, true: FloatArray) -> tuple[FloatArray, BoolArray]:
+        """Noisy ranges and valid flags from true ranges (vectorised over beams)."""
+        s, n = self.spec, len(true)
+        echo = (true <= s.max_range) & (self.rng.random(n) >= s.dropout_prob)
+        finite = np.where(echo, true, 0.0)
+        noisy = finite + self.rng.normal(0.0, 1.0, n) * (s.noise_std + s.noise_rel * finite)
         if s.resolution > 0:
-            noisy = round(noisy / s.resolution) * s.resolution
-        return min(max(noisy, s.min_range), s.max_range), True
+            noisy = np.round(noisy / s.resolution) * s.resolution
+        return np.where(echo, np.minimum(np.maximum(noisy, s.min_range), s.max_range), s.max_range), echo
 
-    def sample(self, d: mujoco.MjData, t: float, step: int) -> RangeReading:
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> RangeReading:
         beams = [self.slot] if self.sequenced else list(range(self.spec.count))
-        for i, true in zip(beams, self.true_ranges(d, beams), strict=True):
-            self.ranges[i], self.valid[i] = self._measure(float(true))
-            self.stamps[i] = t
+        self.ranges[beams], self.valid[beams] = self.measure(self.true_ranges(st, pose, beams))
+        self.stamps[beams] = t
         self.slot = (self.slot + 1) % self.spec.count
         s = self.spec
-        return RangeReading(t, self.ranges.copy(), self.valid.copy(), np.asarray(s.yaw), self.stamps.copy(),
+        return RangeReading(t, self.ranges.copy(), self.valid.copy(), self.yaw, self.stamps.copy(),
                             s.min_range, s.max_range, s.cone)
 
 
 class Encoders(Sensor):
     def __init__(self, robot: RobotSpec, index: ModelIndex) -> None:
         super().__init__("encoders", _steps(robot.encoder_period, index.model.opt.timestep))
-        self.index = index
         self.tick = 2.0 * math.pi / robot.counts_per_wheel_rev  # rad per count
         self.dt = self.period * index.model.opt.timestep
         self.counts = np.zeros(3, dtype=np.int64)
 
-    def read_counts(self, d: mujoco.MjData) -> npt.NDArray[np.int64]:
-        return np.floor(d.qpos[self.index.wheel_qpos] / self.tick).astype(np.int64)
+    def read_counts(self, st: State) -> npt.NDArray[np.int64]:
+        return np.floor(st.wheel_angles() / self.tick).astype(np.int64)
 
-    def prime(self, d: mujoco.MjData) -> None:
-        self.counts = self.read_counts(d)
+    def prime(self, st: State) -> None:
+        self.counts = self.read_counts(st)
 
-    def sample(self, d: mujoco.MjData, t: float, step: int) -> EncoderReading:
-        counts = self.read_counts(d)
-        speeds = (counts - self.counts) * self.tick / self.dt
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> EncoderReading:
+        counts = self.read_counts(st)
+        speeds = (counts - self.counts) * (self.tick / self.dt)
         self.counts = counts
         return EncoderReading(t, counts * self.tick, speeds, counts)
 
@@ -256,21 +294,21 @@ class Encoders(Sensor):
 class Compass(Sensor):
     def __init__(self, robot: RobotSpec, index: ModelIndex) -> None:
         super().__init__("compass", _steps(robot.compass_period, index.model.opt.timestep))
-        self.index, self.std, self.bias = index, robot.compass_noise_std, robot.compass_bias
+        self.std, self.bias = robot.compass_noise_std, robot.compass_bias
 
-    def sample(self, d: mujoco.MjData, t: float, step: int) -> CompassReading:
-        yaw = base_pose(self.index, d)[2] + self.bias + self.rng.normal(0.0, self.std)
-        return CompassReading(t, wrap_angle(float(yaw)), self.std**2)
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> CompassReading:
+        yaw = pose[2] + self.bias + self.std * float(self.rng.standard_normal())
+        return CompassReading(t, wrap_angle(yaw), self.std**2)
 
 
 class Gps(Sensor):
     def __init__(self, robot: RobotSpec, index: ModelIndex) -> None:
         super().__init__("gps", _steps(robot.gps_period, index.model.opt.timestep))
-        self.index, self.std = index, robot.gps_noise_std
+        self.std = robot.gps_noise_std
 
-    def sample(self, d: mujoco.MjData, t: float, step: int) -> GpsReading:
-        x, y = base_pose(self.index, d)[:2] + self.rng.normal(0.0, self.std, 2)
-        return GpsReading(t, float(x), float(y), np.eye(2) * self.std**2)
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> GpsReading:
+        dx, dy = self.std * self.rng.standard_normal(2)
+        return GpsReading(t, pose[0] + float(dx), pose[1] + float(dy), np.eye(2) * self.std**2)
 
 
 class Lidar(Sensor):
@@ -281,35 +319,31 @@ class Lidar(Sensor):
         self.spec, self.index = spec, index
         self.angle_min = -math.pi
         self.increment = 2.0 * math.pi / spec.beams
-        ang = self.angle_min + self.increment * np.arange(spec.beams)
-        self.dirs = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=-1)
+        self.angles = self.angle_min + self.increment * np.arange(spec.beams)
         self._geomid = np.zeros(spec.beams, dtype=np.int32)
         self._dist = np.zeros(spec.beams)
+        self._vec = np.zeros((spec.beams, 3))
 
-    def sample(self, d: mujoco.MjData, t: float, step: int) -> ScanReading:
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> ScanReading:
         ix, s = self.index, self.spec
-        rot = d.xmat[ix.base_body].reshape(3, 3)
-        origin = d.xpos[ix.base_body] + rot @ np.array([0.0, 0.0, s.height])
-        vec = (self.dirs @ rot.T).ravel()
-        mujoco.mj_multiRay(ix.model, d, origin, vec, _OBSTACLES_ONLY, 1, ix.base_body, self._geomid, self._dist,
-                           None, s.beams, s.max_range)
+        x, y, yaw = pose
+        mujoco.mj_multiRay(ix.model, st.d, np.array([x, y, s.height]), _planar_dirs(yaw + self.angles, self._vec),
+                           _OBSTACLES_ONLY, 1, ix.base_body, self._geomid, self._dist, None, s.beams, s.max_range)
         true = self._dist
         # mj_multiRay's cutoff only prunes far geoms: hits can still lie beyond it.
         hit = (true >= 0) & (true <= s.max_range)
         noisy = true + self.rng.normal(0.0, s.noise_std, s.beams)
-        ranges = np.where(hit, noisy, np.inf)
-        ranges = np.where(hit & (noisy < s.min_range), -np.inf, ranges)
-        ranges = np.where(hit & (noisy > s.max_range), s.max_range, ranges)
+        ranges = np.where(hit, np.minimum(noisy, s.max_range), np.inf)
+        ranges[hit & (noisy < s.min_range)] = -np.inf
         return ScanReading(t, self.angle_min, self.increment, s.min_range, s.max_range, ranges)
 
 
 class Truth(Sensor):
     def __init__(self, period: float, index: ModelIndex) -> None:
         super().__init__("truth", _steps(period, index.model.opt.timestep))
-        self.index = index
 
-    def sample(self, d: mujoco.MjData, t: float, step: int) -> TruthReading:
-        return TruthReading(t, base_pose(self.index, d), base_twist(self.index, d))
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> TruthReading:
+        return TruthReading(t, np.array(pose), st.twist())
 
 
 class Contacts(Sensor):
@@ -320,6 +354,8 @@ class Contacts(Sensor):
     """
 
     RELEASE = 0.01  # m
+    NEAR = 0.02  # m: below this clearance MuJoCo's contact list is read
+
     def __init__(self, period: float, index: ModelIndex, world: World, chassis_radius: float) -> None:
         super().__init__("contacts", _steps(period, index.model.opt.timestep))
         self.index, self.world, self.chassis_radius = index, world, chassis_radius
@@ -327,8 +363,7 @@ class Contacts(Sensor):
         self.box_c = np.array([b.center for b in boxes]).reshape(-1, 2)
         self.box_h = 0.5 * np.array([b.size for b in boxes]).reshape(-1, 2)
         yaw = np.array([b.yaw for b in boxes])
-        # rows map world offsets to box-local (u, v): local = rel @ box_rot[i]
-        self.box_rot = np.stack([np.stack([np.cos(yaw), -np.sin(yaw)], -1), np.stack([np.sin(yaw), np.cos(yaw)], -1)], 1)
+        self.box_cos, self.box_sin = np.cos(yaw), np.sin(yaw)
         self.cyl_c = np.array([c.center for c in world.cylinders]).reshape(-1, 2)
         self.cyl_r = np.array([c.radius for c in world.cylinders])
         self.reset(0)
@@ -345,33 +380,36 @@ class Contacts(Sensor):
         floor = self.index.floor_geom
         return np.flatnonzero((geoms[:, 0] != floor) & (geoms[:, 1] != floor))
 
-    def clearance(self, d: mujoco.MjData, t: float) -> float:
+    def clearance(self, pose: tuple[float, float, float], t: float) -> float:
         """Distance from the chassis circle to the nearest static shape or mover (2D)."""
-        p = base_pose(self.index, d)[:2]
-        dist = [math.inf]
+        px, py = pose[0], pose[1]
+        best = math.inf
         if len(self.box_c):
-            local = np.einsum("ni,nij->nj", p - self.box_c, self.box_rot)
-            outside = np.maximum(np.abs(local) - self.box_h, 0.0)
-            dist.append(math.sqrt(float(np.min(np.einsum("ni,ni->n", outside, outside)))))
+            dx, dy = px - self.box_c[:, 0], py - self.box_c[:, 1]
+            u = np.maximum(np.abs(self.box_cos * dx + self.box_sin * dy) - self.box_h[:, 0], 0.0)
+            v = np.maximum(np.abs(self.box_cos * dy - self.box_sin * dx) - self.box_h[:, 1], 0.0)
+            best = math.sqrt(float(np.min(u * u + v * v)))
         if len(self.cyl_c):
-            dist.append(float((np.hypot(*(p - self.cyl_c).T) - self.cyl_r).min()))
+            best = min(best, float(np.min(np.hypot(px - self.cyl_c[:, 0], py - self.cyl_c[:, 1]) - self.cyl_r)))
         for m in self.world.movers:
             mx, my = m.position(t)
             if m.shape == "cylinder":
-                dist.append(math.hypot(p[0] - mx, p[1] - my) - m.radius)
+                best = min(best, math.hypot(px - mx, py - my) - m.radius)
             else:  # movers do not rotate
-                q = np.maximum(np.abs(p - (mx, my)) - 0.5 * np.asarray(m.size), 0.0)
-                dist.append(float(np.hypot(*q)))
-        return max(min(dist) - self.chassis_radius, 0.0)
+                best = min(best, math.hypot(max(abs(px - mx) - 0.5 * m.size[0], 0.0),
+                                            max(abs(py - my) - 0.5 * m.size[1], 0.0)))
+        return max(best - self.chassis_radius, 0.0)
 
-    def snapshot(self, d: mujoco.MjData, t: float) -> ContactReading:
+    def snapshot(self, st: State, pose: tuple[float, float, float], t: float) -> ContactReading:
         """The contacts now, without counting events (safe to call at any time)."""
-        idx = self._robot_world(d)
-        points = d.contact.pos[idx, :2].copy() if idx.size else np.zeros((0, 2))
-        return ContactReading(t, int(idx.size), self.events, points, self.clearance(d, t))
+        clearance = self.clearance(pose, t)
+        # Reading MuJoCo's contact list is the slow part: only when something is near.
+        idx = self._robot_world(st.d) if clearance < self.NEAR else np.zeros(0, dtype=np.intp)
+        points = st.d.contact.pos[idx, :2].copy() if idx.size else np.zeros((0, 2))
+        return ContactReading(t, int(idx.size), self.events, points, clearance)
 
-    def sample(self, d: mujoco.MjData, t: float, step: int) -> ContactReading:
-        reading = self.snapshot(d, t)
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> ContactReading:
+        reading = self.snapshot(st, pose, t)
         if reading.active and not self.touching:
             self.events += 1
             self.touching = True
@@ -404,6 +442,7 @@ class SensorSuite:
         if lidar:
             sensors.append(Lidar(robot.lidar, index))
         self.sensors = sensors
+        self.index = index
         self.by_name = {s.name: s for s in sensors}
         self.latest: dict[str, Reading] = {}
 
@@ -414,9 +453,10 @@ class SensorSuite:
 
     def reset(self, d: mujoco.MjData, seed: int) -> list[tuple[str, Reading]]:
         """Reset noise streams and state; every sensor takes a first reading at t = 0."""
+        self.state = State(self.index, d)
         for s in self.sensors:
             s.reset(seed)
-        self.encoders.prime(d)
+        self.encoders.prime(self.state)
         self.latest = {}
         return self.sample(d, 0.0, 0, force=True)
 
@@ -426,9 +466,15 @@ class SensorSuite:
 
     def sample(self, d: mujoco.MjData, t: float, step: int, force: bool = False) -> list[tuple[str, Reading]]:
         """Take the readings due at `step` (all with force); returns them in sensor order."""
-        out = []
-        for s in self.sensors if force else self.due_at[step % self.hyper]:
-            reading = s.sample(d, t, step)
+        out: list[tuple[str, Reading]] = []
+        due = self.sensors if force else self.due_at[step % self.hyper]
+        if not due:
+            return out
+        if self.state.d is not d:
+            self.state = State(self.index, d)
+        pose = self.state.pose()
+        for s in due:
+            reading = s.sample(self.state, pose, t)
             self.latest[s.name] = reading
             out.append((s.name, reading))
         return out

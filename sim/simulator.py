@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.sim.model import build_model
-from omnizen.sim.sensors import ContactReading, Reading, SensorSuite, base_pose, base_twist
+from omnizen.sim.sensors import ContactReading, Reading, SensorSuite
 from omnizen.sim.world import World, load_world
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.robot import RobotSpec, load_robot
@@ -96,6 +96,8 @@ class Simulator:
         return out
 
     def _place_movers(self, t: float) -> None:
+        if not self.world.movers:
+            return
         for mover, mocap in zip(self.world.movers, self.index.mover_mocap, strict=True):
             x, y = mover.position(t)
             self.data.mocap_pos[mocap, :2] = (x, y)
@@ -109,12 +111,11 @@ class Simulator:
 
     def truth(self) -> tuple[float, float, float]:
         """Ground-truth (x, y, yaw) of base_link in the world."""
-        x, y, yaw = base_pose(self.index, self.data)
-        return (float(x), float(y), float(yaw))
+        return self.suite.state.pose()
 
     def truth_twist(self) -> tuple[float, float, float]:
         """Ground-truth body twist (vx, vy, wz)."""
-        vx, vy, wz = base_twist(self.index, self.data)
+        vx, vy, wz = self.suite.state.twist()
         return (float(vx), float(vy), float(wz))
 
     def wheel_angles(self) -> FloatArray:
@@ -131,7 +132,8 @@ class Simulator:
 
     def contacts(self) -> ContactReading:
         """Robot-world contacts right now (not the last scheduled reading)."""
-        return self.suite.contacts.snapshot(self.data, self.time)
+        st = self.suite.state
+        return self.suite.contacts.snapshot(st, st.pose(), self.time)
 
     def sensor_period(self, name: str) -> float:
         """Sampling period (s) of a sensor (a sonar's is one slot: period / count)."""

@@ -1,0 +1,101 @@
+"""The ROS 2 bridge across processes: sim + kinematics + bridge launched as a group, seen from
+an independent rmw_zenoh-format client (tests/integration/ros_client.py: raw Zenoh and
+rosbags only) that receives /odom, joins /map late, and drives the robot with /cmd_vel.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import pytest
+
+from omnizen.sim.world import load_world
+from omnizen.stack import msgs
+from omnizen.stack.node import Node
+
+from .ros_client import RosClient, twist
+
+pytestmark = pytest.mark.timeout(120)
+
+GROUP = """
+[group]
+name = "ros-bridge-test"
+use_sim_time = true
+[nodes.sim]
+class = "omnizen.sim.node:SimNode"
+params = { world = "empty", speed = 1.0 }
+[nodes.kinematics]
+class = "omnizen.stack.kinematics_node:KinematicsNode"
+after = ["sim"]
+[nodes.bridge]
+class = "omnizen.bridge.node:BridgeNode"
+after = ["sim"]
+"""
+
+
+def test_independent_ros_client_sees_and_drives_the_robot(network, launch) -> None:  # type: ignore[no-untyped-def]
+    group = launch(GROUP)
+    group.wait_for(r"bridge up", timeout=60)
+
+    # the omnizen side: a map server (latched `map`) and a watcher of the sim's ground truth
+    omni = Node("test_side", ns=network.ns, transport=network.transport)
+    truth: list[msgs.Truth] = []
+    omni.subscribe("sim/truth", truth.append)
+    spinner = threading.Thread(target=omni.spin, daemon=True)
+    spinner.start()
+    grid = load_world("room").occupancy(0.1).to_gridmap()
+    omni.publisher("map").publish(msgs.OccupancyGrid(resolution=grid.resolution, origin=list(grid.origin),
+                                                     data=grid.data))
+    ros = RosClient(network.transport.connect)
+    try:
+        # the ROS graph shows the bridge node and its /odom publisher with the right type
+        def graph_ready() -> bool:
+            g = set(ros.graph)
+            return any(t.endswith("/NN/%/%/omnizen_bridge") for t in g) and any(
+                "/MP/%/%/omnizen_bridge/%odom/nav_msgs::msg::dds_::Odometry_/RIHS01_" in t for t in g)
+
+        deadline = time.monotonic() + 20
+        while not graph_ready() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert graph_ready(), sorted(ros.graph)
+
+        odom = ros.subscribe("/odom", "nav_msgs/msg/Odometry")
+        assert odom.wait(5, timeout=20), "no /odom from the bridge"
+        first = odom.messages[-1]
+        assert first.header.frame_id == "odom" and first.child_frame_id == "base_link"
+        seqs = [a[0] for a in odom.attachments[-5:]]
+        assert seqs == list(range(seqs[0], seqs[0] + 5)) and len(odom.attachments[-1][2]) == 16
+
+        # /map: published before this subscriber existed, delivered from the bridge's cache
+        time.sleep(0.5)
+        the_map = ros.subscribe("/map", "nav_msgs/msg/OccupancyGrid", transient_local=True)
+        assert the_map.wait(1, timeout=10), "late /map subscriber got nothing"
+        m = the_map.messages[-1]
+        assert (m.info.height, m.info.width) == grid.data.shape
+        assert m.info.resolution == pytest.approx(grid.resolution)
+        assert int((m.data == 100).sum()) == int((grid.data == 100).sum()) > 0
+
+        # /cmd_vel from ROS moves the simulated robot
+        assert truth, "no sim/truth"
+        start = truth[-1].pose.copy()
+        x0 = odom.messages[-1].pose.pose.position.x
+        cmd = ros.publisher("/cmd_vel", "geometry_msgs/msg/Twist")
+        time.sleep(0.5)
+        for _ in range(25):  # 0.3 m/s forward for 2.5 s
+            cmd.publish(twist(0.3))
+            time.sleep(0.1)
+        for _ in range(10):  # then stop
+            cmd.publish(twist(0.0))
+            time.sleep(0.1)
+        moved = truth[-1].pose[:2] - start[:2]
+        heading = start[2]
+        forward = moved[0] * math.cos(heading) + moved[1] * math.sin(heading)
+        assert forward > 0.4, f"robot moved {moved} (forward {forward:.2f} m) under /cmd_vel"
+        assert odom.messages[-1].pose.pose.position.x - x0 == pytest.approx(forward, abs=0.25)
+    finally:
+        ros.close()
+        omni.request_shutdown()
+        spinner.join(5)
+        omni.close()

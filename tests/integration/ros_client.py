@@ -9,6 +9,7 @@ the outside the way an rmw_zenoh_cpp node would see it.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import os
 import struct
@@ -90,10 +91,8 @@ class RosClient:
 
     def close(self) -> None:
         for thing in reversed(self._keep):
-            try:
+            with contextlib.suppress(Exception):
                 thing.undeclare()
-            except Exception:  # noqa: BLE001 - closing anyway
-                pass
         self.session.close()
 
 

@@ -7,6 +7,7 @@ argv excludes the noun (e.g. ["maze", "--size", "6x6"]). Each returns a process 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -76,9 +77,18 @@ def main_world(argv: list[str] | None = None) -> int:
 
 
 def main_sim(argv: list[str] | None = None) -> int:
-    """`omnizen sim render WORLD --out world.png` (offscreen MuJoCo picture)."""
+    """`omnizen sim render WORLD --out world.png` | `omnizen sim run WORLD --speed N|max`."""
     ap = argparse.ArgumentParser(prog="omnizen sim", description="MuJoCo simulator")
     sub = ap.add_subparsers(dest="verb", required=True)
+    run = sub.add_parser("run", help="run the simulator node (Zenoh peer) until Ctrl-C")
+    run.add_argument("world", nargs="?", default="maze")
+    run.add_argument("--speed", default="1", help="N× real time, or max (default 1)")
+    run.add_argument("--seed", type=int, default=0)
+    run.add_argument("--lidar", action="store_true")
+    run.add_argument("--wheel-model", choices=("capsule", "rollers"), default="capsule")
+    run.add_argument("--ns", help="namespace (default $OMNIZEN_NS or sbu)")
+    run.add_argument("--param", "-p", action="append", default=[], metavar="KEY=VALUE",
+                     help="any other SimNode parameter (TOML value), repeatable")
     r = sub.add_parser("render", help="offscreen MuJoCo render of a world with the robot")
     r.add_argument("world")
     r.add_argument("--out", type=Path, required=True)
@@ -87,6 +97,20 @@ def main_sim(argv: list[str] | None = None) -> int:
     r.add_argument("--view", choices=("top", "perspective"), default="perspective")
     r.add_argument("--wheel-model", choices=("capsule", "rollers"), default="capsule")
     args = ap.parse_args(argv)
+    if args.verb == "run":
+        from omnizen.stack import noderun
+
+        try:
+            speed: float | str = float(args.speed)
+        except ValueError:
+            speed = args.speed  # "max", or an error the node reports
+        params = {"world": args.world, "speed": speed, "seed": args.seed, "lidar": args.lidar,
+                  "wheel_model": args.wheel_model}
+        node_argv = ["omnizen.sim.node:SimNode", "--params-json", json.dumps(params)]
+        node_argv += ["--ns", args.ns] if args.ns else []
+        for item in args.param:
+            node_argv += ["--param", item]
+        return noderun.main(node_argv)
     try:
         if args.verb == "render":
             from omnizen.sim.render import render_world

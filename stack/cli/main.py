@@ -45,8 +45,9 @@ def cmd_launch(args: argparse.Namespace) -> int:
             raise ConfigError(f"--param {item!r}: expected node.key=value")
         overrides.setdefault(node, {}).update(parse_overrides([rest]))
     group = load_group(args.group, overrides)
-    if args.ns:
-        group.namespace = args.ns
+    namespace = args.ns or os.environ.get("OMNIZEN_NS")
+    if namespace:
+        group.namespace = namespace
     return Supervisor(group, _transport(args), grace=args.grace, log_dir=args.log_dir).run()
 
 
@@ -108,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--param", "-p", action="append", default=[], metavar="NODE.KEY=VALUE")
     launch.add_argument("--grace", type=float, default=3.0, help="s between SIGTERM and SIGKILL")
     launch.add_argument("--log-dir", help="folder for per-node log files")
-    launch.add_argument("--ns", default=None, help="override the group's namespace")
+    launch.add_argument("--ns", default=None, help="override the group's namespace (or OMNIZEN_NS)")
     launch.add_argument("--connect", action="append", help="router endpoint")
     launch.set_defaults(func=cmd_launch)
 

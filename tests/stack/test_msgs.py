@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import fields
 from typing import Any
@@ -174,10 +175,8 @@ def test_byte_flips_raise_only_decode_error(data: st.DataObject) -> None:
     for _ in range(data.draw(st.integers(1, 4))):
         i = data.draw(st.integers(0, len(payload) - 1))
         payload[i] = data.draw(st.integers(0, 255))
-    try:
+    with contextlib.suppress(DecodeError):
         msgs.decode(bytes(payload))
-    except DecodeError:
-        pass
 
 
 @pytest.mark.parametrize(

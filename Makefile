@@ -1,0 +1,58 @@
+# omnizen: `make demo` and `make test` work on a fresh machine with nothing but the clone.
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+# Debian packages: Mesa EGL for offscreen MuJoCo renders; the AVR toolchain and simavr for the firmware.
+APT_RENDER := libegl1 libegl-mesa0 libgl1-mesa-dri
+APT_FIRMWARE := gcc-avr avr-libc binutils-avr simavr libsimavr-dev pkg-config libelf-dev
+APT_PACKAGES := $(APT_RENDER) $(APT_FIRMWARE)
+export MUJOCO_GL ?= egl
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: setup system-deps demo test bench lint firmware clean help
+
+help:
+	@echo "make demo    - set up and run the main job (Bug2 through the maze, headless)"
+	@echo "make test    - set up and run the whole test suite"
+	@echo "make bench   - run the benchmarks, results in benchmarks/results/"
+	@echo "make lint    - ruff + mypy"
+	@echo "make firmware- build the Arduino Mega firmware (avr-gcc)"
+
+$(STAMP): pyproject.toml
+	@test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	@touch $(STAMP)
+
+setup: $(STAMP)
+
+# Installs missing Debian packages only (idempotent; needs root, as on CI and dev machines).
+system-deps:
+	@missing=$$(for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages: $$missing"; \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null) \
+	    || echo "warning: could not install $$missing (not root?): renders/firmware tests need them"; \
+	fi
+
+demo: setup system-deps
+	@mkdir -p out
+	$(BIN)/omnizen scenario maze --behaviour bug2 --speed max --plot out/demo.png
+
+test: setup system-deps firmware
+	$(BIN)/python -m pytest -q
+
+bench: setup system-deps firmware
+	$(BIN)/python benchmarks/run_all.py
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/mypy stack sim drivers planners bridge
+
+firmware: system-deps
+	@if [ -f drivers/firmware/Makefile ]; then $(MAKE) -C drivers/firmware; fi
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

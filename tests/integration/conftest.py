@@ -1,0 +1,115 @@
+"""Fixtures for multi-process tests: a private router port and namespace per test, groups
+launched through the real `omnizen launch`, every process reaped at the end."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from omnizen.stack.testing import private_network
+from omnizen.stack.transport import TransportConfig
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class Network:
+    transport: TransportConfig
+    ns: str
+
+    @property
+    def env(self) -> dict[str, str]:
+        return {**os.environ, **self.transport.to_env(), "OMNIZEN_NS": self.ns, "PYTHONUNBUFFERED": "1"}
+
+    def cli(self, *args: str, timeout: float = 30.0) -> subprocess.CompletedProcess[str]:
+        """Run `omnizen ARGS` as a separate process against this network."""
+        return subprocess.run(
+            [sys.executable, "-m", "omnizen.stack.cli.main", *args], env=self.env, cwd=REPO,
+            capture_output=True, text=True, timeout=timeout,
+        )
+
+
+@pytest.fixture
+def network() -> Network:
+    transport, ns = private_network()
+    return Network(transport, ns)
+
+
+class Launched:
+    """A running `omnizen launch` process and its combined output."""
+
+    def __init__(self, proc: subprocess.Popen[str], log: Path) -> None:
+        self.proc = proc
+        self.log = log
+
+    def output(self) -> str:
+        return self.log.read_text()
+
+    def wait_for(self, pattern: str, timeout: float = 20.0) -> re.Match[str]:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = re.search(pattern, self.output())
+            if m:
+                return m
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"no {pattern!r} in supervisor output:\n{self.output()[-3000:]}")
+
+    def pids(self) -> dict[str, int]:
+        """Latest pid of each node, from the supervisor's 'started X (pid N)' lines."""
+        return {m[0]: int(m[1]) for m in re.findall(r"started (\S+) \(pid (\d+)\)", self.output())}
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie is dead for our purposes.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.fixture
+def launch(network: Network, tmp_path: Path) -> Iterator[Callable[..., Launched]]:
+    started: list[Launched] = []
+
+    def _launch(group_toml: str, *extra: str) -> Launched:
+        cfg = tmp_path / f"group{len(started)}.toml"
+        cfg.write_text(textwrap.dedent(group_toml))
+        log = tmp_path / f"launch{len(started)}.log"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "omnizen.stack.cli.main", "launch", str(cfg), "--grace", "2", *extra],
+            env=network.env, cwd=REPO, stdout=log.open("w"), stderr=subprocess.STDOUT, text=True,
+        )
+        launched = Launched(proc, log)
+        started.append(launched)
+        return launched
+
+    yield _launch
+    for launched in started:
+        pids = launched.pids()
+        if launched.proc.poll() is None:
+            launched.proc.send_signal(signal.SIGTERM)
+            try:
+                launched.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                launched.proc.kill()
+                launched.proc.wait()
+        for pid in pids.values():  # belt and braces: never leave a node behind
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)

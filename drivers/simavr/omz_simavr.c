@@ -20,6 +20,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <unistd.h>
 
 #include <avr_adc.h>
 #include <avr_ioport.h>
@@ -261,7 +262,14 @@ int main(int argc, char **argv) {
     double wall = now_s() - start;
     fprintf(stderr, "omz_simavr: %.2f s simulated in %.2f s wall (%.0f%% real time)\n",
             (double)avr->cycle / avr->frequency, wall, 100.0 * avr->cycle / avr->frequency / (wall > 0 ? wall : 1));
-    uart_pty_stop(&uart_pty);
-    avr_terminate(avr);
-    return rc;
+    /* No uart_pty_stop(): its reader thread never leaves its loop, so joining it would hang;
+     * ending the process ends it. Remove uart_pty's /tmp/simavr-uart0 link if it is ours. */
+    char target[sizeof uart_pty.pty.slavename + 1];
+    ssize_t n_target = readlink("/tmp/simavr-uart0", target, sizeof target - 1);
+    if (n_target > 0) {
+        target[n_target] = 0;
+        if (!strcmp(target, uart_pty.pty.slavename)) unlink("/tmp/simavr-uart0");
+    }
+    fflush(NULL);
+    _exit(rc); /* not avr_terminate(): it can block on the same thread */
 }

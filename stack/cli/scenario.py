@@ -1,0 +1,79 @@
+"""`omnizen scenario WORLD --behaviour bug2|wallfollow|plan|explore ...`: the main job."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.params import parse_overrides
+from omnizen.stack.scenario import BEHAVIOURS, ScenarioOptions, ScenarioRunner
+
+
+def _goal(text: str) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--goal {text!r}: expected X,Y in metres") from None
+    return (x, y)
+
+
+def _speed(text: str) -> float | str:
+    if text == "max":
+        return "max"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--speed {text!r}: expected a number or 'max'") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError("--speed must be > 0")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="omnizen scenario", description=__doc__)
+    p.add_argument("world", help="a shipped world name (maze, room, ...) or a world file path")
+    p.add_argument("--behaviour", "-b", choices=BEHAVIOURS, default="bug2")
+    p.add_argument("--goal", type=_goal, help="X,Y in metres (default: the world's [goal])")
+    p.add_argument("--speed", type=_speed, default="max", help="N x real time, or max (default)")
+    p.add_argument("--max-sim-time", type=float, default=300.0, help="give up after S sim seconds")
+    p.add_argument("--wall-timeout", type=float, default=600.0, help="give up after S wall seconds")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--map", dest="map_file", help="a map_server YAML for --behaviour plan")
+    p.add_argument("--lidar", action="store_true", help="simulate the optional lidar")
+    p.add_argument("--group", help="group file to run instead of configs/<behaviour>.toml")
+    p.add_argument("--param", "-p", action="append", default=[], metavar="NODE.KEY=VALUE")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the result")
+    p.add_argument("--plot", help="write a top-down PNG of the run")
+    p.add_argument("--log", help="write the nodes' log lines to this file")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    extra: dict[str, dict[str, Any]] = {}
+    for item in args.param:
+        node, sep, rest = item.partition(".")
+        if not sep:
+            raise ConfigError(f"--param {item!r}: expected node.key=value")
+        extra.setdefault(node, {}).update(parse_overrides([rest]))
+    opts = ScenarioOptions(
+        world=args.world, behaviour=args.behaviour, goal=args.goal, speed=args.speed,
+        max_sim_time=args.max_sim_time, seed=args.seed, map_file=args.map_file,
+        wall_timeout=args.wall_timeout, lidar=args.lidar, group_file=args.group, extra_params=extra,
+    )
+    log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run
+    runner = ScenarioRunner(opts, progress=sys.stderr, log=log)
+    print(f"scenario: {args.behaviour} in {runner.world.name} ({runner.world_path}), goal {runner.goal}, "
+          f"speed {args.speed}", file=sys.stderr)
+    result = runner.run()
+    if args.plot:
+        out = runner.plot(result, args.plot)
+        print(f"picture: {out}", file=sys.stderr)
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        print(result.summary())
+    return 0 if result.success else 1

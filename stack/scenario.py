@@ -1,0 +1,347 @@
+"""The scenario runner: one behaviour, one simulated world, real processes, one result.
+
+It launches `configs/<behaviour>.toml` (the sim group plus the behaviour's nodes) through
+the supervisor, sends the goal, watches `behaviour/status`, `sim/truth`, `sim/contacts` and
+the stack's own pose estimate, and reports what happened. Ground truth is only read here, to
+score the run: the stack never sees it.
+
+Frames: the fusion node starts its `odom` frame at the world's start pose (parameter
+`initial_pose`), so odom and world coincide at t = 0 and goals are given in world
+coordinates. `pose_rmse_m` measures how far the estimate drifted from truth over the run.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import zenoh
+
+from omnizen.stack import msgs
+from omnizen.stack.errors import ConfigError, DecodeError
+from omnizen.stack.group import GroupConfig, load_group
+from omnizen.stack.introspect import open_session
+from omnizen.stack.node import topic_key
+from omnizen.stack.robot import config_path
+from omnizen.stack.supervisor import Supervisor
+from omnizen.stack.transport import TransportConfig
+
+BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore")
+SUCCESS = {"reached"}
+
+
+@dataclass
+class ScenarioOptions:
+    world: str
+    behaviour: str = "bug2"
+    goal: tuple[float, float] | None = None
+    speed: float | str = "max"
+    max_sim_time: float = 300.0
+    seed: int = 0
+    map_file: str | None = None
+    wall_timeout: float = 600.0
+    lidar: bool = False
+    group_file: str | None = None  # default configs/<behaviour>.toml
+    extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+@dataclass
+class ScenarioResult:
+    world: str
+    behaviour: str
+    reached: bool
+    outcome: str
+    sim_time_s: float
+    wall_time_s: float
+    path_length_m: float
+    collisions: int
+    min_clearance_m: float
+    final_pose: list[float]
+    goal: list[float]
+    pose_rmse_m: float
+    goal_reachable: bool | None
+    shortest_path_m: float | None
+    hit_points: list[list[float]]
+    leave_points: list[list[float]]
+    seed: int
+    message: str = ""
+
+    @property
+    def success(self) -> bool:
+        """Exit-code verdict: goal reached, or an unreachable goal correctly reported."""
+        if self.reached:
+            return True
+        return self.outcome == "unreachable" and self.goal_reachable is False
+
+    def summary(self) -> str:
+        verdict = "OK" if self.success else "FAILED"
+        return (f"{verdict}: {self.behaviour} in {self.world}: {self.outcome or 'no outcome'} after "
+                f"{self.sim_time_s:.1f} s sim ({self.wall_time_s:.1f} s wall), path {self.path_length_m:.2f} m, "
+                f"{self.collisions} collisions, min clearance {self.min_clearance_m:.3f} m, "
+                f"pose RMSE {self.pose_rmse_m:.3f} m")
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
+
+
+class Recorder:
+    """Everything the runner watches, gathered from Zenoh threads."""
+
+    def __init__(self, session: zenoh.Session, ns: str) -> None:
+        self.lock = threading.Lock()
+        self.truth: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
+        self.estimate: list[tuple[float, float, float]] = []  # t, x, y
+        self.status: msgs.BehaviourStatus | None = None
+        self.contacts: msgs.Contacts | None = None
+        self.min_clearance = math.inf
+        self.sim_time = 0.0
+        self.path: np.ndarray | None = None
+        self.bad_payloads = 0
+        self._subs = [
+            session.declare_subscriber(topic_key(ns, topic), self._handler(kind, handler))
+            for topic, kind, handler in (
+                ("sim/truth", msgs.Truth, self._on_truth),
+                ("state/pose", msgs.Odometry, self._on_pose),
+                ("behaviour/status", msgs.BehaviourStatus, self._on_status),
+                ("sim/contacts", msgs.Contacts, self._on_contacts),
+                ("clock", msgs.Clock, self._on_clock),
+                ("plan/path", msgs.Path, self._on_path),
+            )
+        ]
+
+    def _handler(self, kind: type[msgs.Message], fn: Any) -> Any:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = kind.decode(sample.payload.to_bytes())
+            except DecodeError:
+                self.bad_payloads += 1
+                return
+            with self.lock:
+                fn(msg)
+        return on_sample
+
+    def _on_truth(self, m: msgs.Truth) -> None:
+        self.truth.append((m.header.stamp, *m.pose.tolist()))
+
+    def _on_pose(self, m: msgs.Odometry) -> None:
+        self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
+
+    def _on_status(self, m: msgs.BehaviourStatus) -> None:
+        self.status = m
+
+    def _on_contacts(self, m: msgs.Contacts) -> None:
+        self.contacts = m
+        self.min_clearance = min(self.min_clearance, m.clearance)
+
+    def _on_clock(self, m: msgs.Clock) -> None:
+        self.sim_time = max(self.sim_time, m.time)
+
+    def _on_path(self, m: msgs.Path) -> None:
+        self.path = m.poses.copy()
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+
+
+def path_length(xy: np.ndarray) -> float:
+    if len(xy) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(xy, axis=0).T).sum())
+
+
+def pose_rmse(truth: np.ndarray, estimate: np.ndarray) -> float:
+    """RMS position error of the estimate against truth interpolated at the estimate's stamps."""
+    if len(truth) < 2 or len(estimate) == 0:
+        return math.nan
+    t = estimate[:, 0]
+    inside = (t >= truth[0, 0]) & (t <= truth[-1, 0])
+    if not inside.any():
+        return math.nan
+    t = t[inside]
+    tx = np.interp(t, truth[:, 0], truth[:, 1])
+    ty = np.interp(t, truth[:, 0], truth[:, 2])
+    return float(np.sqrt(np.mean((estimate[inside, 1] - tx) ** 2 + (estimate[inside, 2] - ty) ** 2)))
+
+
+def reference_path(world: Any, start: tuple[float, float], goal: tuple[float, float]) -> tuple[bool, float | None]:
+    """Is the goal reachable for the robot's footprint, and how long is the shortest path?"""
+    from omnizen.planners.planner import Planner, PlannerConfig
+
+    planner = Planner(PlannerConfig(algorithm="astar", fallback_to_astar=False))
+    planner.set_map(world.occupancy(0.05).to_gridmap())
+    result = planner.plan(np.array(start), np.array(goal), algorithm="astar")
+    return result.ok, (result.length if result.ok else None)
+
+
+def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, float, float]) -> GroupConfig:
+    group_file = Path(opts.group_file) if opts.group_file else config_path(f"{opts.behaviour}.toml")
+    if not group_file.exists():
+        raise ConfigError(f"no group file for behaviour '{opts.behaviour}' ({group_file})")
+    overrides: dict[str, dict[str, Any]] = {
+        "sim": {"world": str(world_path), "speed": opts.speed, "seed": opts.seed, "lidar": opts.lidar},
+    }
+    group = load_group(group_file)
+    if "fusion" in group.nodes:
+        overrides["fusion"] = {"initial_pose": list(start)}
+    if opts.map_file and "map_server" in group.nodes:
+        overrides["map_server"] = {"file": opts.map_file}
+    for node, params in opts.extra_params.items():
+        overrides.setdefault(node, {}).update(params)
+    return load_group(group_file, overrides)
+
+
+class ScenarioRunner:
+    """Runs one scenario end to end. `run()` returns the result; `progress` gets status lines."""
+
+    def __init__(self, opts: ScenarioOptions, transport: TransportConfig | None = None,
+                 namespace: str | None = None, progress: IO[str] | None = None,
+                 log: IO[str] | None = None) -> None:
+        from omnizen.sim.world import load_world, resolve_world
+
+        if opts.behaviour not in BEHAVIOURS:
+            raise ConfigError(f"--behaviour {opts.behaviour!r}: expected one of {list(BEHAVIOURS)}")
+        self.opts = opts
+        self.world_path = resolve_world(opts.world)
+        self.world = load_world(self.world_path)
+        goal = opts.goal or self.world.goal
+        if goal is None and opts.behaviour in ("bug2", "plan"):
+            raise ConfigError(f"{self.world_path}: the world has no [goal]; pass --goal X,Y")
+        self.goal = goal
+        self.transport = transport or TransportConfig.from_env()
+        self.group = build_group(opts, self.world_path, self.world.start)
+        if namespace:
+            self.group.namespace = namespace
+        self.progress = progress
+        self.log = log
+
+    def _send_goal(self, session: zenoh.Session, goal_id: int) -> None:
+        if self.goal is None:
+            return
+        msg = msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=goal_id)
+        msg.header.frame = "odom"
+        session.put(topic_key(self.group.namespace, "goal"), msg.encode())
+
+    def _progress(self, rec: Recorder, wall: float) -> None:
+        if self.progress is None:
+            return
+        st = rec.status
+        d = f"{st.distance_to_goal:6.2f} m" if st and math.isfinite(st.distance_to_goal) else "   -   "
+        state = f"{st.behaviour}:{st.state}" if st else "starting"
+        self.progress.write(f"\r  sim {rec.sim_time:7.1f} s  wall {wall:6.1f} s  to goal {d}  {state:<32}")
+        self.progress.flush()
+
+    def run(self) -> ScenarioResult:
+        opts = self.opts
+        sup = Supervisor(self.group, self.transport, out=self.log or open("/dev/null", "w"), colour=False)
+        t0 = time.monotonic()
+        goal_id = 1
+        try:
+            sup.start()
+            sup.supervise_in_background()
+            with open_session(sup.transport) as session:
+                rec = Recorder(session, self.group.namespace)
+                behaviour_node = next((n for n in ("bug2", "wallfollow", "follower", "explore")
+                                       if n in self.group.nodes), None)
+                if behaviour_node and not sup.wait_alive([behaviour_node], 60.0):
+                    raise RuntimeError(f"the {behaviour_node} node never came up")
+                last_goal, last_progress = -math.inf, 0.0
+                outcome = ""
+                while True:
+                    wall = time.monotonic() - t0
+                    with rec.lock:
+                        st = rec.status
+                    acknowledged = st is not None and st.goal_id == goal_id
+                    if not acknowledged and wall - last_goal > 0.5:
+                        self._send_goal(session, goal_id)
+                        last_goal = wall
+                    if acknowledged and st is not None and st.outcome:
+                        outcome = st.outcome
+                        break
+                    if rec.sim_time >= opts.max_sim_time:
+                        outcome = "timed_out"
+                        break
+                    if wall > opts.wall_timeout or sup.exit_code:
+                        outcome = "aborted"
+                        break
+                    if wall - last_progress > 0.5:
+                        self._progress(rec, wall)
+                        last_progress = wall
+                    time.sleep(0.02)
+                if outcome in ("timed_out", "aborted"):
+                    stop = msgs.Goal(command="stop", goal_id=goal_id + 1)
+                    session.put(topic_key(self.group.namespace, "goal"), stop.encode())
+                time.sleep(0.1)
+                rec.close()
+                if self.progress:
+                    self.progress.write("\n")
+        finally:
+            sup.stop()
+        return self._result(rec, outcome, time.monotonic() - t0)
+
+    def _result(self, rec: Recorder, outcome: str, wall: float) -> ScenarioResult:
+        truth = np.asarray(rec.truth, dtype=float).reshape(-1, 4)
+        est = np.asarray(rec.estimate, dtype=float).reshape(-1, 3)
+        final = truth[-1, 1:].tolist() if len(truth) else list(self.world.start)
+        goal = list(self.goal) if self.goal else [math.nan, math.nan]
+        reachable, shortest = (reference_path(self.world, self.world.start[:2], self.goal)
+                               if self.goal else (None, None))
+        st = rec.status
+        reached = outcome == "reached" and bool(self.goal) and math.dist(final[:2], goal) < 0.5
+        self.truth_xy = truth[:, 1:3]
+        self.estimate_xy = est[:, 1:3]
+        self.planned_path = rec.path
+        return ScenarioResult(
+            world=self.world.name,
+            behaviour=self.opts.behaviour,
+            reached=reached if self.goal else outcome in SUCCESS,
+            outcome=outcome,
+            sim_time_s=round(rec.sim_time, 3),
+            wall_time_s=round(wall, 3),
+            path_length_m=round(path_length(truth[:, 1:3]), 3),
+            collisions=int(rec.contacts.events) if rec.contacts else 0,
+            min_clearance_m=round(rec.min_clearance, 4),
+            final_pose=[round(v, 4) for v in final],
+            goal=goal,
+            pose_rmse_m=round(pose_rmse(truth, est), 4),
+            goal_reachable=reachable,
+            shortest_path_m=None if shortest is None else round(shortest, 3),
+            hit_points=st.hit_points.tolist() if st is not None else [],
+            leave_points=st.leave_points.tolist() if st is not None else [],
+            seed=self.opts.seed,
+            message=st.message if st is not None else "",
+        )
+
+    def plot(self, result: ScenarioResult, out: str | Path) -> Path:
+        """Top-down picture: world, M-line, trajectory (truth and estimate), hit/leave, goal."""
+        import matplotlib.pyplot as plt
+
+        from omnizen.sim import plot
+
+        fig, ax = plot.new_figure(self.world)
+        plot.plot_world(self.world, ax)
+        if self.goal and self.opts.behaviour == "bug2":
+            plot.plot_mline(ax, self.world.start, self.goal)
+        if self.planned_path is not None and len(self.planned_path):
+            plot.plot_path(ax, self.planned_path[:, :2])
+        if len(self.estimate_xy):
+            plot.plot_trajectory(ax, self.estimate_xy, label="estimate (fused)", color="#ff7f0e", lw=1.0, ls="--")
+        plot.plot_trajectory(ax, self.truth_xy, label="trajectory (truth)", color="#1f77b4")
+        if result.hit_points:
+            plot.plot_points(ax, result.hit_points, "hit")
+        if result.leave_points:
+            plot.plot_points(ax, result.leave_points, "leave")
+        plot.plot_robot(ax, result.final_pose)
+        ax.set_title(f"{result.behaviour} in {result.world}: {result.outcome}, "
+                     f"{result.path_length_m:.1f} m, {result.sim_time_s:.0f} s sim")
+        ax.legend(loc="upper left", fontsize=7, framealpha=0.8)
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=110)
+        plt.close(fig)
+        return out

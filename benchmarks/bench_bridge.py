@@ -80,6 +80,25 @@ def ros_stamp(ros_type: str):  # noqa: ANN201
     return decode
 
 
+def cpu_cost(msg: msgs.Message, ros_type: str, n: int = 300) -> float:
+    """Median µs of the bridge's own work for one message: msgpack decode, convert, CDR encode."""
+    from omnizen.bridge.config import Frames
+
+    frames = Frames()
+    build = {
+        "nav_msgs/msg/Odometry": lambda m: convert.odometry_to_ros(m, frames),
+        "sensor_msgs/msg/LaserScan": lambda m: convert.scan_to_ros(m, "laser", 0.1),
+        "nav_msgs/msg/OccupancyGrid": lambda m: convert.grid_to_ros(m, frames),
+    }[ros_type]
+    raw = msg.encode()
+    times = []
+    for _ in range(n):
+        t = time.perf_counter()
+        convert.serialize(build(type(msg).decode(raw)))
+        times.append(time.perf_counter() - t)
+    return float(np.median(times) * 1e6)
+
+
 def percentiles(us: np.ndarray) -> dict[str, float]:
     return {"p50": float(np.percentile(us, 50)), "p90": float(np.percentile(us, 90)),
             "p99": float(np.percentile(us, 99)), "max": float(us.max())}
@@ -131,6 +150,7 @@ def run(samples: int, period: float, warmup: int) -> dict[str, object]:
                 "samples_sent": len(sent), "matched": direct_lat,
                 "lost_on_ros_side": sum(1 for k in sent if k not in bridged.times),
                 "payload_bytes_omnizen": len(msg.encode()),
+                "bridge_cpu_us_per_message": cpu_cost(msg, ros_type),
                 "added_latency_us": percentiles(added) if len(added) else None,
             }
             print(f"{label}: matched {len(pairs)}/{len(sent)}, added p50 "
@@ -149,6 +169,7 @@ def run(samples: int, period: float, warmup: int) -> dict[str, object]:
 def write(results: dict[str, object], args: argparse.Namespace) -> None:
     RESULTS.mkdir(exist_ok=True)
     meta = {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
+            "load_average_1min_at_end": round(os.getloadavg()[0], 2),
             "zenoh": getattr(zenoh, "__version__", "1.x"), "samples": args.samples, "period_s": args.period}
     (RESULTS / "bridge.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2) + "\n")
     lines = [
@@ -158,17 +179,21 @@ def write(results: dict[str, object], args: argparse.Namespace) -> None:
         "added latency = arrival on the ROS key - arrival on the omnizen topic, both timed in one",
         f"listening process. {args.samples} paced samples (one per {args.period * 1e3:.0f} ms) after "
         f"{args.warmup} warm-up, loopback, router + bridge + benchmark as 3 processes on "
-        f"{meta['cpus']} vCPUs shared with other work: compare within one run.",
+        f"{meta['cpus']} vCPUs shared with other work (1-min load average {meta['load_average_1min_at_end']} "
+        "at the end): the tail is mostly scheduling, compare within one run. \"bridge CPU\" is the",
+        "median in-process cost of the bridge's own work per message (msgpack decode, conversion,",
+        "CDR encode), without transport.",
         "",
-        "| payload | omnizen bytes | matched | lost | added p50 (µs) | p90 | p99 | max |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| payload | omnizen bytes | matched | lost | added p50 (µs) | p90 | p99 | max | bridge CPU (µs) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for label, r in results.items():
         assert isinstance(r, dict)
         a = r["added_latency_us"] or {"p50": float("nan"), "p90": float("nan"), "p99": float("nan"),
                                       "max": float("nan")}
         lines.append(f"| {label} | {r['payload_bytes_omnizen']} | {r['matched']}/{r['samples_sent']} | "
-                     f"{r['lost_on_ros_side']} | {a['p50']:.0f} | {a['p90']:.0f} | {a['p99']:.0f} | {a['max']:.0f} |")
+                     f"{r['lost_on_ros_side']} | {a['p50']:.0f} | {a['p90']:.0f} | {a['p99']:.0f} | {a['max']:.0f} | "
+                     f"{r['bridge_cpu_us_per_message']:.0f} |")
     lines += ["", f"Python {meta['python']}, {meta['machine']}; written by benchmarks/bench_bridge.py.", ""]
     (RESULTS / "bridge.md").write_text("\n".join(lines))
 

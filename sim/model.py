@@ -88,7 +88,7 @@ def _add_world(root: ET.Element, body: ET.Element, world: World) -> None:
     _sub(body, "geom", name="floor", type="plane", pos=_fmt(cx, cy, 0), size=_fmt(half, half, 0.1),
          material="floor", contype="4", conaffinity="0", group=str(GROUP_FLOOR))
     _sub(body, "light", name="sun", pos=_fmt(cx, cy, 6), dir="0 0 -1", directional="true",
-         diffuse="0.7 0.7 0.7", specular="0.1 0.1 0.1")
+         diffuse="0.45 0.45 0.45", specular="0.1 0.1 0.1")
     obstacle = {"contype": "0", "conaffinity": "1", "group": str(GROUP_OBSTACLE)}
     for i, b in enumerate(world.static_boxes()):
         _sub(body, "geom", name=f"box{i}", type="box", material="wall",
@@ -179,7 +179,7 @@ def build_mjcf(robot: RobotSpec, world: World, wheel_model: str = "capsule") -> 
     vis = _sub(root, "visual")
     _sub(vis, "global", offwidth="1920", offheight="1440")
     _sub(vis, "quality", shadowsize="2048")
-    _sub(vis, "headlight", ambient="0.25 0.25 0.25", diffuse="0.35 0.35 0.35", specular="0 0 0")
+    _sub(vis, "headlight", ambient="0.2 0.2 0.2", diffuse="0.3 0.3 0.3", specular="0 0 0")
     asset = _sub(root, "asset")
     _sub(asset, "texture", name="grid", type="2d", builtin="checker", width="512", height="512",
          rgb1="0.82 0.82 0.80", rgb2="0.74 0.74 0.72")

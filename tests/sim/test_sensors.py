@@ -185,3 +185,21 @@ def test_step_keeps_the_fraction_of_a_physics_step() -> None:
     for _ in range(10):
         sim.step(0.0005)
     assert sim.steps == 2 and sim.time == pytest.approx(0.004)
+
+
+def test_wheel_odometry_from_simulated_encoders_tracks_truth(kin: OmniKinematics) -> None:
+    from omnizen.stack.kinematics import WheelOdometry
+
+    sim = Simulator("empty", seed=0)
+    odo = WheelOdometry(kin, pose=sim.truth())
+    path = 0.0
+    for twist in ([0.2, 0.0, 0.0], [0.0, 0.2, 0.5], [-0.15, 0.1, -0.4], [0.1, -0.2, 0.0]):
+        sim.set_wheel_speeds(kin.inverse_body(twist))
+        for name, r in sim.step(2.0):
+            if name == "encoders":
+                odo.update(r.stamp, r.angles)
+        path += 2.0 * math.hypot(twist[0], twist[1])
+    x, y, yaw = sim.truth()
+    # dead reckoning from quantised encoders matches the physics to a fraction of the path
+    assert math.hypot(odo.pose[0] - x, odo.pose[1] - y) < 0.01 * path
+    assert abs(wrap_angle(odo.pose[2] - yaw)) < math.radians(1.0)

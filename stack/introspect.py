@@ -50,8 +50,15 @@ def wait_connected(session: zenoh.Session, timeout: float = 1.0, settle: float =
 
 
 def _liveliness_keys(session: zenoh.Session, selector: str, timeout: float) -> list[str]:
-    replies = session.liveliness().get(selector, timeout=timeout)
-    return sorted(str(r.ok.key_expr) for r in replies if r.ok is not None)
+    """Live tokens matching `selector`. An empty answer is asked again until `timeout`: a
+    session that has just joined may hear back before the routes to every peer are up."""
+    deadline = time.monotonic() + timeout
+    while True:
+        replies = session.liveliness().get(selector, timeout=max(0.2, timeout / 2))
+        keys = sorted(str(r.ok.key_expr) for r in replies if r.ok is not None)
+        if keys or time.monotonic() >= deadline:
+            return keys
+        time.sleep(0.2)
 
 
 def list_nodes(session: zenoh.Session, ns: str, timeout: float = 1.0) -> list[str]:

@@ -6,15 +6,16 @@ against the distance field, with headings from the path tangent (the goal headin
 
 A* always runs first when it is the algorithm, the fallback, or the RRT* reference: it is
 complete on the grid, so "no path" from A* means the goal is unreachable at this inflation
-and RRT* is not tried. RRT* then searches with an early stop at (1 + tol) × the A* length, and
-A* answers if RRT* fails within its budget.
+and RRT* is not tried. RRT* then searches with an early stop at (1 + tol) × the A* length, for
+at most what is left of `time_budget` after A* and a smoothing reserve, and A* answers if RRT*
+finds nothing in that time.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -33,6 +34,8 @@ ALGORITHMS = ("rrtstar", "astar")
 @dataclass(frozen=True)
 class PlannerConfig:
     algorithm: str = "rrtstar"
+    time_budget: float = 1.0  # s for a whole query: RRT* gets what A* and smoothing leave
+    smoothing_reserve: float = 0.2  # s kept back from RRT* for smoothing
     inflation: InflationConfig = field(default_factory=InflationConfig)
     rrtstar: RRTStarConfig = field(default_factory=RRTStarConfig)
     fallback_to_astar: bool = True
@@ -151,11 +154,15 @@ class Planner:
                 return _fail("no path: goal unreachable", t0, **details)
             astar_len = path_length(astar_path)
         if algo == "rrtstar":
+            left = cfg.time_budget - (time.perf_counter() - t0) - cfg.smoothing_reserve
+            rrt_cfg = replace(
+                cfg.rrtstar, time_budget=max(min(cfg.rrtstar.time_budget, left), 0.05)
+            )
             res = plan_rrtstar(
                 self.cmap,
                 s_xy,
                 g_xy,
-                cfg.rrtstar,
+                rrt_cfg,
                 reference_cost=astar_len if cfg.astar_reference else None,
             )
             details.update(

@@ -33,7 +33,7 @@ class RRTStarConfig:
 
     time_budget: float = 1.0  # s, wall time of the search itself
     cost_tolerance: float = 0.02  # stop once cost <= (1 + tol) * reference cost
-    max_extension: float = 0.0  # m, RRT* range; 0: OMPL's default (a fraction of the extent)
+    max_extension: float = 0.6  # m, RRT* range (short steps get through corridors); 0: OMPL default
     goal_bias: float = 0.05
     rewire_factor: float = 1.1
     informed_sampling: bool = True  # sample the ellipse that can still improve the cost

@@ -26,19 +26,31 @@ def path_length(xy: npt.ArrayLike) -> float:
     return float(np.hypot(*np.diff(p, axis=0).T).sum())
 
 
-def shortcut(xy: npt.ArrayLike, cmap: ClearanceMap) -> FloatArray:
-    """Greedy line-of-sight shortcutting: keep a vertex only where the straight line breaks."""
+def shortcut(xy: npt.ArrayLike, cmap: ClearanceMap, block: int = 8) -> FloatArray:
+    """Greedy line-of-sight shortcutting: keep a vertex only where the straight line breaks.
+
+    From each kept vertex, later vertices are tested in blocks of growing size (8, 16, 32 ...)
+    while the far end of the block is still in sight, and the furthest visible one is kept.
+    That bounds the work on long, winding paths (a maze) without missing local shortcuts.
+    """
     p = np.asarray(xy, dtype=np.float64)
-    if len(p) <= 2:
+    n = len(p)
+    if n <= 2:
         return p.copy()
     keep = [0]
     i = 0
-    n = len(p)
     while i < n - 1:
-        later = np.arange(i + 1, n)
-        ok = cmap.segments_valid(np.repeat(p[i : i + 1], len(later), axis=0), p[later])
-        ok[0] = True  # the original segment: valid by assumption (keeps progress on bad input)
-        i = int(later[np.flatnonzero(ok)[-1]])
+        best = i + 1  # the original segment: valid by assumption (keeps progress on bad input)
+        lo, size = i + 1, block
+        while lo < n:
+            cand = np.arange(lo, min(lo + size, n))
+            ok = cmap.segments_valid(np.repeat(p[i : i + 1], len(cand), axis=0), p[cand])
+            if ok.any():
+                best = max(best, int(cand[np.flatnonzero(ok)[-1]]))
+            if not ok[-1]:
+                break
+            lo, size = lo + size, 2 * size
+        i = best
         keep.append(i)
     return p[keep]
 

@@ -96,6 +96,11 @@ class PathFollower:
         self._readings: dict[str, _Readings] = {}
         self.block_reason = ""
 
+    @property
+    def path(self) -> FloatArray:
+        """The path being followed, (N, 3); empty when idle."""
+        return self._path
+
     # --- inputs -----------------------------------------------------------------------------
     def set_path(self, poses: npt.ArrayLike) -> None:
         """Follow a new path (N, 3) x, y, yaw; the last yaw is the final heading. Unblocks."""

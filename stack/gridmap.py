@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from omnizen.stack import msgs
+
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 BoolArray = npt.NDArray[np.bool_]
@@ -75,6 +77,25 @@ class GridMap:
         if unknown is not None:
             data[np.asarray(unknown, dtype=bool)] = UNKNOWN
         return cls(data, resolution, origin)
+
+    @classmethod
+    def from_msg(cls, msg: msgs.OccupancyGrid) -> GridMap:
+        """From the `map` topic's message."""
+        o = np.asarray(msg.origin, dtype=np.float64)
+        return cls(
+            np.asarray(msg.data, dtype=np.int8),
+            float(msg.resolution),
+            (o[0], o[1], o[2]),
+            msg.header.frame or "map",
+        )
+
+    def to_msg(self) -> msgs.OccupancyGrid:
+        """As the `map` topic's message (the header is filled in when it is published)."""
+        msg = msgs.OccupancyGrid(
+            resolution=self.resolution, origin=np.array(self.origin), data=self.data
+        )
+        msg.header.frame = self.frame
+        return msg
 
     def copy(self) -> GridMap:
         return GridMap(self.data.copy(), self.resolution, self.origin, self.frame)

@@ -1,0 +1,312 @@
+"""Planning benchmark: RRT* (OMPL) vs A* vs a near-shortest reference, same maps, same run.
+
+Maps: 20 seeded random obstacle fields (omnizen.planners.synthetic, 10 m × 10 m, start (1, 1),
+goal (9, 9)), 8 seeded mazes from the simulator's generator (omnizen.sim.maze.maze_world) and
+the shipped worlds that have a goal. Resolution 5 cm; inflation = chassis radius (RobotSpec)
++ 5 cm margin.
+
+Per map and planner: success, path length, planning time (including building the clearance
+field). Planners:
+- `astar`:  Planner facade, A* (8-connected) then shortcut + tighten smoothing;
+- `rrtstar`: Planner facade, A* reference first, RRT* with early stop at 1.02 × A* raw length,
+             1 s budget, then the same smoothing; A* fallback if RRT* finds nothing;
+- `rrt_only`: RRT* alone (no A* reference: stop within 2 % of the straight line, else at the
+             1 s budget), smoothed — what OMPL achieves by itself.
+"Shortest" reference: Dijkstra on the 16-connected lattice of traversable cells (every edge
+checked with the continuous motion check), then the same smoothing with more rounds. It is an
+upper bound on the true shortest path at this inflation (a 16-connected lattice is within
+2.6 % of Euclidean before smoothing; smoothing pulls it taut in its homotopy class), and the
+best path any planner found is reported as well.
+
+Run: .venv/bin/python benchmarks/bench_planning.py [--quick]
+Writes benchmarks/results/planning.md and planning.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from ompl import util as ou
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from omnizen.planners.clearance import ClearanceMap, InflationConfig
+from omnizen.planners.planner import Planner, PlannerConfig
+from omnizen.planners.rrtstar import RRTStarConfig
+from omnizen.planners.smoothing import path_length, smooth_path
+from omnizen.planners.synthetic import random_obstacle_map
+from omnizen.stack.gridmap import GridMap
+from omnizen.stack.robot import load_robot
+
+RESULTS = Path(__file__).resolve().parent / "results"
+RESOLUTION = 0.05
+MARGIN = 0.05
+
+
+@dataclass
+class Case:
+    name: str
+    grid: GridMap
+    start: tuple[float, float]
+    goal: tuple[float, float]
+
+
+@dataclass
+class Row:
+    case: str
+    straight: float
+    reference: float
+    results: dict[str, dict[str, float | str | bool]] = field(default_factory=dict)
+
+
+def cases(quick: bool) -> list[Case]:
+    out = [
+        Case(
+            f"random_{seed:02d}",
+            random_obstacle_map(seed, resolution=RESOLUTION),
+            (1.0, 1.0),
+            (9.0, 9.0),
+        )
+        for seed in range(6 if quick else 20)
+    ]
+    try:
+        from omnizen.sim.maze import maze_world
+        from omnizen.sim.world import load_world, shipped_worlds
+    except ImportError:  # the simulator is optional for this benchmark
+        return out
+    for seed in range(2 if quick else 8):
+        w = maze_world(7, 7, seed, cell=1.2)
+        out.append(
+            Case(f"maze7x7_{seed}", w.occupancy(RESOLUTION).to_gridmap(), w.start[:2], w.goal)
+        )  # type: ignore[arg-type]
+    for name in shipped_worlds():
+        w = load_world(name)
+        if w.goal is not None and not w.movers:
+            out.append(
+                Case(f"world_{name}", w.occupancy(RESOLUTION).to_gridmap(), w.start[:2], w.goal)
+            )
+    return out
+
+
+_OFFSETS = ((0, 1), (1, 0), (1, 1), (1, -1), (1, 2), (2, 1), (1, -2), (2, -1))
+
+
+def reference_path(cmap: ClearanceMap, start: np.ndarray, goal: np.ndarray) -> np.ndarray | None:
+    """Near-shortest path: 16-connected lattice Dijkstra with continuous edge checks, smoothed."""
+    grid = cmap.grid
+    trav = cmap.traversable
+    rows, cols = trav.shape
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    src, dst, w = [], [], []
+    for dr, dc in _OFFSETS:
+        r0, r1 = 0, rows - dr
+        c0, c1 = max(0, -dc), cols - max(0, dc)
+        ok = trav[r0:r1, c0:c1] & trav[r0 + dr : r1 + dr, c0 + dc : c1 + dc]
+        a = idx[r0:r1, c0:c1][ok]
+        b = idx[r0 + dr : r1 + dr, c0 + dc : c1 + dc][ok]
+        ax, ay = grid.cell_to_world(a // cols, a % cols)
+        bx, by = grid.cell_to_world(b // cols, b % cols)
+        valid = cmap.segments_valid(np.column_stack([ax, ay]), np.column_stack([bx, by]))
+        src.append(a[valid])
+        dst.append(b[valid])
+        w.append(np.full(int(valid.sum()), math.hypot(dr, dc)))
+    graph = csr_matrix(
+        (np.concatenate(w), (np.concatenate(src), np.concatenate(dst))), shape=(rows * cols,) * 2
+    )
+    sr, sc = (int(v) for v in grid.world_to_cell(start[0], start[1]))
+    gr, gc = (int(v) for v in grid.world_to_cell(goal[0], goal[1]))
+    s, g = sr * cols + sc, gr * cols + gc
+    dist, pred = dijkstra(graph, directed=False, indices=s, return_predecessors=True)
+    if not np.isfinite(dist[g]):
+        return None
+    chain = [g]
+    while chain[-1] != s:
+        chain.append(int(pred[chain[-1]]))
+    chain.reverse()
+    cells = np.array(chain)
+    cx, cy = grid.cell_to_world(cells // cols, cells % cols)
+    pts = np.column_stack([cx, cy])
+    pts[0], pts[-1] = start, goal
+    if not cmap.path_valid(pts):
+        pts = np.vstack([start, np.column_stack([cx, cy]), goal])
+    return smooth_path(pts, cmap, tighten_rounds=8)
+
+
+def run_case(case: Case, inflation: InflationConfig) -> Row:
+    start, goal = np.array(case.start, dtype=float), np.array(case.goal, dtype=float)
+    planners = {
+        "astar": PlannerConfig(algorithm="astar", inflation=inflation),
+        "rrtstar": PlannerConfig(
+            algorithm="rrtstar", inflation=inflation, rrtstar=RRTStarConfig(time_budget=1.0)
+        ),
+        "rrt_only": PlannerConfig(
+            algorithm="rrtstar",
+            inflation=inflation,
+            astar_reference=False,
+            fallback_to_astar=False,
+            rrtstar=RRTStarConfig(time_budget=1.0),
+        ),
+    }
+    cmap = ClearanceMap(case.grid, inflation)
+    ref = reference_path(cmap, start, goal)
+    row = Row(
+        case.name,
+        float(np.hypot(*(goal - start))),
+        path_length(ref) if ref is not None else math.inf,
+    )
+    for name, cfg in planners.items():
+        planner = Planner(cfg)
+        t0 = time.perf_counter()
+        planner.set_map(case.grid)
+        res = planner.plan(start, goal)
+        elapsed = time.perf_counter() - t0
+        row.results[name] = {
+            "ok": res.ok,
+            "by": res.algorithm,
+            "length": res.length if res.ok else math.inf,
+            "raw_length": res.raw_length if res.ok else math.inf,
+            "time": elapsed,
+            "rrt_time": float(res.details.get("rrt_time", 0.0)),
+            "astar_time": float(res.details.get("astar_time", 0.0)),
+            "valid": bool(res.ok and planner.cmap is not None and planner.cmap.path_valid(res.xy)),
+        }
+    return row
+
+
+def summarise(rows: list[Row]) -> dict[str, object]:
+    solvable = [r for r in rows if math.isfinite(r.reference)]
+    out: dict[str, object] = {"maps": len(rows), "solvable": len(solvable)}
+    for name in ("astar", "rrtstar", "rrt_only"):
+        res = [r.results[name] for r in solvable]
+        ok = [x for x in res if x["ok"]]
+        own = [x for x in ok if x["by"] == "rrtstar"] if name != "astar" else ok
+        times = [float(x["time"]) for x in res]
+        vs_ref = [
+            float(x["length"]) / r.reference for r, x in zip(solvable, res, strict=True) if x["ok"]
+        ]
+        out[name] = {
+            "success": len(ok) / max(len(res), 1),
+            "own_solution": len(own) / max(len(res), 1),
+            "all_valid": all(bool(x["valid"]) for x in ok),
+            "time_median": statistics.median(times) if times else math.nan,
+            "time_max": max(times) if times else math.nan,
+            "length_vs_reference_mean": statistics.fmean(vs_ref) if vs_ref else math.nan,
+            "length_vs_reference_max": max(vs_ref) if vs_ref else math.nan,
+        }
+    both = [r for r in solvable if r.results["astar"]["ok"] and r.results["rrtstar"]["ok"]]
+    ratio = [
+        float(r.results["rrtstar"]["length"]) / float(r.results["astar"]["length"]) for r in both
+    ]
+    raw_ratio = [
+        float(r.results["rrtstar"]["raw_length"]) / float(r.results["astar"]["raw_length"])
+        for r in both
+    ]
+    out["rrtstar_vs_astar"] = {
+        "mean": statistics.fmean(ratio) if ratio else math.nan,
+        "max": max(ratio) if ratio else math.nan,
+        "within_5pct": sum(x <= 1.05 for x in ratio) / max(len(ratio), 1),
+        "raw_mean": statistics.fmean(raw_ratio) if raw_ratio else math.nan,
+    }
+    return out
+
+
+def write_markdown(
+    rows: list[Row], summary: dict[str, object], inflation: InflationConfig, wall: float
+) -> str:
+    s = summary
+    lines = [
+        "# Planning benchmark",
+        "",
+        "`benchmarks/bench_planning.py` — see its docstring for the maps, planners and the",
+        "definition of the reference (near-shortest) path. Lengths in m, times in s (wall clock,",
+        "including the clearance field build; machine shared with other jobs).",
+        f"Inflation {inflation.robot_radius:.2f} m robot radius + {inflation.safety_margin:.2f} m margin, "
+        f"resolution {RESOLUTION} m. {s['maps']} maps ({s['solvable']} solvable). Run took {wall:.0f} s.",
+        "",
+        "## Summary",
+        "",
+        "| planner | success | own solution | median time | max time | length / reference (mean, max) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for name in ("astar", "rrtstar", "rrt_only"):
+        d = s[name]
+        assert isinstance(d, dict)
+        lines.append(
+            f"| {name} | {d['success']:.0%} | {d['own_solution']:.0%} | {d['time_median']:.3f} | "
+            f"{d['time_max']:.3f} | {d['length_vs_reference_mean']:.4f}, {d['length_vs_reference_max']:.4f} |"
+        )
+    rv = s["rrtstar_vs_astar"]
+    assert isinstance(rv, dict)
+    lines += [
+        "",
+        f"RRT* (facade) length / A* (facade) length: mean {rv['mean']:.4f}, max {rv['max']:.4f}; "
+        f"within 5 %: {rv['within_5pct']:.0%} of maps. Before smoothing (RRT* raw / A* raw 8-connected): "
+        f"mean {rv['raw_mean']:.4f}.",
+        "",
+        '"own solution": the path came from RRT* itself, not from the A* fallback. All returned paths',
+        "re-checked collision free: "
+        + ", ".join(f"{n} {s[n]['all_valid']}" for n in ("astar", "rrtstar", "rrt_only"))
+        + ".",  # type: ignore[index]
+        "",
+        "## Per map",
+        "",
+        "| map | straight | reference | A* raw | A* | A* time | RRT* | by | RRT* time | RRT* alone | alone time |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+
+    def f(v: object) -> str:
+        return f"{v:.3f}" if isinstance(v, float) and math.isfinite(v) else "—"
+
+    for r in rows:
+        a, b, c = r.results["astar"], r.results["rrtstar"], r.results["rrt_only"]
+        lines.append(
+            f"| {r.case} | {f(r.straight)} | {f(r.reference)} | {f(a['raw_length'])} | {f(a['length'])} | "
+            f"{f(a['time'])} | {f(b['length'])} | {b['by'] or 'none'} | {f(b['time'])} | {f(c['length'])} | {f(c['time'])} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer maps (smoke run)")
+    args = ap.parse_args(argv)
+    ou.RNG.setSeed(1)  # OMPL's sampler: one seed per process, set before any planner exists
+    robot = load_robot()
+    inflation = InflationConfig(robot_radius=robot.chassis_radius, safety_margin=MARGIN)
+    t0 = time.perf_counter()
+    rows = []
+    for case in cases(args.quick):
+        row = run_case(case, inflation)
+        rows.append(row)
+        print(
+            f"{row.case:22s} ref {row.reference:7.3f}  "
+            + "  ".join(f"{k} {v['length']:7.3f} {v['time']:.2f}s" for k, v in row.results.items()),
+            flush=True,
+        )
+    wall = time.perf_counter() - t0
+    summary = summarise(rows)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    suffix = "_quick" if args.quick else ""
+    (RESULTS / f"planning{suffix}.md").write_text(write_markdown(rows, summary, inflation, wall))
+    payload = {
+        "summary": summary,
+        "rows": [
+            {"case": r.case, "straight": r.straight, "reference": r.reference, **r.results}
+            for r in rows
+        ],
+    }
+    (RESULTS / f"planning{suffix}.json").write_text(json.dumps(payload, indent=1, default=str))
+    print(json.dumps(summary, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

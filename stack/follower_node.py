@@ -1,0 +1,155 @@
+"""The path follower node: `plan/path` + pose + sonar/IR → `cmd/twist`, and its behaviour status.
+
+    plan/path, state/pose (or state/pose_map), sensors/sonar, sensors/ir, goal → cmd/twist,
+    behaviour/status (behaviour "follow_path")
+
+Twists are sent at `rate` while a path is followed (zeros while blocked), plus one zero twist
+when the path ends, so other behaviours can drive when this one is idle. An empty path means
+"no path" from the planner: the robot stops and the status outcome is no_path. A goal with
+command "stop" stops it too. The maths is `omnizen.stack.follower.PathFollower`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from omnizen.stack import msgs
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.follower import (
+    BLOCKED,
+    FOLLOWING,
+    HEADING_MODES,
+    IDLE,
+    REACHED,
+    FollowerConfig,
+    PathFollower,
+)
+from omnizen.stack.node import Node
+
+POSE_TOPICS = ("state/pose", "state/pose_map")
+BEHAVIOUR = "follow_path"
+
+
+class FollowerNode(Node):
+    """Drives the robot along the planned path (holonomic pure pursuit)."""
+
+    def __init__(self, name: str = "follower", **kw: Any) -> None:
+        super().__init__(name, **kw)
+        self.rate = self.declare_param("rate", 20.0, "Hz, control rate")
+        self.pose_topic = self.declare_param(
+            "pose_topic", "state/pose", f"robot pose, one of {POSE_TOPICS}"
+        )
+        self.pose_timeout = self.declare_param("pose_timeout", 0.5, "s; older poses stop the robot")
+        defaults = FollowerConfig()
+        try:
+            config = FollowerConfig(
+                lookahead=self.declare_param("lookahead", defaults.lookahead, "m"),
+                max_speed=self.declare_param("max_speed", defaults.max_speed, "m/s"),
+                max_accel=self.declare_param("max_accel", defaults.max_accel, "m/s²"),
+                max_yaw_rate=self.declare_param("max_yaw_rate", defaults.max_yaw_rate, "rad/s"),
+                goal_tolerance=self.declare_param("goal_tolerance", defaults.goal_tolerance, "m"),
+                yaw_tolerance=self.declare_param("yaw_tolerance", defaults.yaw_tolerance, "rad"),
+                heading_mode=self.declare_param(
+                    "heading_mode", defaults.heading_mode, f"one of {HEADING_MODES}"
+                ),
+                stop_distance=self.declare_param(
+                    "stop_distance", defaults.stop_distance, "m, range that stops"
+                ),
+                reading_max_age=self.declare_param(
+                    "reading_max_age", defaults.reading_max_age, "s"
+                ),
+            )
+        except ValueError as exc:
+            raise ConfigError(f"node '{name}': {exc}") from exc
+        if self.pose_topic not in POSE_TOPICS or not self.rate > 0 or not self.pose_timeout > 0:
+            raise ConfigError(
+                f"node '{name}': pose_topic must be one of {POSE_TOPICS}; rate, pose_timeout > 0"
+            )
+        self.follower = PathFollower(config)
+        self.pose: np.ndarray | None = None
+        self._pose_time = -np.inf
+        self.goal_id = 0
+        self.outcome = ""
+        self._last_state = ""
+        self._last_status = -np.inf
+        self._remaining = float("nan")
+
+        self.twist_pub = self.publisher("cmd/twist", frame="base_link")
+        self.status_pub = self.publisher("behaviour/status")
+        self.subscribe("plan/path", self.on_path)
+        pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
+        self.subscribe(self.pose_topic, self.on_pose, pose_type)
+        self.subscribe("sensors/sonar", lambda m: self.on_ranges("sonar", m))
+        self.subscribe("sensors/ir", lambda m: self.on_ranges("ir", m))
+        self.subscribe("goal", self.on_goal)
+        self.timer(1.0 / self.rate, self.on_tick)
+
+    # -- inputs ------------------------------------------------------------------------------
+    def on_path(self, msg: msgs.Path) -> None:
+        self.goal_id = msg.goal_id
+        if len(msg.poses) == 0:
+            self.follower.clear()
+            self.outcome = "no_path"
+        else:
+            self.follower.set_path(msg.poses)
+            self.outcome = ""
+        self.publish_status(force=True)
+
+    def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
+        self.pose = np.asarray(msg.pose, dtype=np.float64).copy()
+        self._pose_time = self.now()
+
+    def on_ranges(self, ring: str, msg: msgs.Ranges) -> None:
+        self.follower.observe_ranges(
+            ring, msg.yaw, msg.ranges, msg.valid, msg.header.stamp, msg.cone
+        )
+
+    def on_goal(self, msg: msgs.Goal) -> None:
+        if msg.command == "stop" and self.follower.state in (FOLLOWING, BLOCKED):
+            self.follower.clear()
+            self.outcome = "aborted"
+            self.twist_pub.publish(msgs.Twist())
+            self.publish_status(force=True)
+
+    # -- control -----------------------------------------------------------------------------
+    def on_tick(self) -> None:
+        now = self.now()
+        active = self.follower.state in (FOLLOWING, BLOCKED)
+        if self.pose is None or now - self._pose_time > self.pose_timeout:
+            if active:
+                self.twist_pub.publish(msgs.Twist())  # no pose: stand still
+            self.publish_status(message="waiting for a pose")
+            return
+        out = self.follower.step(self.pose, now)
+        self._remaining = out.remaining
+        if out.state in (FOLLOWING, BLOCKED):
+            self.twist_pub.publish(msgs.Twist(vx=out.vx, vy=out.vy, wz=out.wz))
+        elif active:  # just reached (or dropped): one final stop
+            self.twist_pub.publish(msgs.Twist())
+        if out.state == REACHED and self.outcome == "":
+            self.outcome = "reached"
+        self.publish_status(message=out.reason)
+
+    def publish_status(self, force: bool = False, message: str = "") -> None:
+        state = self.follower.state
+        now = self.now()
+        if not force and state == self._last_state and now - self._last_status < 0.5:
+            return
+        if state != self._last_state and state == BLOCKED:
+            self.log.info("blocked", reason=message)
+        self._last_state, self._last_status = state, now
+        goal = self.follower.path[-1, :2] if len(self.follower.path) else np.full(2, np.nan)
+        remaining = self._remaining if state != IDLE else float("nan")
+        self.status_pub.publish(
+            msgs.BehaviourStatus(
+                behaviour=BEHAVIOUR,
+                state=state,
+                outcome=self.outcome,
+                goal_id=self.goal_id,
+                goal=goal,
+                distance_to_goal=remaining,
+                message=message,
+            )
+        )

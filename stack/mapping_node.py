@@ -1,0 +1,133 @@
+"""The mapper node: range readings on the fused pose → the occupancy grid on `map`.
+
+    sensors/sonar, sensors/ir, sensors/scan  +  state/pose (or state/pose_map)
+        → map   (OccupancyGrid, latched, at `publish_rate` when it changed)
+
+Each reading is placed with the latest pose, if that pose is no older than `max_pose_lag`
+relative to the reading's stamp (else the reading is skipped and counted). The maths is
+`omnizen.stack.mapping.OccupancyMapper`; sensor geometry comes from the robot description.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from omnizen.stack import msgs
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.mapping import NO_ECHO_POLICIES, MapperConfig, OccupancyMapper
+from omnizen.stack.node import Node
+from omnizen.stack.robot import RangeSensorSpec, load_robot
+
+POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")
+
+
+class MapperNode(Node):
+    """Builds the occupancy grid from sonar, IR and (optional) lidar on the fused pose."""
+
+    def __init__(self, name: str = "mapper", **kw: Any) -> None:
+        super().__init__(name, **kw)
+        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
+        width = self.declare_param("width", 20.0, "m, map extent along x")
+        height = self.declare_param("height", 20.0, "m, map extent along y")
+        resolution = self.declare_param("resolution", 0.05, "m per cell")
+        origin_x = self.declare_param("origin_x", -10.0, "m, x of the map's lower-left corner")
+        origin_y = self.declare_param("origin_y", -10.0, "m, y of the map's lower-left corner")
+        no_echo = self.declare_param(
+            "no_echo", "free", f"no-echo readings: one of {NO_ECHO_POLICIES}"
+        )
+        margin = self.declare_param(
+            "no_echo_margin", 0.5, "m below max range a no-echo reading clears"
+        )
+        self.pose_topic = self.declare_param(
+            "pose_topic", "state/pose", f"pose source, one of {POSE_TOPICS}"
+        )
+        self.publish_rate = self.declare_param(
+            "publish_rate", 1.0, "Hz, map publishing when changed"
+        )
+        self.max_pose_lag = self.declare_param("max_pose_lag", 0.2, "s, newest pose age allowed")
+        self.use_sonar = self.declare_param("use_sonar", True, "map sonar readings")
+        self.use_ir = self.declare_param("use_ir", True, "map IR readings")
+        self.use_scan = self.declare_param("use_scan", True, "map lidar scans (when a lidar runs)")
+        self.clear_footprint = self.declare_param(
+            "clear_footprint", True, "mark the robot's footprint free"
+        )
+        self.frame = self.declare_param("frame", "map", "frame id of the published map")
+        if self.pose_topic not in POSE_TOPICS:
+            raise ConfigError(
+                f"node '{name}': pose_topic {self.pose_topic!r}: expected one of {POSE_TOPICS}"
+            )
+        if not self.publish_rate > 0 or not self.max_pose_lag > 0:
+            raise ConfigError(f"node '{name}': publish_rate and max_pose_lag must be > 0")
+        try:
+            config = MapperConfig(
+                width=width,
+                height=height,
+                resolution=resolution,
+                origin=(origin_x, origin_y, 0.0),
+                no_echo=no_echo,
+                no_echo_margin=margin,
+            )
+        except ValueError as exc:
+            raise ConfigError(f"node '{name}': {exc}") from exc
+        self.robot = load_robot(robot_path or None)
+        self.mapper = OccupancyMapper(config)
+        self._pose: np.ndarray | None = None
+        self._pose_stamp = -np.inf
+        self._dirty = True
+        self.skipped = 0  # readings without a recent enough pose
+        self.mismatched = 0  # range messages whose sensor count differs from the robot description
+
+        self.map_pub = self.publisher("map", frame=self.frame)
+        pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
+        self.subscribe(self.pose_topic, self.on_pose, pose_type)
+        if self.use_sonar:
+            self.subscribe("sensors/sonar", lambda m: self.on_ranges(m, self.robot.sonar))
+        if self.use_ir:
+            self.subscribe("sensors/ir", lambda m: self.on_ranges(m, self.robot.ir))
+        if self.use_scan:
+            self.subscribe("sensors/scan", self.on_scan)
+        self.timer(1.0 / self.publish_rate, self.on_publish)
+
+    # -- inputs ------------------------------------------------------------------------------
+    def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
+        self._pose = np.asarray(msg.pose, dtype=np.float64).copy()
+        self._pose_stamp = msg.header.stamp
+        if self.clear_footprint:
+            self.mapper.clear_footprint(self._pose, self.robot.chassis_radius)
+            self._dirty = True
+
+    def _pose_for(self, stamp: float) -> np.ndarray | None:
+        if self._pose is None or abs(stamp - self._pose_stamp) > self.max_pose_lag:
+            self.skipped += 1
+            return None
+        return self._pose
+
+    def on_ranges(self, msg: msgs.Ranges, spec: RangeSensorSpec) -> None:
+        if len(msg.ranges) != spec.count:
+            self.mismatched += 1
+            return
+        pose = self._pose_for(msg.header.stamp)
+        if pose is None:
+            return
+        self.mapper.update_ranges(pose, spec, msg.ranges, msg.valid)
+        self._dirty = True
+
+    def on_scan(self, msg: msgs.LaserScan) -> None:
+        pose = self._pose_for(msg.header.stamp)
+        if pose is None:
+            return
+        angles = msg.angle_min + msg.angle_increment * np.arange(len(msg.ranges))
+        self.mapper.update_scan(pose, angles, msg.ranges, msg.range_min, msg.range_max)
+        self._dirty = True
+
+    # -- output ------------------------------------------------------------------------------
+    def grid_message(self) -> msgs.OccupancyGrid:
+        return self.mapper.to_gridmap().to_msg()
+
+    def on_publish(self) -> None:
+        if not self._dirty:
+            return
+        self._dirty = False
+        self.map_pub.publish(self.grid_message())

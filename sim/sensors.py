@@ -191,6 +191,7 @@ class Sensor:
 
     def reset(self, seed: int) -> None:
         self.rng = np.random.default_rng([seed, zlib.crc32(self.name.encode())])
+        self.noise = NoiseBuffer(self.rng)
 
     def sample(self, st: State, pose: tuple[float, float, float], t: float) -> Reading:  # pragma: no cover
         raise NotImplementedError
@@ -200,12 +201,36 @@ def _steps(period: float, timestep: float) -> int:
     return max(1, round(period / timestep))
 
 
+class NoiseBuffer:
+    """Pre-drawn standard normals and uniforms from one Generator, handed out one at a time.
+
+    Drawing a few numbers per sample from numpy costs more than the sample itself; blocks
+    of draws keep the same seeded, reproducible stream at a fraction of the cost.
+    """
+
+    def __init__(self, rng: np.random.Generator, block: int = 2048) -> None:
+        self.rng, self.block = rng, block
+        self._normal: list[float] = []
+        self._uniform: list[float] = []
+
+    def normal(self) -> float:
+        if not self._normal:
+            self._normal = self.rng.standard_normal(self.block).tolist()
+        return self._normal.pop()
+
+    def uniform(self) -> float:
+        if not self._uniform:
+            self._uniform = self.rng.random(self.block).tolist()
+        return self._uniform.pop()
+
+
 class RangeRing(Sensor):
     """Sonar or IR ring. With `sequenced`, one beam pings per period/count slot (sonars).
 
     Noise model per ping: true range + N(0, noise_std + noise_rel·range), quantised to
     `resolution`, clipped to [min_range, max_range]. No echo (valid False, reads max_range)
-    when nothing is within max_range or with probability dropout_prob.
+    when nothing is within max_range or with probability dropout_prob. The per-beam work is
+    plain Python on a handful of floats (cheaper than numpy at this size).
     """
 
     def __init__(self, name: str, spec: RangeSensorSpec, index: ModelIndex, sequenced: bool) -> None:
@@ -218,56 +243,56 @@ class RangeRing(Sensor):
         self._geomid = np.zeros(max(len(fan), n), dtype=np.int32)
         self._dist = np.zeros(max(len(fan), n))
         self._vec = np.zeros((max(len(fan), n), 3))
+        self._origin = np.array([0.0, 0.0, spec.height])
         self.reset(0)
 
     def reset(self, seed: int) -> None:
         super().reset(seed)
-        self.ranges = np.full(self.spec.count, self.spec.max_range)
-        self.valid = np.zeros(self.spec.count, dtype=bool)
-        self.stamps = np.zeros(self.spec.count)
+        n = self.spec.count
+        self.ranges, self.valid, self.stamps = [self.spec.max_range] * n, [False] * n, [0.0] * n
         self.slot = 0
 
-    def true_ranges(self, st: State, pose: tuple[float, float, float], beams: list[int]) -> FloatArray:
+    def true_ranges(self, st: State, pose: tuple[float, float, float], beams: list[int]) -> list[float]:
         """Noise-free readings of some beams: nearest hit over each fan, inf when none."""
         m, ix, spec = self.index.model, self.index, self.spec
         x, y, yaw = pose
         n, nray = len(beams), len(self.fan)
+        origin = self._origin
         if nray == 1:
             # Mounts are radial (mount = radius · boresight), so a ray from the ring's centre
             # along the boresight, minus the mount radius, is the beam: one call for all.
+            origin[0], origin[1] = x, y
             vec = _planar_dirs(yaw + self.yaw[beams], self._vec)
-            mujoco.mj_multiRay(m, st.d, np.array([x, y, spec.height]), vec, _OBSTACLES_ONLY, 1, ix.base_body,
+            mujoco.mj_multiRay(m, st.d, origin, vec, _OBSTACLES_ONLY, 1, ix.base_body,
                                self._geomid[:n], self._dist[:n], None, n, spec.max_range + spec.mount_radius + 1.0)
-            dist = self._dist[:n]
-            return np.where(dist >= 0, dist - spec.mount_radius, math.inf)
-        out = np.full(n, math.inf)
-        for j, i in enumerate(beams):
-            a = yaw + self.yaw[i]
-            origin = np.array([x + spec.mount_radius * math.cos(a), y + spec.mount_radius * math.sin(a), spec.height])
-            mujoco.mj_multiRay(m, st.d, origin, _planar_dirs(a + self.fan, self._vec), _OBSTACLES_ONLY, 1, ix.base_body,
-                               self._geomid, self._dist, None, nray, spec.max_range + 1.0)
-            hits = self._dist[self._dist >= 0]
-            if hits.size:
-                out[j] = hits.min()
+            return [d - spec.mount_radius if d >= 0 else math.inf for d in self._dist[:n].tolist()]
+        out = []
+        for i in beams:
+            a = yaw + spec.yaw[i]
+            origin[0], origin[1] = x + spec.mount_radius * math.cos(a), y + spec.mount_radius * math.sin(a)
+            mujoco.mj_multiRay(m, st.d, origin, _planar_dirs(a + self.fan, self._vec), _OBSTACLES_ONLY, 1,
+                               ix.base_body, self._geomid, self._dist, None, nray, spec.max_range + 1.0)
+            out.append(min((d for d in self._dist.tolist() if d >= 0), default=math.inf))
         return out
 
-    def measure(self, true: FloatArray) -> tuple[FloatArray, BoolArray]:
-        """Noisy ranges and valid flags from true ranges (vectorised over beams)."""
-        s, n = self.spec, len(true)
-        echo = (true <= s.max_range) & (self.rng.random(n) >= s.dropout_prob)
-        finite = np.where(echo, true, 0.0)
-        noisy = finite + self.rng.normal(0.0, 1.0, n) * (s.noise_std + s.noise_rel * finite)
+    def measure(self, true: float) -> tuple[float, bool]:
+        """A noisy range and its valid flag from a true range."""
+        s = self.spec
+        if not true <= s.max_range or self.noise.uniform() < s.dropout_prob:
+            return s.max_range, False
+        noisy = true + self.noise.normal() * (s.noise_std + s.noise_rel * true)
         if s.resolution > 0:
-            noisy = np.round(noisy / s.resolution) * s.resolution
-        return np.where(echo, np.minimum(np.maximum(noisy, s.min_range), s.max_range), s.max_range), echo
+            noisy = round(noisy / s.resolution) * s.resolution
+        return min(max(noisy, s.min_range), s.max_range), True
 
     def sample(self, st: State, pose: tuple[float, float, float], t: float) -> RangeReading:
         beams = [self.slot] if self.sequenced else list(range(self.spec.count))
-        self.ranges[beams], self.valid[beams] = self.measure(self.true_ranges(st, pose, beams))
-        self.stamps[beams] = t
+        for i, true in zip(beams, self.true_ranges(st, pose, beams), strict=True):
+            self.ranges[i], self.valid[i] = self.measure(true)
+            self.stamps[i] = t
         self.slot = (self.slot + 1) % self.spec.count
         s = self.spec
-        return RangeReading(t, self.ranges.copy(), self.valid.copy(), self.yaw, self.stamps.copy(),
+        return RangeReading(t, np.array(self.ranges), np.array(self.valid), self.yaw, np.array(self.stamps),
                             s.min_range, s.max_range, s.cone)
 
 
@@ -297,7 +322,7 @@ class Compass(Sensor):
         self.std, self.bias = robot.compass_noise_std, robot.compass_bias
 
     def sample(self, st: State, pose: tuple[float, float, float], t: float) -> CompassReading:
-        yaw = pose[2] + self.bias + self.std * float(self.rng.standard_normal())
+        yaw = pose[2] + self.bias + self.std * self.noise.normal()
         return CompassReading(t, wrap_angle(yaw), self.std**2)
 
 
@@ -307,8 +332,8 @@ class Gps(Sensor):
         self.std = robot.gps_noise_std
 
     def sample(self, st: State, pose: tuple[float, float, float], t: float) -> GpsReading:
-        dx, dy = self.std * self.rng.standard_normal(2)
-        return GpsReading(t, pose[0] + float(dx), pose[1] + float(dy), np.eye(2) * self.std**2)
+        dx, dy = self.std * self.noise.normal(), self.std * self.noise.normal()
+        return GpsReading(t, pose[0] + dx, pose[1] + dy, np.eye(2) * self.std**2)
 
 
 class Lidar(Sensor):

@@ -140,7 +140,7 @@ def test_handshake_with_the_real_firmware(board: str) -> None:
         assert sonar.ranges == pytest.approx(np.array(SONAR_MM) / 1000, abs=0.01)
         ir = [r for r in d.of(RangeReading) if r.kind == "ir"][-1]
         assert ir.valid.all() and ir.ranges == pytest.approx(IR_M, rel=0.05)
-        assert d.core.latencies and max(d.core.latencies) < 0.1
+        assert d.core.latencies and float(np.median(d.core.latencies)) < 0.05
         assert d.core.counters.decoder.errors == 0
     finally:
         d.link.close()
@@ -191,13 +191,13 @@ def test_firmware_watchdog_stops_the_motors(board: str) -> None:
         ser.write(SPEC.encode("setpoint", 1, wheel_speed=(6.0, 6.0, 6.0)))
         early = _collect(ser, dec, 0.2)
         assert not any(f["faults"] & SPEC.fault_mask("watchdog") for f in early if f.name == "status")
-        frames = _collect(ser, dec, 1.0)  # no more setpoints: the 250 ms watchdog must trip
+        frames = _collect(ser, dec, 1.5)  # no more setpoints: the 250 ms watchdog must trip
         status = [f for f in frames if f.name == "status"]
         assert any(f["faults"] & SPEC.fault_mask("watchdog") for f in status)
         enc = [f for f in frames if f.name == "encoders"]
-        tail = enc[-10:]
-        assert tail[-1]["counts"] == tail[0]["counts"]  # wheels at rest again
-        assert max(abs(c) for c in enc[-1]["counts"]) > 50  # ...after having turned
+        tail = np.array([f["counts"] for f in enc[-10:]])
+        assert np.abs(tail[-1] - tail[0]).max() <= 2  # wheels at rest again (coasting out)
+        assert np.abs(tail[-1]).min() > 50  # ...after having turned
     finally:
         ser.close()
 

@@ -1,0 +1,266 @@
+"""Bug2 navigation (Lumelsky & Stepanov, 1987) on the fused pose (pure core, no transport).
+
+    idle ──goal──▶ motion_to_goal ──obstacle on the M-line──▶ boundary_following
+                        ▲                                          │
+                        └──── M-line point closer than the hit ────┘
+                              point, with free way to the goal
+
+The M-line runs from where the goal was given to the goal. Along it the robot translates
+towards the goal with a cross-track correction, body turned to face the goal (front IR and
+the two front sonars ahead). When the obstacle memory shows something within `hit_gap` of
+the chassis in the swept corridor ahead, the pose is the hit point H and the wall follower
+takes over (with the obstacle on its chosen side). It hands back at the first M-line
+crossing that is at least `leave_margin` closer to the goal than H and has `leave_gap` of
+free way towards the goal. Coming back within `return_radius` of H, after having been
+farther, means the boundary encloses the goal or the robot: unreachable.
+
+Outcomes: reached (within goal_tolerance), unreachable, timed_out (`timeout` for the whole
+run or `follow_timeout` for one boundary walk), aborted (stop command or a new goal).
+Everything is in the frame of the pose estimate (odom); the goal must be given in it too.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from omnizen.stack.behaviours.limits import STOP, Twist, TwistLimiter, TwistLimits
+from omnizen.stack.behaviours.ranges import FloatArray, ObstacleMemory, free_distance
+from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.geometry import wrap_angle
+from omnizen.stack.kinematics import OmniKinematics
+from omnizen.stack.robot import RobotSpec
+
+IDLE = "idle"
+MOTION_TO_GOAL = "motion_to_goal"
+BOUNDARY_FOLLOWING = "boundary_following"
+DONE = "done"
+
+REACHED = "reached"
+UNREACHABLE = "unreachable"
+TIMED_OUT = "timed_out"
+ABORTED = "aborted"
+
+
+@dataclass(frozen=True)
+class Bug2Params:
+    """Bug2 tuning. Gaps are between the chassis edge and an obstacle."""
+
+    goal_tolerance: float = 0.15  # m
+    timeout: float = 600.0  # s for one goal; 0: none
+    follow_timeout: float = 0.0  # s for one boundary walk; 0: none
+    speed: float = 0.3  # m/s along the M-line
+    hit_gap: float = 0.3  # m: an obstacle this close ahead on the M-line is a hit
+    leave_gap: float = 0.5  # m of free way towards the goal needed to leave a boundary
+    leave_margin: float = 0.1  # m: a leave point is at least this much closer than the hit
+    mline_tolerance: float = 0.05  # m: on the M-line when this close (or when crossing it)
+    return_radius: float = 0.3  # m: back this close to the hit point means a closed loop
+    k_cross: float = 1.5  # 1/s, pulls the robot back onto the M-line
+    max_cross_speed: float = 0.15  # m/s
+    k_heading: float = 3.0  # 1/s
+
+    def __post_init__(self) -> None:
+        for name in ("goal_tolerance", "speed", "hit_gap", "leave_gap", "mline_tolerance",
+                     "return_radius", "k_cross", "max_cross_speed", "k_heading"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"bug2: {name} = {value!r}: expected a positive number")
+        for name in ("timeout", "follow_timeout", "leave_margin"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"bug2: {name} = {value!r}: expected a number >= 0")
+        if self.leave_gap <= self.hit_gap:
+            raise ConfigError("bug2: leave_gap must exceed hit_gap (or it would hit again at once)")
+
+
+@dataclass
+class Bug2Status:
+    """What Bug2 is doing; `outcome` is "" until the run ends."""
+
+    state: str = IDLE
+    outcome: str = ""
+    goal: tuple[float, float] | None = None
+    goal_id: int = 0
+    distance_to_goal: float = math.nan
+    hit_points: list[tuple[float, float]] = field(default_factory=list)
+    leave_points: list[tuple[float, float]] = field(default_factory=list)
+    message: str = ""
+
+
+class Bug2:
+    """The Bug2 state machine driving a WallFollower; see the module docstring."""
+
+    def __init__(
+        self,
+        robot: RobotSpec,
+        params: Bug2Params | None = None,
+        follow: WallFollowParams | None = None,
+        limits: TwistLimits | None = None,
+        memory: ObstacleMemory | None = None,
+        kinematics: OmniKinematics | None = None,
+    ) -> None:
+        self.params = params or Bug2Params()
+        self.memory = memory if memory is not None else ObstacleMemory(robot)
+        self.follower = WallFollower(robot, follow, limits, self.memory)
+        self.limiter = TwistLimiter(limits or TwistLimits(), kinematics)
+        self.radius = robot.chassis_radius
+        self.status = Bug2Status()
+        self._last_t: float | None = None
+
+    # -- inputs --------------------------------------------------------------------------
+
+    def observe(
+        self,
+        ring: str,
+        ranges: npt.ArrayLike,
+        valid: npt.ArrayLike,
+        pose: npt.ArrayLike,
+        t: float,
+        fresh: npt.ArrayLike | None = None,
+    ) -> None:
+        """One reading of the 'sonar' or 'ir' ring, taken with the robot at `pose` (odom)."""
+        self.memory.observe(ring, ranges, valid, pose, t, fresh)
+
+    def set_goal(self, goal: npt.ArrayLike, pose: npt.ArrayLike, t: float, goal_id: int = 0) -> None:
+        """Start for `goal` (x, y in odom) from `pose`; a running goal ends as aborted."""
+        if self.active:
+            self._finish(ABORTED, t, "pre-empted by a new goal")
+        g = np.asarray(goal, dtype=np.float64).reshape(-1)[:2]
+        if not np.all(np.isfinite(g)):
+            raise ValueError(f"goal must be finite, got {goal!r}")
+        self.goal: FloatArray = g
+        self.start: FloatArray = np.asarray(pose, dtype=np.float64)[:2].copy()
+        self.status = Bug2Status(state=MOTION_TO_GOAL, goal=(float(g[0]), float(g[1])), goal_id=goal_id)
+        self.started_at = t
+        self._cross_prev: float | None = None
+        self.follower.reset()
+
+    def stop(self, t: float) -> None:
+        """Stop now; a running goal ends as aborted."""
+        if self.active:
+            self._finish(ABORTED, t, "stopped")
+        else:
+            self.status.state = DONE if self.status.outcome else IDLE
+
+    @property
+    def active(self) -> bool:
+        return self.status.state in (MOTION_TO_GOAL, BOUNDARY_FOLLOWING)
+
+    # -- control -------------------------------------------------------------------------
+
+    def step(self, pose: npt.ArrayLike, t: float) -> Twist:
+        """The limited body twist for the robot at `pose` (odom) at time t."""
+        dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
+        self._last_t = t
+        pose = np.asarray(pose, dtype=np.float64)
+        self.memory.forget(pose, t)
+        if not self.active:
+            return self.limiter(STOP, dt)
+        p, st = self.params, self.status
+        xy = pose[:2]
+        d_goal = float(np.hypot(*(self.goal - xy)))
+        st.distance_to_goal = d_goal
+        if d_goal <= p.goal_tolerance:
+            self._finish(REACHED, t, f"within {d_goal:.2f} m of the goal")
+            return self.limiter(STOP, dt)
+        if p.timeout and t - self.started_at > p.timeout:
+            self._finish(TIMED_OUT, t, f"no arrival within {p.timeout:g} s")
+            return self.limiter(STOP, dt)
+        if "ir" in self.memory.stale(t):
+            st.message = "waiting for IR readings"
+            return self.limiter(STOP, dt)
+
+        if st.state == MOTION_TO_GOAL:
+            cmd = self._motion_to_goal(pose, d_goal, t)
+        else:
+            cmd = self._boundary_following(pose, d_goal, t, dt)
+        return self.limiter(cmd, dt) if self.active else self.limiter(STOP, dt)
+
+    def _mline(self, xy: FloatArray) -> tuple[FloatArray, float, float]:
+        """Unit direction of the M-line, signed cross-track distance, distance along it."""
+        line = self.goal - self.start
+        length = float(np.hypot(*line))
+        u = line / length if length > 1e-9 else np.array([1.0, 0.0])
+        rel = xy - self.start
+        return u, float(u[0] * rel[1] - u[1] * rel[0]), float(rel @ u)
+
+    def _motion_to_goal(self, pose: FloatArray, d_goal: float, t: float) -> Twist:
+        p, fp = self.params, self.follower.params
+        yaw = float(pose[2])
+        u, cross, _ = self._mline(pose[:2])
+        heading = math.atan2(u[1], u[0])
+        ahead_b = wrap_angle(heading - yaw)
+        wall_pts = self.memory.body_points(pose, "ir")
+        corridor = self.radius + fp.side_margin
+        if free_distance(wall_pts, ahead_b, corridor) < p.hit_gap:
+            return self._hit(pose, d_goal, t)
+        free = free_distance(self.memory.body_points(pose), ahead_b, corridor)
+        factor = 1.0 - (1.0 - fp.heading_slowdown) * abs(ahead_b) / math.pi
+        v = min(
+            p.speed * factor,
+            math.sqrt(2.0 * fp.brake_accel * max(free - fp.stop_gap, 0.0)),
+            math.sqrt(2.0 * fp.brake_accel * d_goal),
+        )
+        v_cross = float(np.clip(-p.k_cross * cross, -p.max_cross_speed, p.max_cross_speed))
+        normal = np.array([-u[1], u[0]])
+        world = v * u + v_cross * normal
+        c, s = math.cos(yaw), math.sin(yaw)
+        return Twist(
+            c * world[0] + s * world[1], -s * world[0] + c * world[1], p.k_heading * ahead_b
+        )
+
+    def _hit(self, pose: FloatArray, d_goal: float, t: float) -> Twist:
+        st = self.status
+        self.hit_xy = pose[:2].copy()
+        self.hit_distance = d_goal
+        self.hit_t = t
+        self.left_hit = False
+        self._cross_prev = None
+        st.hit_points.append((float(pose[0]), float(pose[1])))
+        st.state = BOUNDARY_FOLLOWING
+        st.message = f"hit at ({pose[0]:.2f}, {pose[1]:.2f}), {d_goal:.2f} m from the goal"
+        self.follower.reset()
+        self.follower.engage(pose)
+        return STOP
+
+    def _boundary_following(self, pose: FloatArray, d_goal: float, t: float, dt: float) -> Twist:
+        p, st = self.params, self.status
+        xy = pose[:2]
+        from_hit = float(np.hypot(*(xy - self.hit_xy)))
+        if from_hit > 2.0 * p.return_radius:
+            self.left_hit = True
+        elif self.left_hit and from_hit < p.return_radius:
+            self._finish(UNREACHABLE, t, "the boundary walk came back to the hit point")
+            return STOP
+        if p.follow_timeout and t - self.hit_t > p.follow_timeout:
+            self._finish(TIMED_OUT, t, f"boundary walk longer than {p.follow_timeout:g} s")
+            return STOP
+
+        _, cross, along = self._mline(xy)
+        crossed = self._cross_prev is not None and (cross > 0) != (self._cross_prev > 0)
+        self._cross_prev = cross
+        on_line = (abs(cross) < p.mline_tolerance or crossed) and along > 0.0
+        if on_line and d_goal < self.hit_distance - p.leave_margin and self._moved_off_hit(from_hit):
+            to_goal = math.atan2(self.goal[1] - xy[1], self.goal[0] - xy[0]) - float(pose[2])
+            free = free_distance(
+                self.memory.body_points(pose, "ir"), to_goal, self.radius + self.follower.params.side_margin
+            )
+            if free >= min(p.leave_gap, d_goal):
+                st.leave_points.append((float(xy[0]), float(xy[1])))
+                st.state = MOTION_TO_GOAL
+                st.message = f"left the boundary at ({xy[0]:.2f}, {xy[1]:.2f})"
+                return self._motion_to_goal(pose, d_goal, t)
+        return self.follower.command(pose, dt)
+
+    def _moved_off_hit(self, from_hit: float) -> bool:
+        """A leave needs the robot to have moved off the hit point first."""
+        return self.left_hit or from_hit > self.params.return_radius
+
+    def _finish(self, outcome: str, t: float, message: str) -> None:
+        st = self.status
+        st.state, st.outcome, st.message = DONE, outcome, message
+        self.finished_at = t

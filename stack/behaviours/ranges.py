@@ -1,0 +1,245 @@
+"""Range readings → a short-term memory of obstacle points around the robot.
+
+Nine rays (3 sonars, 6 IR) see very little at once, so the behaviours keep what they saw:
+every valid echo becomes a point in `odom`, placed with the pose estimate at the time of
+the reading. That memory is what "hold last" means here: a corner that has left every ray
+while the robot goes round it is still known. Points are forgotten when they are older than
+`max_age`, farther than `max_radius` from the robot, or contradicted by a later ray that
+passed through them (a valid echo farther away along the same ray: the thing moved, or the
+point was noise). "No echo" carries no information (HC-SR04 and Sharp sensors drop echoes
+on grazing or dark surfaces), so it removes nothing.
+
+Each point remembers its ring. IR points are precise (one narrow beam); sonar points are not
+(see below), so the behaviours fit walls to IR points only and use sonar points to slow
+down early.
+
+Ranges are measured from the sensor's mount point on the chassis edge, along its boresight.
+A sonar reports the nearest echo anywhere in its cone; its point is put on the boresight.
+Against an oblique wall the nearest echo comes from the cone's edge, so that point lands in
+free space, short of the wall (by ≈ 13 cm at 1 m for the 15° cone): fine for a speed limit,
+wrong for a wall estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.geometry import FloatArray
+from omnizen.stack.robot import RangeSensorSpec, RobotSpec
+
+BoolArray = npt.NDArray[np.bool_]
+
+RINGS = ("sonar", "ir")
+
+
+@dataclass(frozen=True)
+class RangeRing:
+    """The geometry of one ring of range sensors, in base_link, from its RangeSensorSpec."""
+
+    name: str
+    mount: FloatArray  # (n, 2) mount points
+    direction: FloatArray  # (n, 2) unit boresights
+    half_cone: float  # rad
+    min_range: float
+    max_range: float
+
+    @classmethod
+    def from_spec(cls, name: str, spec: RangeSensorSpec) -> RangeRing:
+        yaw = np.asarray(spec.yaw, dtype=np.float64)
+        direction = np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
+        return cls(
+            name=name,
+            mount=spec.mount_radius * direction,
+            direction=direction,
+            half_cone=0.5 * spec.cone,
+            min_range=spec.min_range,
+            max_range=spec.max_range,
+        )
+
+    @property
+    def count(self) -> int:
+        return int(self.mount.shape[0])
+
+    def usable(self, ranges: npt.ArrayLike, valid: npt.ArrayLike) -> BoolArray:
+        """Readings that are echoes inside the sensor's working range."""
+        r = np.asarray(ranges, dtype=np.float64)
+        ok = np.asarray(valid, dtype=bool) & np.isfinite(r)
+        return ok & (r >= self.min_range) & (r < self.max_range)
+
+    def endpoints(self, ranges: npt.ArrayLike) -> FloatArray:
+        """Echo points in base_link for every sensor, shape (n, 2)."""
+        r = np.asarray(ranges, dtype=np.float64)
+        return self.mount + r[:, None] * self.direction
+
+
+def to_body(points: FloatArray, pose: npt.ArrayLike) -> FloatArray:
+    """Points (N, 2) in odom → base_link of the robot at `pose` (x, y, yaw)."""
+    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=np.float64)[:3])
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = points - np.array([x, y])
+    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=-1)
+
+
+def to_odom(points: FloatArray, pose: npt.ArrayLike) -> FloatArray:
+    """Points (N, 2) in base_link of the robot at `pose` → odom."""
+    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=np.float64)[:3])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.stack(
+        [x + c * points[:, 0] - s * points[:, 1], y + s * points[:, 0] + c * points[:, 1]], axis=-1
+    )
+
+
+@dataclass(frozen=True)
+class MemoryParams:
+    """How long and how far obstacle points are kept, and how rays clear them."""
+
+    max_age: float = 10.0  # s
+    max_radius: float = 2.0  # m from the robot
+    capacity: int = 4000  # points; the oldest go first
+    cell: float = 0.02  # m: of several points in one such square only the newest is kept
+    carve_margin: float = 0.06  # m: a point this much short of a later echo is cleared
+    carve_rel: float = 0.05  # plus this fraction of the range (sensor noise grows with range)
+    carve_width: float = 0.03  # m: half-width of an IR ray's cleared strip
+    sensor_timeout: float = 0.5  # s without a reading before a ring counts as stale
+
+    def __post_init__(self) -> None:
+        for name in ("max_age", "max_radius", "sensor_timeout"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"memory: {name} = {value!r}: expected a positive number")
+        if self.capacity < 1:
+            raise ConfigError(f"memory: capacity = {self.capacity!r}: expected >= 1")
+
+
+class ObstacleMemory:
+    """Obstacle points in `odom` from the robot's sonar and IR rings."""
+
+    def __init__(self, robot: RobotSpec, params: MemoryParams | None = None) -> None:
+        self.params = params or MemoryParams()
+        self.rings = {name: RangeRing.from_spec(name, getattr(robot, name)) for name in RINGS}
+        self.chassis_radius = robot.chassis_radius
+        self.last_seen: dict[str, float] = {}
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget every point (the sensor freshness stamps are kept)."""
+        self.points: FloatArray = np.zeros((0, 2))
+        self.stamps: FloatArray = np.zeros(0)
+        self.source: npt.NDArray[np.int8] = np.zeros(0, dtype=np.int8)  # index into RINGS
+
+    def __len__(self) -> int:
+        return int(self.points.shape[0])
+
+    def observe(
+        self,
+        ring: str,
+        ranges: npt.ArrayLike,
+        valid: npt.ArrayLike,
+        pose: npt.ArrayLike,
+        t: float,
+        fresh: npt.ArrayLike | None = None,
+    ) -> int:
+        """Add one reading of ring `ring` ('sonar' or 'ir') taken at `pose` (odom) and time t.
+
+        `fresh` marks the beams measured for this reading (sonars ping one at a time and
+        repeat the others' last values); None means all. Returns the number of points added.
+        Rays with a valid echo first clear older points lying well short of their echo.
+        """
+        rg = self.rings[ring]
+        r = np.asarray(ranges, dtype=np.float64).reshape(-1)
+        v = np.asarray(valid, dtype=bool).reshape(-1)
+        if r.shape[0] != rg.count or v.shape[0] != rg.count:
+            raise ValueError(f"{ring}: expected {rg.count} readings, got {r.shape[0]}")
+        self.last_seen[ring] = t
+        ok = rg.usable(r, v)
+        if fresh is not None:
+            ok &= np.asarray(fresh, dtype=bool).reshape(-1)
+        if not ok.any():
+            return 0
+        self._carve(rg, r, ok, pose)
+        new = to_odom(rg.endpoints(r)[ok], pose)
+        self.points = np.concatenate([self.points, new])
+        self.stamps = np.concatenate([self.stamps, np.full(new.shape[0], float(t))])
+        self.source = np.concatenate([self.source, np.full(new.shape[0], RINGS.index(ring), np.int8)])
+        extra = len(self) - self.params.capacity
+        if extra > 0:
+            self._keep(np.arange(len(self)) >= extra)
+        return int(new.shape[0])
+
+    def _keep(self, mask: BoolArray) -> None:
+        self.points, self.stamps, self.source = self.points[mask], self.stamps[mask], self.source[mask]
+
+    def _carve(self, rg: RangeRing, r: FloatArray, ok: BoolArray, pose: npt.ArrayLike) -> None:
+        if not len(self):
+            return
+        p = self.params
+        body = to_body(self.points, pose)  # (N, 2)
+        reach = self.chassis_radius + rg.max_range
+        idx = np.flatnonzero(np.einsum("ij,ij->i", body, body) < reach * reach)
+        if not idx.size:
+            return
+        body = body[idx]
+        rel = body[:, None, :] - rg.mount[ok][None, :, :]  # (N, k, 2)
+        d = rg.direction[ok][None, :, :]
+        along = np.sum(rel * d, axis=-1)
+        across = np.abs(rel[..., 0] * d[..., 1] - rel[..., 1] * d[..., 0])
+        width = np.maximum(p.carve_width, along * math.tan(rg.half_cone))
+        short = r[ok][None, :] * (1.0 - p.carve_rel) - p.carve_margin
+        cleared = ((along > 0) & (along < short) & (across < width)).any(axis=1)
+        if cleared.any():
+            keep = np.ones(len(self), dtype=bool)
+            keep[idx[cleared]] = False
+            self._keep(keep)
+
+    def forget(self, pose: npt.ArrayLike, t: float) -> None:
+        """Drop points that are too old or too far from the robot at `pose`, and thin the
+        rest to the newest point per `cell` square and ring."""
+        if not len(self):
+            return
+        p = self.params
+        xy = np.asarray(pose, dtype=np.float64)[:2]
+        near = np.sum((self.points - xy) ** 2, axis=1) <= p.max_radius**2
+        keep = near & (self.stamps >= t - p.max_age)
+        cells = np.floor(self.points / p.cell).astype(np.int64)
+        key = (cells[:, 0] * 1_000_003 + cells[:, 1]) * len(RINGS) + self.source
+        # np.unique keeps the first occurrence: search the reversed arrays for the newest.
+        _, first = np.unique(key[::-1], return_index=True)
+        newest = np.zeros(len(self), dtype=bool)
+        newest[len(self) - 1 - first] = True
+        keep &= newest
+        if not keep.all():
+            self._keep(keep)
+
+    def body_points(self, pose: npt.ArrayLike, ring: str | None = None) -> FloatArray:
+        """Remembered points (all, or those of one ring) in base_link of the robot at `pose`."""
+        pts = self.points if ring is None else self.points[self.source == RINGS.index(ring)]
+        return to_body(pts, pose)
+
+    def stale(self, t: float) -> list[str]:
+        """Rings with no reading for longer than sensor_timeout (never seen counts as stale)."""
+        limit = self.params.sensor_timeout
+        return [n for n in self.rings if t - self.last_seen.get(n, -math.inf) > limit]
+
+
+def free_distance(points: FloatArray, heading: float, half_width: float) -> float:
+    """How far a disc of radius `half_width` at the origin can move along `heading` (rad)
+    before it touches one of `points` (N, 2), all in the same frame.
+
+    inf if nothing is in the way; 0 when a point is already inside the disc in front of its
+    centre (points behind the centre move away and never block).
+    """
+    if points.shape[0] == 0:
+        return math.inf
+    c, s = math.cos(heading), math.sin(heading)
+    along = points[:, 0] * c + points[:, 1] * s
+    across = -points[:, 0] * s + points[:, 1] * c
+    hit = (np.abs(across) < half_width) & (along > 0.0)
+    if not hit.any():
+        return math.inf
+    gap = along[hit] - np.sqrt(half_width**2 - across[hit] ** 2)
+    return float(max(np.min(gap), 0.0))

@@ -1,0 +1,277 @@
+"""Wall following for the holonomic three-wheeled robot (pure core, no transport).
+
+The controller works on the obstacle memory (`ranges.ObstacleMemory`) in the robot frame:
+
+1. **Which wall.** Only points on the followed side count: with the right-hand rule, those
+   whose bearing relative to the travel direction τ lies in [-180°, +view_ahead]; the nearest
+   of them is the wall point p*. Points on the other side only push back when closer than
+   the set distance (narrow corridors).
+2. **Wall line.** The points within `line_radius` of p* are the recent echoes of the side
+   rangers (IR at ∓60° and ∓120°, sonar at ∓60°). When they lie on a line (small residual)
+   and the foot of the perpendicular from the robot falls inside them, the wall is that
+   line: distance d = |foot|, angle from its direction. Otherwise (the end of a wall, a
+   corner, a pole) the wall is the point p* itself.
+3. **Control.** With n̂ the unit vector towards the wall and t̂ = n̂ turned by 90° (the way
+   along the wall that keeps it on the chosen side), the body velocity is
+       v = v_t · t̂ + k_d · (d - d_ref) · n̂
+   (translation: distance loop on n̂, travel on t̂, independent because the base is
+   holonomic) and the turn rate is wz = k_ψ · angle(t̂): the body turns so that x points
+   along the wall, which puts the side IR pair symmetric about the wall normal (±30°, the
+   best angle for these sensors) and the front IR and the two front sonars ahead.
+4. **Speed.** v_t is the cruise speed, reduced while the heading lags the wall direction
+   and limited so the chassis can always stop `stop_gap` short of anything remembered
+   along t̂.
+
+Corners need no special states: at a concave corner the wall ahead becomes the nearest
+point and t̂ turns along it; at a convex corner (or the end of a thin wall) p* stays at the
+corner and the law above orbits it at d_ref. A gap narrower than 2·d_ref is never entered:
+across it the two edges stay within d_ref, so the robot goes on past. When every point of
+the wall has been forgotten the follower turns towards the wall side on an arc (`lost`);
+with nothing in memory at all it drives straight along τ until it finds a wall (`seek`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from omnizen.stack.behaviours.limits import STOP, Twist, TwistLimiter, TwistLimits
+from omnizen.stack.behaviours.ranges import FloatArray, ObstacleMemory, free_distance
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.geometry import wrap_angle
+from omnizen.stack.kinematics import OmniKinematics
+from omnizen.stack.robot import RobotSpec
+
+SIDES = ("right", "left")
+
+
+@dataclass(frozen=True)
+class WallFollowParams:
+    """Tuning of the wall follower. Distances are chassis-edge gaps unless said otherwise."""
+
+    side: str = "right"  # the wall is kept on this side (right: the right-hand rule)
+    clearance: float = 0.2  # m, set gap between the chassis and the wall
+    speed: float = 0.3  # m/s, cruise speed along the wall
+    k_distance: float = 2.0  # 1/s, distance loop gain
+    max_normal_speed: float = 0.2  # m/s, cap of the distance loop's output
+    k_heading: float = 3.0  # 1/s, heading loop gain
+    view_ahead: float = math.radians(60.0)  # rad: how far round to the open side the wall may reach
+    line_radius: float = 0.35  # m, neighbourhood of the wall point used for the line fit
+    line_residual: float = 0.025  # m, RMS distance to the line below which the wall is straight
+    acquire_gap: float = 0.5  # m: seek stops when something is this close to the chassis
+    lost_gap: float = 0.9  # m: a wall point farther than this means the wall is lost
+    stop_gap: float = 0.08  # m: the speed limit lets the chassis stop this far from obstacles
+    side_margin: float = 0.05  # m, added to the chassis radius for the swept corridor
+    brake_accel: float = 0.4  # m/s², deceleration assumed by the speed limit
+    heading_slowdown: float = 0.25  # speed fraction left when the heading is 180° off
+
+    def __post_init__(self) -> None:
+        if self.side not in SIDES:
+            raise ConfigError(f"wallfollow: side = {self.side!r}: expected one of {SIDES}")
+        for name in ("clearance", "speed", "k_distance", "max_normal_speed", "k_heading",
+                     "line_radius", "line_residual", "brake_accel"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"wallfollow: {name} = {value!r}: expected a positive number")
+        if not 0 <= self.stop_gap < self.clearance:
+            raise ConfigError(
+                f"wallfollow: stop_gap = {self.stop_gap!r}: expected 0 <= stop_gap < clearance"
+            )
+        if not self.clearance < self.acquire_gap < self.lost_gap:
+            raise ConfigError("wallfollow: expected clearance < acquire_gap < lost_gap")
+        if not 0 < self.heading_slowdown <= 1:
+            raise ConfigError("wallfollow: heading_slowdown must be in (0, 1]")
+
+    @property
+    def side_sign(self) -> int:
+        """-1 when the wall is on the right (negative bearings), +1 on the left."""
+        return -1 if self.side == "right" else 1
+
+
+@dataclass(frozen=True)
+class WallEstimate:
+    """The followed wall as seen from the robot (base_link)."""
+
+    mode: str  # "line" (a straight wall), "point" (a corner or wall end) or "none"
+    distance: float = math.inf  # m, from the robot centre
+    normal: float = 0.0  # rad, bearing of the nearest wall point (direction of n̂)
+    residual: float = math.nan  # m, RMS of the line fit
+
+
+def _unit(angle: float) -> FloatArray:
+    return np.array([math.cos(angle), math.sin(angle)])
+
+
+class WallFollower:
+    """Keeps a wall on one side at a set distance; see the module docstring for the law.
+
+    Feed range readings with `observe`; call `step` at the control rate for a limited body
+    twist, or `command` for the raw one (Bug2 uses that and limits it itself).
+    """
+
+    def __init__(
+        self,
+        robot: RobotSpec,
+        params: WallFollowParams | None = None,
+        limits: TwistLimits | None = None,
+        memory: ObstacleMemory | None = None,
+        kinematics: OmniKinematics | None = None,
+    ) -> None:
+        self.robot = robot
+        self.params = params or WallFollowParams()
+        self.memory = memory if memory is not None else ObstacleMemory(robot)
+        self.limiter = TwistLimiter(limits or TwistLimits(), kinematics)
+        self.radius = robot.chassis_radius
+        self.d_ref = self.radius + self.params.clearance
+        self.reset()
+
+    def reset(self, travel: float | None = None) -> None:
+        """Start over in `seek`; `travel` is the initial travel direction in odom (None: the
+        robot's heading at the next step)."""
+        self.state = "seek"
+        self.travel = travel  # τ, rad in odom
+        self.wall = WallEstimate("none")
+        self.distance_travelled = 0.0
+        self._last_t: float | None = None
+        self._last_xy: FloatArray | None = None
+        self.limiter.reset()
+
+    def observe(
+        self,
+        ring: str,
+        ranges: npt.ArrayLike,
+        valid: npt.ArrayLike,
+        pose: npt.ArrayLike,
+        t: float,
+        fresh: npt.ArrayLike | None = None,
+    ) -> None:
+        """One reading of the 'sonar' or 'ir' ring, taken with the robot at `pose` (odom)."""
+        self.memory.observe(ring, ranges, valid, pose, t, fresh)
+
+    # -- control -------------------------------------------------------------------------
+
+    def step(self, pose: npt.ArrayLike, t: float) -> Twist:
+        """The limited body twist for the robot at `pose` (odom) at time t."""
+        dt = 0.0 if self._last_t is None else max(t - self._last_t, 0.0)
+        self._track(pose)
+        self._last_t = t
+        self.memory.forget(pose, t)
+        if "ir" in self.memory.stale(t):
+            self.state = "blind"
+            return self.limiter(STOP, dt)
+        if self.state == "blind":
+            self.state = "seek" if self.wall.mode == "none" else "follow"
+        return self.limiter(self.command(pose, dt), dt)
+
+    def engage(self, pose: npt.ArrayLike) -> None:
+        """Take the nearest remembered obstacle as the wall and follow it from now on."""
+        pts = self.memory.body_points(pose, "ir")
+        self.state = "follow"
+        if pts.shape[0]:
+            i = int(np.argmin(np.einsum("ij,ij->i", pts, pts)))
+            normal = math.atan2(pts[i, 1], pts[i, 0])
+            yaw = float(np.asarray(pose)[2])
+            self.travel = wrap_angle(yaw + normal - self.params.side_sign * math.pi / 2)
+
+    def command(self, pose: npt.ArrayLike, dt: float) -> Twist:
+        """The unlimited body twist of the wall-following law for the robot at `pose`;
+        `dt` (s) is the time since the last command."""
+        p = self.params
+        pose = np.asarray(pose, dtype=np.float64)
+        yaw = float(pose[2])
+        if self.travel is None:
+            self.travel = yaw
+        pts = self.memory.body_points(pose)
+        wall_pts = self.memory.body_points(pose, "ir")
+        travel_b = wrap_angle(self.travel - yaw)
+
+        if self.state == "seek":
+            near = np.hypot(wall_pts[:, 0], wall_pts[:, 1])
+            if near.size and near.min() < self.radius + p.acquire_gap:
+                self.engage(pose)
+                travel_b = wrap_angle(self.travel - yaw)
+            else:
+                return self._drive(pts, travel_b, np.zeros(2), travel_b)
+
+        wall, other = self._estimate(wall_pts, travel_b)
+        self.wall = wall
+        if wall.mode == "none" or wall.distance > self.radius + p.lost_gap:
+            return self._lost(pts, travel_b, dt)
+        self.state = "follow"
+
+        s = p.side_sign
+        n_hat = _unit(wall.normal)
+        tangent = wrap_angle(wall.normal - s * math.pi / 2)
+        v_n = np.clip(p.k_distance * (wall.distance - self.d_ref), -p.max_normal_speed, p.max_normal_speed)
+        push = v_n * n_hat
+        if other is not None and other[0] < self.d_ref:
+            # Narrow passage: the far side pushes back, which centres the robot.
+            push += np.clip(p.k_distance * (other[0] - self.d_ref), -p.max_normal_speed, 0.0) * _unit(
+                other[1]
+            )
+        self.travel = wrap_angle(yaw + tangent)
+        return self._drive(pts, tangent, push, tangent)
+
+    def _estimate(
+        self, pts: FloatArray, travel_b: float
+    ) -> tuple[WallEstimate, tuple[float, float] | None]:
+        """The followed wall, and (distance, bearing) of the nearest point on the other side."""
+        p = self.params
+        if pts.shape[0] == 0:
+            return WallEstimate("none"), None
+        dist = np.hypot(pts[:, 0], pts[:, 1])
+        bearing = np.arctan2(pts[:, 1], pts[:, 0])
+        rel = wrap_angle(bearing - travel_b)
+        on_side = p.side_sign * rel >= -p.view_ahead
+        other = None
+        if (~on_side).any():
+            j = int(np.flatnonzero(~on_side)[np.argmin(dist[~on_side])])
+            other = (float(dist[j]), float(bearing[j]))
+        if not on_side.any():
+            return WallEstimate("none"), other
+        idx = np.flatnonzero(on_side)
+        i = int(idx[np.argmin(dist[idx])])
+        star = pts[i]
+        near = pts[idx[np.sum((pts[idx] - star) ** 2, axis=1) <= p.line_radius**2]]
+        if near.shape[0] >= 5:
+            centre = near.mean(axis=0)
+            evals, evecs = np.linalg.eigh(np.cov((near - centre).T))
+            u = evecs[:, 1]
+            residual = math.sqrt(max(float(evals[0]), 0.0))
+            lam = (near - centre) @ u
+            lam_foot = -float(centre @ u)
+            foot = centre + lam_foot * u
+            inside = lam.min() - 0.05 <= lam_foot <= lam.max() + 0.05
+            d_foot = float(np.hypot(*foot))
+            if residual < p.line_residual and inside and d_foot > 1e-6:
+                normal = math.atan2(foot[1], foot[0])
+                return WallEstimate("line", d_foot, normal, residual), other
+        return WallEstimate("point", float(dist[i]), float(bearing[i])), other
+
+    def _lost(self, pts: FloatArray, travel_b: float, dt: float) -> Twist:
+        """No wall nearby: curve towards the wall side, as if round the end of a wall."""
+        self.state = "lost"
+        self.wall = WallEstimate("none")
+        cmd = self._drive(pts, travel_b, np.zeros(2), travel_b)
+        rate = self.params.side_sign * math.hypot(cmd.vx, cmd.vy) / self.d_ref
+        if self.travel is not None:
+            self.travel = wrap_angle(self.travel + rate * dt)
+        return Twist(cmd.vx, cmd.vy, cmd.wz + rate)
+
+    def _drive(self, pts: FloatArray, direction: float, push: FloatArray, heading: float) -> Twist:
+        """Travel along `direction` (body, rad) plus `push`, turning the body to `heading`."""
+        p = self.params
+        factor = 1.0 - (1.0 - p.heading_slowdown) * abs(heading) / math.pi
+        free = free_distance(pts, direction, self.radius + p.side_margin)
+        v_t = min(p.speed * factor, math.sqrt(2.0 * p.brake_accel * max(free - p.stop_gap, 0.0)))
+        v = v_t * _unit(direction) + push
+        return Twist(float(v[0]), float(v[1]), p.k_heading * heading)
+
+    def _track(self, pose: npt.ArrayLike) -> None:
+        xy = np.asarray(pose, dtype=np.float64)[:2]
+        if self._last_xy is not None:
+            self.distance_travelled += float(np.hypot(*(xy - self._last_xy)))
+        self._last_xy = xy.copy()

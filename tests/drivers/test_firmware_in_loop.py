@@ -216,3 +216,25 @@ def test_firmware_counts_bad_frames_and_keeps_answering(board: str) -> None:
         assert status["rx_crc_errors"] >= 3
     finally:
         ser.close()
+
+
+@pytest.mark.timeout(120)
+def test_firmware_built_for_other_geometry_is_refused(board: str, tmp_path: Path) -> None:
+    """A robot.toml edited after flashing (another gearbox) must not drive this firmware."""
+    text = Path(ROBOT.source).read_text().replace("gear_ratio = 27.0", "gear_ratio = 30.0", 1)
+    assert "gear_ratio = 30.0" in text
+    (tmp_path / "robot.toml").write_text(text)
+    other = load_robot(tmp_path / "robot.toml")
+    core = DriverCore(load_spec(other), other)
+    link = SerialLink(core, board)
+    events: list[Reading] = []
+    try:
+        end = time.monotonic() + 5
+        while core.state is not LinkState.MISMATCH and time.monotonic() < end:
+            link.command([3.0, 3.0, 3.0])
+            events += link.step()
+        assert core.state is LinkState.MISMATCH
+        assert any("geometry hash" in getattr(e, "message", "") for e in events)
+        assert core.counters.setpoints_sent == 0
+    finally:
+        link.close()

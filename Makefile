@@ -4,10 +4,9 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-# Debian packages: Mesa EGL for offscreen MuJoCo renders; the AVR toolchain and simavr for the firmware.
-APT_RENDER := libegl1 libegl-mesa0 libgl1-mesa-dri
-APT_FIRMWARE := gcc-avr avr-libc binutils-avr simavr libsimavr-dev pkg-config libelf-dev
-APT_PACKAGES := $(APT_RENDER) $(APT_FIRMWARE)
+# Debian packages: Mesa EGL for offscreen MuJoCo renders (the firmware's own list lives in
+# drivers/firmware/install_deps.sh).
+APT_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE := 1
 
@@ -51,8 +50,10 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/mypy stack sim drivers planners bridge
 
-firmware: system-deps
-	@if [ -f drivers/firmware/Makefile ]; then $(MAKE) -C drivers/firmware; fi
+# The Mega 2560 firmware (avr-gcc) and the simavr harness the firmware-in-the-loop tests use.
+firmware:
+	bash drivers/firmware/install_deps.sh
+	$(MAKE) -C drivers/firmware all simavr
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

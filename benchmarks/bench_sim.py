@@ -54,16 +54,17 @@ def rtf(world: str, lidar: bool, wheel_model: str, sim_seconds: float, repeats: 
             readings += len(sim.step(0.01))
         best_wall = min(best_wall, time.perf_counter() - w0)
         best_cpu = min(best_cpu, time.process_time() - c0)
-        # physics alone, same state and controls
+        # physics alone (CPU time), same state and controls
         n = 2000
-        p0 = time.perf_counter()
+        p0 = time.process_time()
         mujoco.mj_step(sim.model, sim.data, nstep=n)
-        best_phys = min(best_phys, (time.perf_counter() - p0) / n)
+        best_phys = min(best_phys, (time.process_time() - p0) / n)
     steps = sim_seconds / sim.timestep
     return {
         "rtf_wall": sim_seconds / best_wall,
         "rtf_cpu": sim_seconds / best_cpu,
         "us_per_step": best_wall / steps * 1e6,
+        "cpu_us_per_step": best_cpu / steps * 1e6,
         "physics_us_per_step": best_phys * 1e6,
         "physics_only_rtf": sim.timestep / best_phys,
         "readings_per_sim_s": readings / sim_seconds,
@@ -137,16 +138,23 @@ def main() -> None:
         "(3 sonars, 6 IR, encoders, compass, GPS, truth, contacts; lidar where marked). Motion: spin at "
         "0.5 rad/s while shuffling ±0.1 m/s.",
         "",
-        "| wheel model | world | lidar | RTF (wall) | RTF (CPU) | µs / physics step, all in | physics alone | target |",
+        "RTF (wall) is sim time over elapsed time; RTF (CPU) over this process's CPU time, i.e. what one "
+        "dedicated core gives (on this shared machine the process got about half a core). 'physics alone' "
+        "is `mj_step` without the sensor layer, CPU time.",
+        "",
+        "| wheel model | world | lidar | RTF (wall) | RTF (CPU) | CPU µs per physics step, all in | physics alone | target (wall / CPU) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in speed:
         target = TARGET[bool(r["lidar"])]
-        ok = "met" if r["rtf_wall"] >= target else "MISSED"
+        def verdict(x: float, target: float = target) -> str:
+            return "met" if x >= target else "missed"
+
+        ok = f"{verdict(r['rtf_wall'])} / {verdict(r['rtf_cpu'])}" if r["wheel_model"] == "capsule" else "n/a"
         lines.append(
             f"| {r['wheel_model']} | {r['world']} | {'yes' if r['lidar'] else 'no'} | {r['rtf_wall']:.0f}× | "
-            f"{r['rtf_cpu']:.0f}× | {r['us_per_step']:.1f} | {r['physics_us_per_step']:.1f} µs "
-            f"({r['physics_only_rtf']:.0f}×) | ≥ {target:.0f}× {ok if r['wheel_model'] == 'capsule' else '(n/a)'} |"
+            f"{r['rtf_cpu']:.0f}× | {r['cpu_us_per_step']:.1f} | {r['physics_us_per_step']:.1f} µs "
+            f"({r['physics_only_rtf']:.0f}×) | ≥ {target:.0f}×: {ok} |"
         )
     lines += [
         "",

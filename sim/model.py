@@ -130,7 +130,10 @@ def _add_wheel(base: ET.Element, root: ET.Element, robot: RobotSpec, i: int, whe
     # Rollers: n capsules on the rim, axes tangent to it, envelope radius = r.
     n = ROLLERS_PER_WHEEL
     rr = 0.45 * r  # roller radius
-    rho = r - rr  # roller centre distance from the axle
+    # Roller centres at rho from the axle, half-length rho·tan(π/n) so neighbours meet. The
+    # envelope then bulges from rho + rr (mid-roller) to √(rho² + half²) + rr (roller ends):
+    # rho makes the mean of the two equal r, so the wheel rolls with its nominal radius.
+    rho = 2.0 * (r - rr) / (1.0 + 1.0 / math.cos(math.pi / n))
     half_len = rho * math.tan(math.pi / n)
     roller_mass = 0.5 * robot.wheel_mass / n
     _sub(wb, "geom", name=f"wheel{i + 1}_core", type="cylinder", size=_fmt(0.5 * r, 0.5 * robot.wheel_width),

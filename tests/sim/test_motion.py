@@ -83,3 +83,13 @@ def test_setpoints_are_clipped_to_the_motor_limit(sim: Simulator) -> None:
     assert np.array_equal(sim.wheel_setpoints(), [lim, -lim, 0.0])
     with pytest.raises(ValueError, match="3 finite wheel speeds"):
         sim.set_wheel_speeds([1.0, float("nan"), 0.0])
+
+
+@pytest.mark.parametrize("cmd", [[0.1, 0.0, 0.0], [0.0, -0.1, 0.0], [0.0, 0.0, 0.5]])
+def test_roller_wheels_also_follow_the_kinematics(kin: OmniKinematics, cmd: list[float]) -> None:
+    sim = Simulator("empty", seed=0, wheel_model="rollers")
+    v, dyaw = run(sim, kin.inverse_body(cmd))
+    if cmd[2] == 0.0:
+        assert np.linalg.norm(v - cmd[:2]) / 0.1 < 0.02 and abs(math.degrees(dyaw)) < 1.0
+    else:
+        assert abs(dyaw / DURATION - cmd[2]) / cmd[2] < 0.02

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import MISSING, dataclass, field, fields
-from functools import cache
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar, get_type_hints
 
 import msgpack
@@ -26,6 +26,19 @@ import numpy as np
 from omnizen.stack.errors import DecodeError
 
 M = TypeVar("M", bound="Message")
+T = TypeVar("T")
+
+
+def _per_class(fn: Callable[[Any], T]) -> Callable[[Any], T]:
+    """Memoise a schema lookup per message class (classes are few, lookups are hot)."""
+    memo: dict[Any, T] = {}
+
+    def lookup(cls: Any) -> T:
+        if cls not in memo:
+            memo[cls] = fn(cls)
+        return memo[cls]
+
+    return lookup
 
 
 # --------------------------------------------------------------------------- field specs
@@ -60,7 +73,7 @@ class ArraySpec:
 
     def pack(self, arr: np.ndarray) -> dict[str, Any]:
         data = np.ascontiguousarray(arr, dtype=np.dtype(self.dtype).newbyteorder("<"))
-        raw: bytes | memoryview = memoryview(data).cast("B") if data.size else b""
+        raw: bytes | memoryview = memoryview(data).cast("B") if data.size else b""  # type: ignore[arg-type]
         if self.compress:
             raw = zlib.compress(raw, 1)
         packed: dict[str, Any] = {"s": list(arr.shape), "b": raw}
@@ -461,12 +474,12 @@ def topic_type(topic: str) -> type[Message]:
 
 
 # --------------------------------------------------------------------------- codec
-@cache
+@_per_class
 def _arrays(cls: type[Message]) -> dict[str, ArraySpec]:
     return {f.name: f.metadata["array"] for f in fields(cls) if "array" in f.metadata}
 
 
-@cache
+@_per_class
 def _scalars(cls: type[Message]) -> dict[str, tuple[type, bool]]:
     """name -> (python type, must be finite) for every non-array, non-header field."""
     hints = get_type_hints(cls)
@@ -480,7 +493,7 @@ def _scalars(cls: type[Message]) -> dict[str, tuple[type, bool]]:
     return out
 
 
-@cache
+@_per_class
 def _required(cls: type[Message]) -> frozenset[str]:
     return frozenset(f.name for f in fields(cls)) | {"header"}
 

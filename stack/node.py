@@ -202,7 +202,11 @@ class Node:
         token = self.session.liveliness().declare_token(
             endpoint_token_key(self.ns, "sub", self.name, kind.TYPE, topic)
         )
-        self._closers.append(lambda: (token.undeclare(), sub.undeclare()))
+        def close() -> None:
+            token.undeclare()
+            sub.undeclare()
+
+        self._closers.append(close)
 
     def timer(self, period: float, callback: Callable[[], None]) -> Timer:
         """Run `callback()` every `period` seconds of node-clock time."""

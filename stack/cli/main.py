@@ -18,7 +18,6 @@ DELEGATED: dict[str, tuple[str, str, str]] = {
     "driver": ("omnizen.drivers.cli", "main_driver", "hardware driver tools (probe)"),
     "scenario": ("omnizen.stack.cli.scenario", "main", "run a behaviour in a simulated world"),
     "router": ("omnizen.stack.router", "main", "run a Zenoh router for this machine"),
-    "bridge": ("omnizen.bridge.cli", "main_bridge", "ROS 2 bridge tools"),
 }
 
 

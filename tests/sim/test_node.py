@@ -129,3 +129,54 @@ def test_speed_factor_paces_sim_time_against_wall_time() -> None:
         node.request_shutdown()
         spinner.join(5)
         node.close()
+
+
+@pytest.mark.timeout(90)
+def test_sim_and_kinematics_nodes_close_the_loop_at_max_speed() -> None:
+    """cmd/twist → kinematics node → cmd/wheels → sim → truth moves as commanded, and the
+    max-speed sim keeps pace with the kinematics node's sim-time timer."""
+    from omnizen.stack.kinematics_node import KinematicsNode
+
+    # Peers do not forward for each other: every pair that talks is connected directly.
+    sim_port, kin_port = free_tcp_port(), free_tcp_port()
+    ns = f"loop{sim_port}"
+    sim_node = SimNode(ns=ns, params={"world": "empty", "speed": "max"},
+                       transport=TransportConfig(connect=[], listen=[f"tcp/127.0.0.1:{sim_port}"]))
+    kin_node = KinematicsNode(ns=ns, use_sim_time=True, transport=TransportConfig(
+        connect=[f"tcp/127.0.0.1:{sim_port}"], listen=[f"tcp/127.0.0.1:{kin_port}"]))
+    threads = [threading.Thread(target=n.spin, daemon=True) for n in (sim_node, kin_node)]
+    me = TransportConfig(connect=[f"tcp/127.0.0.1:{sim_port}", f"tcp/127.0.0.1:{kin_port}"], listen=[])
+    session = zenoh.open(me.zenoh_config())
+    truth: list[msgs.Truth] = []
+    sub = session.declare_subscriber(topic_key(ns, "sim/truth"),
+                                     lambda s: truth.append(msgs.Truth.decode(s.payload.to_bytes())))
+    pub = session.declare_publisher(topic_key(ns, "cmd/twist"))
+    try:
+        for t in threads:
+            t.start()
+        deadline = time.monotonic() + 30
+        start = None
+        while time.monotonic() < deadline:
+            twist = msgs.Twist(vx=0.0, vy=0.2, wz=0.0)  # sideways, to the left
+            twist.header.stamp = sim_node.sim.time
+            pub.put(twist.encode())
+            time.sleep(0.02)
+            if truth and start is None and truth[-1].header.stamp > 0.5:
+                start = truth[-1]
+            if start is not None and truth[-1].header.stamp > start.header.stamp + 3.0:
+                break
+        assert start is not None, "no truth received"
+        end = truth[-1]
+        dt = end.header.stamp - start.header.stamp
+        v = (end.pose[:2] - start.pose[:2]) / dt
+        assert v[1] == pytest.approx(0.2, rel=0.1) and abs(v[0]) < 0.02
+        assert sim_node.stalled > 0.0  # the throttle engaged: the sim waited for the controller
+    finally:
+        sub.undeclare()
+        session.close()
+        for n in (kin_node, sim_node):
+            n.request_shutdown()
+        for t in threads:
+            t.join(5)
+        kin_node.close()
+        sim_node.close()

@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from omnizen.sim.model import GROUP_OBSTACLE, ModelIndex
 from omnizen.sim.world import World
+from omnizen.stack.errors import ConfigError
 from omnizen.stack.geometry import wrap_angle
 from omnizen.stack.robot import LidarSpec, RangeSensorSpec, RobotSpec
 
@@ -149,16 +150,6 @@ class State:
     def wheel_angles(self) -> FloatArray:
         """True wheel angles (rad), a fresh copy."""
         return self._wheels.copy() if self._wheels is not None else self.d.qpos[self._wheel_idx]
-
-
-def base_pose(index: ModelIndex, d: mujoco.MjData) -> FloatArray:
-    """(x, y, yaw) of base_link in the world."""
-    return np.array(State(index, d).pose())
-
-
-def base_twist(index: ModelIndex, d: mujoco.MjData) -> FloatArray:
-    """(vx, vy, wz) in the body frame."""
-    return State(index, d).twist()
 
 
 def _planar_dirs(angles: FloatArray, out: FloatArray | None = None) -> FloatArray:
@@ -471,8 +462,12 @@ class SensorSuite:
         self.by_name = {s.name: s for s in sensors}
         self.latest: dict[str, Reading] = {}
 
-        # The schedule repeats every lcm(periods) steps: tabulate who is due at each residue.
+        # The schedule repeats every lcm(periods) steps: tabulate who is due at each residue
+        # (periods are whole steps; odd ones could make the table long, hence the cap).
         self.hyper = math.lcm(*(x.period for x in sensors))
+        if self.hyper > 100_000:
+            raise ConfigError(f"{robot.source}: sensor periods {[x.period for x in sensors]} (steps) repeat only every "
+                             f"{self.hyper} steps: use periods with a small common multiple")
         self.due_at = [[x for x in sensors if x.due(r)] for r in range(self.hyper)]
         self.gap = [min(x.next_due(r) for x in sensors) - r for r in range(self.hyper)]
 

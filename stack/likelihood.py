@@ -22,7 +22,7 @@ each beam's log-likelihood is scaled by `weight` < 1 where many beams are used (
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -87,6 +87,15 @@ class Beams:
         """How many beams carry information under the model."""
         n = int(self.hit.sum())
         return n + int(self.no_echo.sum()) if self.model.no_echo == "clear" else n
+
+    def moved(self, delta: npt.ArrayLike) -> Beams:
+        """The same beams seen from a body frame `delta` (x, y, θ) away from the one they
+        were taken in: a reading stamped a little before or after the update, re-placed by
+        the odometry between the two instants."""
+        d = np.asarray(delta, dtype=np.float64).reshape(3)
+        c, s = math.cos(d[2]), math.sin(d[2])
+        origin = self.origin @ np.array([[c, s], [-s, c]]) + d[:2]
+        return replace(self, origin=origin, yaw=self.yaw + d[2])
 
     @classmethod
     def from_ring(

@@ -30,6 +30,7 @@ Particles are poses (x, y, θ) in `map` with normalised weights. One cycle, driv
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -106,10 +107,7 @@ class MonteCarloLocalizer:
     def __init__(self, grid: GridMap, params: MCLParams | None = None) -> None:
         self.params = params or MCLParams()
         self.rng = np.random.default_rng(self.params.seed)
-        self.field = LikelihoodField(grid, self.params.max_field_distance)
-        self._free_xy = np.column_stack(self.field.free_cells(self.params.clearance))
-        if len(self._free_xy) == 0:
-            raise ConfigError("localization: the map has no free cell with the required clearance")
+        self.set_map(grid)
         self.particles: FloatArray = np.zeros((0, 3))
         self.weights: FloatArray = np.zeros(0)
         self._odom_now: FloatArray | None = None
@@ -123,6 +121,14 @@ class MonteCarloLocalizer:
         self.resamples = 0
         self.injected = 0
         self.init_global()
+
+    def set_map(self, grid: GridMap) -> None:
+        """Use a new map (same frame); the particles are kept."""
+        field = LikelihoodField(grid, self.params.max_field_distance)
+        free_xy = np.column_stack(field.free_cells(self.params.clearance))
+        if len(free_xy) == 0:
+            raise ConfigError("localization: the map has no free cell with the required clearance")
+        self.field, self._free_xy = field, free_xy
 
     # -- initialisation -------------------------------------------------------------------
 
@@ -283,6 +289,56 @@ class MonteCarloLocalizer:
     def pose_now(self) -> FloatArray:
         """Current map pose: the estimate carried forward by odometry not yet applied."""
         return compose(self.estimate().pose, self.pending_motion())
+
+
+class PoseHistory:
+    """A short, time-ordered history of odometry poses, interpolated at any stamp inside it.
+
+    Sensor readings carry their own stamps; the odometry pose at exactly that instant places
+    them (see `Beams.moved`).
+    """
+
+    def __init__(self, horizon: float = 2.0) -> None:
+        self.horizon = horizon
+        self._t: list[float] = []
+        self._p: list[FloatArray] = []
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    @property
+    def latest(self) -> tuple[float, FloatArray] | None:
+        return (self._t[-1], self._p[-1]) if self._t else None
+
+    def add(self, stamp: float, pose: npt.ArrayLike) -> None:
+        """Append a pose; a stamp older than the last one (a clock reset) clears the history."""
+        if self._t and stamp < self._t[-1]:
+            self._t.clear()
+            self._p.clear()
+        self._t.append(float(stamp))
+        self._p.append(np.asarray(pose, dtype=np.float64).reshape(3).copy())
+        cut = bisect.bisect_left(self._t, stamp - self.horizon)
+        if cut > 0:
+            del self._t[:cut], self._p[:cut]
+
+    def at(self, stamp: float, tolerance: float = 0.05) -> FloatArray | None:
+        """Pose at `stamp` (linear in x, y and in the short-way yaw difference); a stamp up to
+        `tolerance` outside the history takes the nearest end; further out: None."""
+        if not self._t or not (self._t[0] - tolerance <= stamp <= self._t[-1] + tolerance):
+            return None
+        i = bisect.bisect_left(self._t, stamp)
+        if i == 0:
+            return self._p[0].copy()
+        if i == len(self._t):
+            return self._p[-1].copy()
+        t0, t1 = self._t[i - 1], self._t[i]
+        a = (stamp - t0) / (t1 - t0) if t1 > t0 else 1.0
+        p0, p1 = self._p[i - 1], self._p[i]
+        d = p1 - p0
+        d[2] = wrap_angle(d[2])
+        out = p0 + a * d
+        out[2] = wrap_angle(out[2])
+        return out
 
 
 # -- building blocks (pure functions) -----------------------------------------------------------

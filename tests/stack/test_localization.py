@@ -9,12 +9,13 @@ import numpy as np
 import pytest
 
 from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import compose, wrap_angle
+from omnizen.stack.geometry import compose, inverse_pose, wrap_angle
 from omnizen.stack.gridmap import GridMap
 from omnizen.stack.likelihood import BeamModel, Beams, LikelihoodField
 from omnizen.stack.localization import (
     MCLParams,
     MonteCarloLocalizer,
+    PoseHistory,
     cluster_estimate,
     kld_bound,
     low_variance_indices,
@@ -293,3 +294,29 @@ def test_kidnapped_robot_is_found_again() -> None:
     assert err[k_kidnap + 1] > 3.0  # the filter cannot know at first
     assert mcl.injected > 0
     assert np.all(err[-100:] < 0.1)  # and relocalized well before the end
+
+
+def test_beams_moved_places_a_reading_taken_at_another_pose() -> None:
+    f = LikelihoodField(GRID)
+    then = np.array([1.3, 2.0, 0.4])
+    delta = np.array([0.06, -0.02, 0.05])  # odometry from the reading's instant to the update
+    now = compose(then, delta)
+    beams = sensor_beams(then, np.random.default_rng(5), lidar=True)[0]
+    moved = beams.moved(inverse_pose(delta))  # the reading, expressed in the frame of `now`
+    ll = f.log_likelihood(np.array([then, now]), beams)
+    ll_moved = f.log_likelihood(np.array([then, now]), moved)
+    assert ll_moved[1] == pytest.approx(ll[0], abs=1e-9)  # same end points, same score
+    assert ll_moved[1] > ll[1] + 0.5
+
+
+def test_pose_history_interpolates_across_the_yaw_cut() -> None:
+    h = PoseHistory(horizon=1.0)
+    h.add(0.0, [0.0, 0.0, math.pi - 0.1])
+    h.add(0.1, [1.0, 2.0, -math.pi + 0.1])
+    assert np.allclose(h.at(0.05), [0.5, 1.0, math.pi])
+    assert np.allclose(h.at(0.12), [1.0, 2.0, -math.pi + 0.1])  # within tolerance of the end
+    assert h.at(0.5) is None and h.at(-0.5) is None
+    h.add(1.5, [3.0, 3.0, 0.0])  # the horizon drops old poses
+    assert len(h) == 1
+    h.add(0.2, [0.0, 0.0, 0.0])  # the clock went back: start over
+    assert len(h) == 1 and h.latest is not None and h.latest[0] == 0.2

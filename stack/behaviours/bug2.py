@@ -9,7 +9,8 @@ The M-line runs from where the goal was given to the goal. Along it the robot tr
 towards the goal with a cross-track correction, body turned to face the goal (front IR and
 the two front sonars ahead). When the obstacle memory shows something within `hit_gap` of
 the chassis in the swept corridor ahead, the pose is the hit point H and the wall follower
-takes over (with the obstacle on its chosen side). It hands back at the first M-line
+takes over (with the obstacle on its chosen side) – once the obstacle has been seen to
+stand still, so a patrolling obstacle is waited for rather than followed. It hands back at the first M-line
 crossing that is at least `leave_margin` closer to the goal than H and has `leave_gap` of
 free way towards the goal. Coming back within `return_radius` of H, after having been
 farther, means the boundary encloses the goal or the robot: unreachable.
@@ -28,7 +29,13 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.stack.behaviours.limits import STOP, Twist, TwistLimiter, TwistLimits
-from omnizen.stack.behaviours.ranges import FloatArray, ObstacleMemory, free_distance
+from omnizen.stack.behaviours.ranges import (
+    RINGS,
+    FloatArray,
+    ObstacleMemory,
+    first_contact,
+    free_distance,
+)
 from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.geometry import wrap_angle
@@ -54,22 +61,30 @@ class Bug2Params:
     timeout: float = 600.0  # s for one goal; 0: none
     follow_timeout: float = 0.0  # s for one boundary walk; 0: none
     speed: float = 0.3  # m/s along the M-line
+    creep_speed: float = 0.05  # m/s: speed on reaching hit_gap from an obstacle
     hit_gap: float = 0.3  # m: an obstacle this close ahead on the M-line is a hit
+    side_gap: float = 0.1  # m: so is anything this close to the front half of the chassis
+    pass_gap: float = 0.1  # m: obstacles beside the M-line are passed no closer than this
     leave_gap: float = 0.5  # m of free way towards the goal needed to leave a boundary
     leave_margin: float = 0.1  # m: a leave point is at least this much closer than the hit
     mline_tolerance: float = 0.05  # m: on the M-line when this close (or when crossing it)
     return_radius: float = 0.3  # m: back this close to the hit point means a closed loop
+    static_time: float = 1.0  # s an obstacle ahead must stand still before it counts as a hit
+    hit_wait: float = 8.0  # s at most to wait for a moving obstacle to clear the M-line
+    moved: float = 0.05  # m: the obstacle ahead moved when its nearest point shifts this much
     k_cross: float = 1.5  # 1/s, pulls the robot back onto the M-line
     max_cross_speed: float = 0.15  # m/s
     k_heading: float = 3.0  # 1/s
+    scan_rate: float = 1.0  # rad/s the body spins on the M-line (0: face the goal), see docs
 
     def __post_init__(self) -> None:
-        for name in ("goal_tolerance", "speed", "hit_gap", "leave_gap", "mline_tolerance",
-                     "return_radius", "k_cross", "max_cross_speed", "k_heading"):
+        for name in ("goal_tolerance", "speed", "creep_speed", "hit_gap", "side_gap", "pass_gap", "leave_gap", "mline_tolerance",
+                     "return_radius", "k_cross", "max_cross_speed", "k_heading", "moved"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"bug2: {name} = {value!r}: expected a positive number")
-        for name in ("timeout", "follow_timeout", "leave_margin"):
+        for name in ("timeout", "follow_timeout", "leave_margin", "static_time", "hit_wait",
+                     "scan_rate"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"bug2: {name} = {value!r}: expected a number >= 0")
@@ -105,11 +120,12 @@ class Bug2:
     ) -> None:
         self.params = params or Bug2Params()
         self.memory = memory if memory is not None else ObstacleMemory(robot)
-        self.follower = WallFollower(robot, follow, limits, self.memory)
-        self.limiter = TwistLimiter(limits or TwistLimits(), kinematics)
+        self.follower = WallFollower(robot, follow, limits, self.memory, kinematics)
+        self.limiter = TwistLimiter(limits or TwistLimits(), kinematics or OmniKinematics.from_robot(robot))
         self.radius = robot.chassis_radius
         self.status = Bug2Status()
         self._last_t: float | None = None
+        self._block: tuple[float, FloatArray, float] | None = None
 
     # -- inputs --------------------------------------------------------------------------
 
@@ -137,6 +153,7 @@ class Bug2:
         self.status = Bug2Status(state=MOTION_TO_GOAL, goal=(float(g[0]), float(g[1])), goal_id=goal_id)
         self.started_at = t
         self._cross_prev: float | None = None
+        self._block = None
         self.follower.reset()
 
     def stop(self, t: float) -> None:
@@ -191,27 +208,69 @@ class Bug2:
     def _motion_to_goal(self, pose: FloatArray, d_goal: float, t: float) -> Twist:
         p, fp = self.params, self.follower.params
         yaw = float(pose[2])
-        u, cross, _ = self._mline(pose[:2])
+        u, cross, along = self._mline(pose[:2])
+        if along > float(np.hypot(*(self.goal - self.start))):
+            u = -u  # past the goal (an overshoot): come back along the line
         heading = math.atan2(u[1], u[0])
         ahead_b = wrap_angle(heading - yaw)
-        wall_pts = self.memory.body_points(pose, "ir")
-        corridor = self.radius + fp.side_margin
-        if free_distance(wall_pts, ahead_b, corridor) < p.hit_gap:
-            return self._hit(pose, d_goal, t)
-        free = free_distance(self.memory.body_points(pose), ahead_b, corridor)
-        factor = 1.0 - (1.0 - fp.heading_slowdown) * abs(ahead_b) / math.pi
-        v = min(
-            p.speed * factor,
-            math.sqrt(2.0 * fp.brake_accel * max(free - fp.stop_gap, 0.0)),
-            math.sqrt(2.0 * fp.brake_accel * d_goal),
-        )
+        pts = self.memory.body_points(pose, "ir")
+        free, blocker = first_contact(pts, ahead_b, self.radius + p.pass_gap)
+        grazing = self._grazing(pts, ahead_b)
+        if grazing >= 0 and (free >= p.hit_gap or blocker < 0):
+            free, blocker = 0.0, grazing
+        scanning = p.scan_rate > 0.0
+        wz = p.scan_rate if scanning else p.k_heading * ahead_b
+        if free < p.hit_gap:
+            if self._blocked_by_static(self.memory.points[self._ir_index(blocker)], t):
+                return self._hit(pose, d_goal, t)
+            return Twist(0.0, 0.0, wz)
+        self._block = None
+        factor = 1.0 if scanning else 1.0 - (1.0 - fp.heading_slowdown) * abs(ahead_b) / math.pi
+        # Arrive at hit_gap already slow, so that stopping there to watch the obstacle
+        # does not carry the robot into it.
+        approach = max(p.creep_speed, math.sqrt(2.0 * fp.brake_accel * max(free - p.hit_gap, 0.0)))
+        v = min(p.speed * factor, approach, math.sqrt(2.0 * fp.brake_accel * d_goal))
         v_cross = float(np.clip(-p.k_cross * cross, -p.max_cross_speed, p.max_cross_speed))
         normal = np.array([-u[1], u[0]])
         world = v * u + v_cross * normal
         c, s = math.cos(yaw), math.sin(yaw)
-        return Twist(
-            c * world[0] + s * world[1], -s * world[0] + c * world[1], p.k_heading * ahead_b
-        )
+        return Twist(c * world[0] + s * world[1], -s * world[0] + c * world[1], wz)
+
+    def _grazing(self, pts: FloatArray, ahead_b: float) -> int:
+        """Index of an IR point ahead that is closer than side_gap to the chassis, or -1.
+
+        The swept-corridor test only sees points that rays put inside the corridor; a face
+        met at a shallow angle is first seen by the ±60° rays, beside the corridor.
+        """
+        if not pts.shape[0]:
+            return -1
+        ahead = pts[:, 0] * math.cos(ahead_b) + pts[:, 1] * math.sin(ahead_b) > 0.0
+        gap = np.hypot(pts[:, 0], pts[:, 1]) - self.radius
+        close = np.flatnonzero(ahead & (gap < self.params.side_gap))
+        return int(close[np.argmin(gap[close])]) if close.size else -1
+
+    def _ir_index(self, i: int) -> int:
+        """Index in memory.points of the i-th IR point."""
+        return int(np.flatnonzero(self.memory.source == RINGS.index("ir"))[i])
+
+    def _blocked_by_static(self, blocker: FloatArray, t: float) -> bool:
+        """Whether the obstacle ahead (its nearest point, in odom) is a static one.
+
+        Moving obstacles (the `moving` world's patrols) would turn Bug2 into a chase along
+        their boundary, so the robot first stands and watches: the obstacle counts as static
+        once that point has stayed within `moved` for `static_time`, and as an obstacle
+        anyway after `hit_wait`.
+        """
+        p = self.params
+        if self._block is None:
+            self._block = (t, blocker.copy(), t)
+            self.status.message = "obstacle ahead: waiting to see whether it moves"
+            return p.static_time == 0.0
+        since, ref, ref_t = self._block
+        if float(np.hypot(*(blocker - ref))) > p.moved:
+            self._block = (since, blocker.copy(), t)
+            ref_t = t
+        return t - ref_t >= p.static_time or t - since >= p.hit_wait
 
     def _hit(self, pose: FloatArray, d_goal: float, t: float) -> Twist:
         st = self.status
@@ -222,6 +281,7 @@ class Bug2:
         self._cross_prev = None
         st.hit_points.append((float(pose[0]), float(pose[1])))
         st.state = BOUNDARY_FOLLOWING
+        self._block = None
         st.message = f"hit at ({pose[0]:.2f}, {pose[1]:.2f}), {d_goal:.2f} m from the goal"
         self.follower.reset()
         self.follower.engage(pose)
@@ -243,11 +303,12 @@ class Bug2:
         _, cross, along = self._mline(xy)
         crossed = self._cross_prev is not None and (cross > 0) != (self._cross_prev > 0)
         self._cross_prev = cross
-        on_line = (abs(cross) < p.mline_tolerance or crossed) and along > 0.0
+        length = float(np.hypot(*(self.goal - self.start)))
+        on_line = (abs(cross) < p.mline_tolerance or crossed) and 0.0 < along < length
         if on_line and d_goal < self.hit_distance - p.leave_margin and self._moved_off_hit(from_hit):
             to_goal = math.atan2(self.goal[1] - xy[1], self.goal[0] - xy[0]) - float(pose[2])
             free = free_distance(
-                self.memory.body_points(pose, "ir"), to_goal, self.radius + self.follower.params.side_margin
+                self.memory.body_points(pose, "ir"), to_goal, self.radius + p.pass_gap
             )
             if free >= min(p.leave_gap, d_goal):
                 st.leave_points.append((float(xy[0]), float(xy[1])))

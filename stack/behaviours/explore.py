@@ -3,13 +3,18 @@
     map, state/pose (or state/pose_map), behaviour/status (the follower's) → goal,
     behaviour/status (behaviour "explore")
 
+    (and cmd/twist while it turns on the spot to look around)
+
+It first turns once on the spot (three 15° sonars and six short IRs see little at once).
 Every `period` it looks at the latest map (FrontierExplorer): with no current target, or when
 the follower reports the target reached or unreachable (no_path), or when the target's
 frontier has been mapped away, it sends the best frontier's target as a new `goal` (the
-planner and follower do the driving). A target that could not be reached, or was reached
-without clearing its frontier, is blacklisted; one pursued longer than `goal_timeout` too.
+planner and follower do the driving). On arrival it looks around again; a frontier still
+open after that is given up within `arrival_blacklist` of the target; a target that could
+not be reached, or was pursued longer than `goal_timeout`, is given up whole. With frontiers
+left but none reachable it looks around (up to `max_look_arounds` times in a row).
 When no reachable frontier is left it sends a stop goal and reports state "done", outcome
-"reached". The frontier maths is `omnizen.stack.frontier`.
+"reached" (or "unreachable" if it gave up boxed in). The maths is `omnizen.stack.frontier`.
 """
 
 from __future__ import annotations
@@ -27,7 +32,7 @@ from omnizen.stack.gridmap import GridMap
 from omnizen.stack.node import Node
 from omnizen.stack.robot import load_robot
 
-POSE_TOPICS = ("state/pose", "state/pose_map")
+POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")  # odom/wheel: no fusion running
 BEHAVIOUR = "explore"
 FOLLOWER_BEHAVIOUR = "follow_path"
 
@@ -49,6 +54,15 @@ class ExploreNode(Node):
             "pose_topic", "state/pose", f"robot pose, one of {POSE_TOPICS}"
         )
         self.goal_id_base = self.declare_param("goal_id_base", 1000, "first goal_id this node uses")
+        self.look_rate = self.declare_param("look_rate", 0.8, "rad/s of the look-around turns")
+        self.max_look_arounds = self.declare_param(
+            "max_look_arounds",
+            3,
+            "look-arounds in a row with no reachable frontier before giving up",
+        )
+        self.arrival_blacklist = self.declare_param(
+            "arrival_blacklist", 1.0, "m of a frontier given up when reaching it did not clear it"
+        )
         if self.pose_topic not in POSE_TOPICS or not self.period > 0 or not self.goal_timeout > 0:
             raise ConfigError(
                 f"node '{name}': pose_topic one of {POSE_TOPICS}; period, goal_timeout > 0"
@@ -69,14 +83,21 @@ class ExploreNode(Node):
         self._follower_outcome = ""
         self.done = False
         self.targets = 0
+        self.looks = 0  # look-arounds so far
+        self.looks_in_a_row = 0  # ... while no frontier was reachable
+        self._look_until = -math.inf
+        self._turning = False
+        self._arrival_looked = False
 
         self.goal_pub = self.publisher("goal", frame="map")
+        self.twist_pub = self.publisher("cmd/twist", frame="base_link")
         self.status_pub = self.publisher("behaviour/status")
         self.subscribe("map", self.on_map)
         pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
         self.subscribe(self.pose_topic, self.on_pose, pose_type)
         self.subscribe("behaviour/status", self.on_status)
         self.timer(self.period, self.on_tick)
+        self.timer(0.1, self.on_look)
 
     def on_map(self, msg: msgs.OccupancyGrid) -> None:
         self.grid = GridMap.from_msg(msg)
@@ -88,11 +109,35 @@ class ExploreNode(Node):
         if msg.behaviour == FOLLOWER_BEHAVIOUR and msg.goal_id == self.goal_id and msg.outcome:
             self._follower_outcome = msg.outcome
 
+    # -- looking around: a slow turn on the spot -------------------------------------------
+    def start_look_around(self) -> None:
+        """Turn once on the spot (the narrow sonars and short IRs see little at once)."""
+        self._look_until = self.now() + 2.0 * math.pi / self.look_rate
+        self.looks += 1
+
+    @property
+    def looking(self) -> bool:
+        return self.now() < self._look_until
+
+    def on_look(self) -> None:
+        if self.looking:
+            self.twist_pub.publish(msgs.Twist(wz=self.look_rate))
+            self._turning = True
+        elif self._turning:
+            self.twist_pub.publish(msgs.Twist())
+            self._turning = False
+
+    # -- decisions ---------------------------------------------------------------------------
     def on_tick(self) -> None:
         if self.grid is None or self.pose is None or self.done:
             self._status(
                 "waiting for map and pose" if not self.done else "no reachable frontier left"
             )
+            return
+        if self.looks == 0:
+            self.start_look_around()  # first look, before any decision
+        if self.looking:
+            self._status("looking around")
             return
         now = self.now()
         outcome, self._follower_outcome = self._follower_outcome, ""
@@ -102,31 +147,37 @@ class ExploreNode(Node):
             self.explorer.mark_failed(self.current)  # could not get there
             self.current = None
         step = self.explorer.step(self.grid, self.pose[:2])
-        marked = False
         if step.done:
-            self.done = True
-            self.current = None
-            self.goal_pub.publish(msgs.Goal(command="stop", goal_id=self.goal_id))
-            self.log.info(
-                "exploration done", targets=self.targets, unreachable_frontiers=step.unreachable
-            )
-            self._status("no reachable frontier left", outcome="reached")
+            self._finish(step.unreachable)
             return
         if self.current is not None and outcome == "reached":
+            if not self._arrival_looked:
+                self._arrival_looked = True
+                self._follower_outcome = "reached"  # decide after the look
+                self.start_look_around()
+                self._status("looking around at the target")
+                return
             if self._still_open(self.current, step.frontiers):
-                self.explorer.mark_failed(
-                    self.current
-                )  # reached, yet its frontier stays: unobservable
-                marked = True
+                # reached and looked, yet its frontier stays: that part is not visible from here
+                self.explorer.mark_failed(self.current, near=self.arrival_blacklist)
+                step = self.explorer.step(self.grid, self.pose[:2])
+                if step.done:
+                    self._finish(step.unreachable)
+                    return
             self.current = None
         if self.current is not None and not self._still_open(self.current, step.frontiers):
             self.current = None  # mapped away while driving: pick the next one now
         if self.current is None:
-            if marked:
-                step = self.explorer.step(self.grid, self.pose[:2])
-            if step.best is None:
-                self._status("no reachable frontier left")
+            if step.best is None:  # frontiers, none reachable from here: look, then give up
+                if self.looks_in_a_row >= self.max_look_arounds:
+                    self._finish(step.unreachable, outcome="unreachable")
+                else:
+                    self.looks_in_a_row += 1
+                    self.start_look_around()
+                    self._status("no frontier reachable yet: looking around")
                 return
+            self.looks_in_a_row = 0
+            self._arrival_looked = False
             self.current = step.best
             self.goal_id += 1
             self.targets += 1
@@ -134,6 +185,13 @@ class ExploreNode(Node):
             x, y = self.current.target
             self.goal_pub.publish(msgs.Goal(x=x, y=y, goal_id=self.goal_id))
         self._status(f"{len(step.frontiers)} reachable frontiers")
+
+    def _finish(self, unreachable: int, outcome: str = "reached") -> None:
+        self.done = True
+        self.current = None
+        self.goal_pub.publish(msgs.Goal(command="stop", goal_id=self.goal_id))
+        self.log.info("exploration done", targets=self.targets, unreachable_frontiers=unreachable)
+        self._status("no reachable frontier left", outcome=outcome)
 
     @staticmethod
     def _still_open(target: Frontier, frontiers: list[Frontier], radius: float = 0.5) -> bool:

@@ -6,8 +6,9 @@ the reading. That memory is what "hold last" means here: a corner that has left 
 while the robot goes round it is still known. Points are forgotten when they are older than
 `max_age`, farther than `max_radius` from the robot, or contradicted by a later ray that
 passed through them (a valid echo farther away along the same ray: the thing moved, or the
-point was noise). "No echo" carries no information (HC-SR04 and Sharp sensors drop echoes
-on grazing or dark surfaces), so it removes nothing.
+point was noise), or by "no echo" from an IR ray (nothing within its 0.8 m, 1% dropouts).
+A sonar's "no echo" clears nothing: HC-SR04s miss smooth walls at grazing incidence, and
+their 2% dropouts would open holes in walls up to 4 m long.
 
 Each point remembers its ring. IR points are precise (one narrow beam); sonar points are not
 (see below), so the behaviours fit walls to IR points only and use sonar points to slow
@@ -105,6 +106,7 @@ class MemoryParams:
     carve_margin: float = 0.06  # m: a point this much short of a later echo is cleared
     carve_rel: float = 0.05  # plus this fraction of the range (sensor noise grows with range)
     carve_width: float = 0.03  # m: half-width of an IR ray's cleared strip
+    no_echo_clears: tuple[str, ...] = ("ir",)  # rings whose "no echo" means free to max_range
     sensor_timeout: float = 0.5  # s without a reading before a ring counts as stale
 
     def __post_init__(self) -> None:
@@ -157,11 +159,20 @@ class ObstacleMemory:
             raise ValueError(f"{ring}: expected {rg.count} readings, got {r.shape[0]}")
         self.last_seen[ring] = t
         ok = rg.usable(r, v)
+        rays = ok.copy()
+        if ring in self.params.no_echo_clears:
+            # No echo: free out to max_range (the rare dropout costs a few points that the
+            # next reading puts back).
+            rays |= ~v
+            r = np.where(v, r, rg.max_range)
         if fresh is not None:
-            ok &= np.asarray(fresh, dtype=bool).reshape(-1)
+            new_beams = np.asarray(fresh, dtype=bool).reshape(-1)
+            ok &= new_beams
+            rays &= new_beams
+        if rays.any():
+            self._carve(rg, r, rays, pose)
         if not ok.any():
             return 0
-        self._carve(rg, r, ok, pose)
         new = to_odom(rg.endpoints(r)[ok], pose)
         self.points = np.concatenate([self.points, new])
         self.stamps = np.concatenate([self.stamps, np.full(new.shape[0], float(t))])
@@ -226,20 +237,26 @@ class ObstacleMemory:
         return [n for n in self.rings if t - self.last_seen.get(n, -math.inf) > limit]
 
 
-def free_distance(points: FloatArray, heading: float, half_width: float) -> float:
+def first_contact(points: FloatArray, heading: float, half_width: float) -> tuple[float, int]:
     """How far a disc of radius `half_width` at the origin can move along `heading` (rad)
-    before it touches one of `points` (N, 2), all in the same frame.
+    before it touches one of `points` (N, 2), all in the same frame, and which point that is.
 
-    inf if nothing is in the way; 0 when a point is already inside the disc in front of its
-    centre (points behind the centre move away and never block).
+    (inf, -1) if nothing is in the way; distance 0 when a point is already inside the disc
+    in front of its centre (points behind the centre move away and never block).
     """
     if points.shape[0] == 0:
-        return math.inf
+        return math.inf, -1
     c, s = math.cos(heading), math.sin(heading)
     along = points[:, 0] * c + points[:, 1] * s
     across = -points[:, 0] * s + points[:, 1] * c
-    hit = (np.abs(across) < half_width) & (along > 0.0)
-    if not hit.any():
-        return math.inf
+    hit = np.flatnonzero((np.abs(across) < half_width) & (along > 0.0))
+    if not hit.size:
+        return math.inf, -1
     gap = along[hit] - np.sqrt(half_width**2 - across[hit] ** 2)
-    return float(max(np.min(gap), 0.0))
+    k = int(np.argmin(gap))
+    return float(max(gap[k], 0.0)), int(hit[k])
+
+
+def free_distance(points: FloatArray, heading: float, half_width: float) -> float:
+    """The distance part of `first_contact`."""
+    return first_contact(points, heading, half_width)[0]

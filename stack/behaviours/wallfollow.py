@@ -5,7 +5,9 @@ The controller works on the obstacle memory (`ranges.ObstacleMemory`) in the rob
 1. **Which wall.** Only points on the followed side count: with the right-hand rule, those
    whose bearing relative to the travel direction τ lies in [-180°, +view_ahead]; the nearest
    of them is the wall point p*. Points on the other side only push back when closer than
-   the set distance (narrow corridors).
+   the set distance (narrow corridors), unless one of them is in the swept path within
+   `block_gap`: then it closes the passage and joins the followed side. So whether a gap
+   between two obstacles is passed through is decided the same way from either side.
 2. **Wall line.** The points within `line_radius` of p* are the recent echoes of the side
    rangers (IR at ∓60° and ∓120°, sonar at ∓60°). When they lie on a line (small residual)
    and the foot of the perpendicular from the robot falls inside them, the wall is that
@@ -39,7 +41,7 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.stack.behaviours.limits import STOP, Twist, TwistLimiter, TwistLimits
-from omnizen.stack.behaviours.ranges import FloatArray, ObstacleMemory, free_distance
+from omnizen.stack.behaviours.ranges import FloatArray, ObstacleMemory, first_contact, free_distance
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.geometry import wrap_angle
 from omnizen.stack.kinematics import OmniKinematics
@@ -58,7 +60,8 @@ class WallFollowParams:
     k_distance: float = 2.0  # 1/s, distance loop gain
     max_normal_speed: float = 0.2  # m/s, cap of the distance loop's output
     k_heading: float = 3.0  # 1/s, heading loop gain
-    view_ahead: float = math.radians(60.0)  # rad: how far round to the open side the wall may reach
+    view_ahead: float = math.radians(20.0)  # rad: how far round to the open side the wall may reach
+    block_gap: float = 0.12  # m: an open-side obstacle this close in the path joins the wall
     line_radius: float = 0.35  # m, neighbourhood of the wall point used for the line fit
     line_residual: float = 0.025  # m, RMS distance to the line below which the wall is straight
     acquire_gap: float = 0.5  # m: seek stops when something is this close to the chassis
@@ -109,7 +112,8 @@ class WallFollower:
     """Keeps a wall on one side at a set distance; see the module docstring for the law.
 
     Feed range readings with `observe`; call `step` at the control rate for a limited body
-    twist, or `command` for the raw one (Bug2 uses that and limits it itself).
+    twist, or `command` for the raw one (Bug2 uses that and limits it itself). `kinematics`
+    (default: the robot's) keeps every wheel within its speed limit.
     """
 
     def __init__(
@@ -123,7 +127,7 @@ class WallFollower:
         self.robot = robot
         self.params = params or WallFollowParams()
         self.memory = memory if memory is not None else ObstacleMemory(robot)
-        self.limiter = TwistLimiter(limits or TwistLimits(), kinematics)
+        self.limiter = TwistLimiter(limits or TwistLimits(), kinematics or OmniKinematics.from_robot(robot))
         self.radius = robot.chassis_radius
         self.d_ref = self.radius + self.params.clearance
         self.reset()
@@ -184,19 +188,20 @@ class WallFollower:
         yaw = float(pose[2])
         if self.travel is None:
             self.travel = yaw
-        pts = self.memory.body_points(pose)
-        wall_pts = self.memory.body_points(pose, "ir")
+        pts = self.memory.body_points(pose, "ir")
         travel_b = wrap_angle(self.travel - yaw)
 
         if self.state == "seek":
-            near = np.hypot(wall_pts[:, 0], wall_pts[:, 1])
+            near = np.hypot(pts[:, 0], pts[:, 1])
             if near.size and near.min() < self.radius + p.acquire_gap:
                 self.engage(pose)
                 travel_b = wrap_angle(self.travel - yaw)
             else:
+                travel_b = self._seek_direction(pose, travel_b)
+                self.travel = wrap_angle(yaw + travel_b)
                 return self._drive(pts, travel_b, np.zeros(2), travel_b)
 
-        wall, other = self._estimate(wall_pts, travel_b)
+        wall, other = self._estimate(pts, travel_b)
         self.wall = wall
         if wall.mode == "none" or wall.distance > self.radius + p.lost_gap:
             return self._lost(pts, travel_b, dt)
@@ -226,6 +231,12 @@ class WallFollower:
         bearing = np.arctan2(pts[:, 1], pts[:, 0])
         rel = wrap_angle(bearing - travel_b)
         on_side = p.side_sign * rel >= -p.view_ahead
+        if (~on_side).any():
+            # Something on the open side right in the way closes the passage: it becomes
+            # part of the followed boundary (a concave corner), else the robot would stop.
+            free, k = first_contact(pts[~on_side], travel_b, self.radius + p.side_margin)
+            if free < p.block_gap:
+                on_side[np.flatnonzero(~on_side)[k]] = True
         other = None
         if (~on_side).any():
             j = int(np.flatnonzero(~on_side)[np.argmin(dist[~on_side])])
@@ -250,6 +261,14 @@ class WallFollower:
                 normal = math.atan2(foot[1], foot[0])
                 return WallEstimate("line", d_foot, normal, residual), other
         return WallEstimate("point", float(dist[i]), float(bearing[i])), other
+
+    def _seek_direction(self, pose: FloatArray, travel_b: float) -> float:
+        """Head for the nearest sonar echo (walls up to 4 m away), else keep going."""
+        far = self.memory.body_points(pose, "sonar")
+        if not far.shape[0]:
+            return travel_b
+        i = int(np.argmin(np.einsum("ij,ij->i", far, far)))
+        return math.atan2(far[i, 1], far[i, 0])
 
     def _lost(self, pts: FloatArray, travel_b: float, dt: float) -> Twist:
         """No wall nearby: curve towards the wall side, as if round the end of a wall."""

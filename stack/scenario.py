@@ -179,6 +179,12 @@ def reference_path(world: Any, start: tuple[float, float], goal: tuple[float, fl
     return result.ok, (result.length if result.ok else None)
 
 
+def load_world_bounds(world_path: Path) -> tuple[float, float, float, float]:
+    from omnizen.sim.world import load_world
+
+    return load_world(world_path).bounds()
+
+
 def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, float, float]) -> GroupConfig:
     group_file = Path(opts.group_file) if opts.group_file else config_path(f"{opts.behaviour}.toml")
     if not group_file.exists():
@@ -187,10 +193,12 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
         "sim": {"world": str(world_path), "speed": opts.speed, "seed": opts.seed, "lidar": opts.lidar},
     }
     group = load_group(group_file)
-    if "fusion" in group.nodes:
-        overrides["fusion"] = {"initial_pose": list(start)}
-    if opts.map_file and "map_server" in group.nodes:
-        overrides["map_server"] = {"file": opts.map_file}
+    if "map_server" in group.nodes:
+        overrides["map_server"] = {"file": opts.map_file, "world": ""} if opts.map_file else {"world": str(world_path)}
+    if "mapper" in group.nodes:
+        xmin, ymin, xmax, ymax = load_world_bounds(world_path)
+        overrides["mapper"] = {"origin_x": xmin - 1.0, "origin_y": ymin - 1.0,
+                               "width": xmax - xmin + 2.0, "height": ymax - ymin + 2.0}
     for node, params in opts.extra_params.items():
         overrides.setdefault(node, {}).update(params)
     return load_group(group_file, overrides)
@@ -219,6 +227,7 @@ class ScenarioRunner:
             self.group.namespace = namespace
         self.progress = progress
         self.log = log
+        self.sim_start = 0.0  # sim time when the behaviour took the goal: the run's t = 0
 
     def _send_goal(self, session: zenoh.Session, goal_id: int) -> None:
         if self.goal is None:
@@ -233,7 +242,11 @@ class ScenarioRunner:
         st = rec.status
         d = f"{st.distance_to_goal:6.2f} m" if st and math.isfinite(st.distance_to_goal) else "   -   "
         state = f"{st.behaviour}:{st.state}" if st else "starting"
-        self.progress.write(f"\r  sim {rec.sim_time:7.1f} s  wall {wall:6.1f} s  to goal {d}  {state:<32}")
+        line = f"  sim {rec.sim_time - self.sim_start:7.1f} s  wall {wall:6.1f} s  to goal {d}  {state:<32}"
+        if self.progress.isatty():
+            self.progress.write("\r" + line)
+        else:
+            self.progress.write(line + "\n")
         self.progress.flush()
 
     def run(self) -> ScenarioResult:
@@ -260,16 +273,17 @@ class ScenarioRunner:
                     if not acknowledged and wall - last_goal > 0.5:
                         self._send_goal(session, goal_id)
                         last_goal = wall
+                        self.sim_start = rec.sim_time
                     if acknowledged and st is not None and st.outcome:
                         outcome = st.outcome
                         break
-                    if rec.sim_time >= opts.max_sim_time:
+                    if rec.sim_time - self.sim_start >= opts.max_sim_time:
                         outcome = "timed_out"
                         break
                     if wall > opts.wall_timeout or sup.exit_code:
                         outcome = "aborted"
                         break
-                    if wall - last_progress > 0.5:
+                    if wall - last_progress > (0.5 if self.progress and self.progress.isatty() else 5.0):
                         self._progress(rec, wall)
                         last_progress = wall
                     time.sleep(0.02)
@@ -287,6 +301,8 @@ class ScenarioRunner:
     def _result(self, rec: Recorder, outcome: str, wall: float) -> ScenarioResult:
         truth = np.asarray(rec.truth, dtype=float).reshape(-1, 4)
         est = np.asarray(rec.estimate, dtype=float).reshape(-1, 3)
+        truth = truth[truth[:, 0] >= self.sim_start]  # the run starts when the goal is taken
+        est = est[est[:, 0] >= self.sim_start]
         final = truth[-1, 1:].tolist() if len(truth) else list(self.world.start)
         goal = list(self.goal) if self.goal else [math.nan, math.nan]
         reachable, shortest = (reference_path(self.world, self.world.start[:2], self.goal)
@@ -301,7 +317,7 @@ class ScenarioRunner:
             behaviour=self.opts.behaviour,
             reached=reached if self.goal else outcome in SUCCESS,
             outcome=outcome,
-            sim_time_s=round(rec.sim_time, 3),
+            sim_time_s=round(rec.sim_time - self.sim_start, 3),
             wall_time_s=round(wall, 3),
             path_length_m=round(path_length(truth[:, 1:3]), 3),
             collisions=int(rec.contacts.events) if rec.contacts else 0,
@@ -339,7 +355,7 @@ class ScenarioRunner:
         plot.plot_robot(ax, result.final_pose)
         ax.set_title(f"{result.behaviour} in {result.world}: {result.outcome}, "
                      f"{result.path_length_m:.1f} m, {result.sim_time_s:.0f} s sim")
-        ax.legend(loc="upper left", fontsize=7, framealpha=0.8)
+        ax.legend(loc="best", fontsize=7, framealpha=0.8)
         out = Path(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(out, dpi=110)

@@ -1,0 +1,41 @@
+"""The main jobs end to end: `omnizen scenario` launches real process groups in the simulator."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from .conftest import Network
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def run_scenario(network: Network, *args: str, timeout: float = 280) -> tuple[int, dict]:
+    r = network.cli("scenario", *args, "--json", timeout=timeout)
+    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+    assert lines, f"no JSON result; stderr:\n{r.stderr[-3000:]}"
+    return r.returncode, json.loads(lines[-1])
+
+
+def assert_reached(code: int, result: dict) -> None:
+    assert result["outcome"] == "reached", result
+    assert code == 0
+    assert result["reached"] is True
+    assert math.dist(result["final_pose"][:2], result["goal"]) < 0.5
+    assert result["collisions"] == 0
+    assert result["min_clearance_m"] > 0.0
+
+
+def test_planned_navigation_in_the_room_reaches_the_goal(network: Network, tmp_path: Path) -> None:
+    picture = tmp_path / "plan.png"
+    code, result = run_scenario(network, "room", "--behaviour", "plan", "--plot", str(picture),
+                                "--max-sim-time", "120")
+    assert_reached(code, result)
+    # A planned path is nearly the shortest one (the grid reference is 8-connected, so a
+    # smoothed any-angle path may even be a little shorter).
+    assert result["path_length_m"] < 1.15 * result["shortest_path_m"]
+    assert result["pose_rmse_m"] < 0.1
+    assert picture.stat().st_size > 10_000

@@ -148,7 +148,14 @@ class ExploreNode(Node):
             self.current = None
         step = self.explorer.step(self.grid, self.pose[:2])
         if step.done:
-            self._finish(step.unreachable)
+            # Frontiers left but none reachable may be the robot boxed in by uncertain cells
+            # around it: look around (firming up the map nearby) before concluding.
+            if step.unreachable and self.looks_in_a_row < self.max_look_arounds:
+                self.looks_in_a_row += 1
+                self.start_look_around()
+                self._status("no frontier reachable: looking around")
+            else:
+                self._finish(step.unreachable)
             return
         if self.current is not None and outcome == "reached":
             if not self._arrival_looked:

@@ -100,17 +100,19 @@ class MemoryParams:
     """How long and how far obstacle points are kept, and how rays clear them."""
 
     max_age: float = 10.0  # s
-    max_radius: float = 2.0  # m from the robot
+    max_radius: float = 2.0  # m from the robot (IR points)
+    sonar_radius: float = 4.5  # m from the robot (sonar points: the seek looks this far)
     capacity: int = 4000  # points; the oldest go first
     cell: float = 0.02  # m: of several points in one such square only the newest is kept
     carve_margin: float = 0.06  # m: a point this much short of a later echo is cleared
     carve_rel: float = 0.05  # plus this fraction of the range (sensor noise grows with range)
     carve_width: float = 0.03  # m: half-width of an IR ray's cleared strip
     no_echo_clears: tuple[str, ...] = ("ir",)  # rings whose "no echo" means free to max_range
+    no_echo_age: float = 0.5  # s: "no echo" clears only points older than this
     sensor_timeout: float = 0.5  # s without a reading before a ring counts as stale
 
     def __post_init__(self) -> None:
-        for name in ("max_age", "max_radius", "sensor_timeout"):
+        for name in ("max_age", "max_radius", "sonar_radius", "sensor_timeout"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"memory: {name} = {value!r}: expected a positive number")
@@ -161,8 +163,8 @@ class ObstacleMemory:
         ok = rg.usable(r, v)
         rays = ok.copy()
         if ring in self.params.no_echo_clears:
-            # No echo: free out to max_range (the rare dropout costs a few points that the
-            # next reading puts back).
+            # No echo: free out to max_range, but only of points older than no_echo_age, so
+            # that a dropout cannot erase the wall a beam is looking at right now.
             rays |= ~v
             r = np.where(v, r, rg.max_range)
         if fresh is not None:
@@ -170,7 +172,7 @@ class ObstacleMemory:
             ok &= new_beams
             rays &= new_beams
         if rays.any():
-            self._carve(rg, r, rays, pose)
+            self._carve(rg, r, rays, ok, pose, t)
         if not ok.any():
             return 0
         new = to_odom(rg.endpoints(r)[ok], pose)
@@ -185,7 +187,10 @@ class ObstacleMemory:
     def _keep(self, mask: BoolArray) -> None:
         self.points, self.stamps, self.source = self.points[mask], self.stamps[mask], self.source[mask]
 
-    def _carve(self, rg: RangeRing, r: FloatArray, ok: BoolArray, pose: npt.ArrayLike) -> None:
+    def _carve(
+        self, rg: RangeRing, r: FloatArray, rays: BoolArray, echo: BoolArray, pose: npt.ArrayLike, t: float
+    ) -> None:
+        """Clear points that the rays `rays` (echo: with an echo at r, else none) passed through."""
         if not len(self):
             return
         p = self.params
@@ -195,13 +200,15 @@ class ObstacleMemory:
         if not idx.size:
             return
         body = body[idx]
-        rel = body[:, None, :] - rg.mount[ok][None, :, :]  # (N, k, 2)
-        d = rg.direction[ok][None, :, :]
+        rel = body[:, None, :] - rg.mount[rays][None, :, :]  # (N, k, 2)
+        d = rg.direction[rays][None, :, :]
         along = np.sum(rel * d, axis=-1)
         across = np.abs(rel[..., 0] * d[..., 1] - rel[..., 1] * d[..., 0])
         width = np.maximum(p.carve_width, along * math.tan(rg.half_cone))
-        short = r[ok][None, :] * (1.0 - p.carve_rel) - p.carve_margin
-        cleared = ((along > 0) & (along < short) & (across < width)).any(axis=1)
+        short = r[rays][None, :] * (1.0 - p.carve_rel) - p.carve_margin
+        old = self.stamps[idx] < t - p.no_echo_age
+        eligible = echo[rays][None, :] | old[:, None]
+        cleared = (eligible & (along > 0) & (along < short) & (across < width)).any(axis=1)
         if cleared.any():
             keep = np.ones(len(self), dtype=bool)
             keep[idx[cleared]] = False
@@ -214,7 +221,8 @@ class ObstacleMemory:
             return
         p = self.params
         xy = np.asarray(pose, dtype=np.float64)[:2]
-        near = np.sum((self.points - xy) ** 2, axis=1) <= p.max_radius**2
+        radius = np.where(self.source == RINGS.index("sonar"), p.sonar_radius, p.max_radius)
+        near = np.sum((self.points - xy) ** 2, axis=1) <= radius**2
         keep = near & (self.stamps >= t - p.max_age)
         cells = np.floor(self.points / p.cell).astype(np.int64)
         key = (cells[:, 0] * 1_000_003 + cells[:, 1]) * len(RINGS) + self.source

@@ -21,6 +21,7 @@ from typing import IO, Any
 
 import numpy as np
 import zenoh
+import zenoh.ext as zext
 
 from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError, DecodeError
@@ -33,6 +34,14 @@ from omnizen.stack.transport import TransportConfig
 
 BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore")
 SUCCESS = {"reached"}
+# behaviour -> (the node that must be alive before the run starts, the `behaviour` field of
+# the status that ends the run, whether the runner sends the goal)
+MAIN_STATUS: dict[str, tuple[str, str, bool]] = {
+    "bug2": ("bug2", "bug2", True),
+    "wallfollow": ("wallfollow", "wallfollow", True),
+    "plan": ("follower", "follow_path", True),
+    "explore": ("explore", "explore", False),
+}
 
 
 @dataclass
@@ -45,6 +54,7 @@ class ScenarioOptions:
     seed: int = 0
     map_file: str | None = None
     wall_timeout: float = 600.0
+    save_map: str | None = None  # write the last `map` as map_server files NAME.yaml/.pgm
     lidar: bool = False
     group_file: str | None = None  # default configs/<behaviour>.toml
     extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -62,7 +72,7 @@ class ScenarioResult:
     collisions: int
     min_clearance_m: float
     final_pose: list[float]
-    goal: list[float]
+    goal: list[float] | None
     pose_rmse_m: float
     goal_reachable: bool | None
     shortest_path_m: float | None
@@ -70,6 +80,7 @@ class ScenarioResult:
     leave_points: list[list[float]]
     seed: int
     message: str = ""
+    map_agreement: dict[str, float] | None = None  # explore: built map vs world (map_agreement)
 
     @property
     def success(self) -> bool:
@@ -92,7 +103,8 @@ class ScenarioResult:
 class Recorder:
     """Everything the runner watches, gathered from Zenoh threads."""
 
-    def __init__(self, session: zenoh.Session, ns: str) -> None:
+    def __init__(self, session: zenoh.Session, ns: str, behaviour: str) -> None:
+        self.behaviour = behaviour
         self.lock = threading.Lock()
         self.truth: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
         self.estimate: list[tuple[float, float, float]] = []  # t, x, y
@@ -101,6 +113,7 @@ class Recorder:
         self.min_clearance = math.inf
         self.sim_time = 0.0
         self.path: np.ndarray | None = None
+        self.map: msgs.OccupancyGrid | None = None
         self.bad_payloads = 0
         self._subs = [
             session.declare_subscriber(topic_key(ns, topic), self._handler(kind, handler))
@@ -113,6 +126,9 @@ class Recorder:
                 ("plan/path", msgs.Path, self._on_path),
             )
         ]
+        self._subs.append(zext.declare_advanced_subscriber(
+            session, topic_key(ns, "map"), self._handler(msgs.OccupancyGrid, self._on_map),
+            history=zext.HistoryConfig(detect_late_publishers=True)))
 
     def _handler(self, kind: type[msgs.Message], fn: Any) -> Any:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -132,7 +148,11 @@ class Recorder:
         self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
 
     def _on_status(self, m: msgs.BehaviourStatus) -> None:
-        self.status = m
+        if m.behaviour == self.behaviour:
+            self.status = m
+
+    def _on_map(self, m: msgs.OccupancyGrid) -> None:
+        self.map = m
 
     def _on_contacts(self, m: msgs.Contacts) -> None:
         self.contacts = m
@@ -167,6 +187,44 @@ def pose_rmse(truth: np.ndarray, estimate: np.ndarray) -> float:
     tx = np.interp(t, truth[:, 0], truth[:, 1])
     ty = np.interp(t, truth[:, 0], truth[:, 2])
     return float(np.sqrt(np.mean((estimate[inside, 1] - tx) ** 2 + (estimate[inside, 2] - ty) ** 2)))
+
+
+def map_agreement(world: Any, grid: msgs.OccupancyGrid, free_below: int = 25,
+                  occupied_above: int = 65, band: float = 0.10) -> dict[str, float]:
+    """How well a built map matches the world, scored on the world rasterised at the map's
+    resolution:
+
+    - `free`: share of the reachable free space (free cells connected to the start) that the
+      map reads free, leaving out a `band` (m) along the walls, where a 15° sonar cone cannot
+      place a wall to better than a couple of cells;
+    - `free_strict`: the same with no band;
+    - `walls`: share of the occupied cells bordering the reachable space read occupied.
+
+    Unknown counts as wrong everywhere.
+    """
+    from scipy import ndimage
+
+    from omnizen.stack.gridmap import GridMap
+
+    built = GridMap.from_msg(grid)
+    truth = world.occupancy(built.resolution)
+    labels, _ = ndimage.label(~truth.grid)
+    start_rc = tuple(int(v) for v in truth.cell_of(world.start[:2]))
+    reachable = labels == labels[start_rc]
+    border = ndimage.binary_dilation(reachable, structure=np.ones((3, 3), bool)) & truth.grid
+    clear = ndimage.distance_transform_edt(~truth.grid) * built.resolution > band + 1e-9
+    gx, gy = truth.cell_centers()
+    rows, cols = built.world_to_cell(gx, gy)
+    inside = built.in_bounds(rows, cols)
+    value = np.full(truth.grid.shape, -1, dtype=np.int16)
+    value[inside] = built.data[rows[inside], cols[inside]]
+    known_free = (value >= 0) & (value < free_below)
+
+    def share(cells: np.ndarray, good: np.ndarray) -> float:
+        return float((cells & good).sum() / max(1, cells.sum()))
+
+    return {"free": share(reachable & clear, known_free), "free_strict": share(reachable, known_free),
+            "walls": share(border, value > occupied_above)}
 
 
 def reference_path(world: Any, start: tuple[float, float], goal: tuple[float, float]) -> tuple[bool, float | None]:
@@ -217,7 +275,8 @@ class ScenarioRunner:
         self.opts = opts
         self.world_path = resolve_world(opts.world)
         self.world = load_world(self.world_path)
-        goal = opts.goal or self.world.goal
+        self.main_node, self.status_name, self.sends_goal = MAIN_STATUS[opts.behaviour]
+        goal = (opts.goal or self.world.goal) if self.sends_goal else None
         if goal is None and opts.behaviour in ("bug2", "plan"):
             raise ConfigError(f"{self.world_path}: the world has no [goal]; pass --goal X,Y")
         self.goal = goal
@@ -258,18 +317,16 @@ class ScenarioRunner:
             sup.start()
             sup.supervise_in_background()
             with open_session(sup.transport) as session:
-                rec = Recorder(session, self.group.namespace)
-                behaviour_node = next((n for n in ("bug2", "wallfollow", "follower", "explore")
-                                       if n in self.group.nodes), None)
-                if behaviour_node and not sup.wait_alive([behaviour_node], 60.0):
-                    raise RuntimeError(f"the {behaviour_node} node never came up")
+                rec = Recorder(session, self.group.namespace, self.status_name)
+                if not sup.wait_alive([self.main_node], 60.0):
+                    raise RuntimeError(f"the {self.main_node} node never came up")
                 last_goal, last_progress = -math.inf, 0.0
                 outcome = ""
                 while True:
                     wall = time.monotonic() - t0
                     with rec.lock:
                         st = rec.status
-                    acknowledged = st is not None and st.goal_id == goal_id
+                    acknowledged = st is not None and (st.goal_id == goal_id or not self.sends_goal)
                     if not acknowledged and wall - last_goal > 0.5:
                         self._send_goal(session, goal_id)
                         last_goal = wall
@@ -291,6 +348,8 @@ class ScenarioRunner:
                     stop = msgs.Goal(command="stop", goal_id=goal_id + 1)
                     session.put(topic_key(self.group.namespace, "goal"), stop.encode())
                 time.sleep(0.1)
+                if opts.save_map:
+                    self._save_map(rec)
                 rec.close()
                 if self.progress:
                     self.progress.write("\n")
@@ -298,17 +357,29 @@ class ScenarioRunner:
             sup.stop()
         return self._result(rec, outcome, time.monotonic() - t0)
 
+    def _save_map(self, rec: Recorder) -> None:
+        from omnizen.stack.gridmap import GridMap
+        from omnizen.stack.mapio import save_map
+
+        with rec.lock:
+            grid = rec.map
+        if grid is None:
+            raise RuntimeError("--save-map: no map was published during the run")
+        self.saved_map = save_map(GridMap.from_msg(grid), Path(self.opts.save_map).with_suffix(".yaml"))
+
     def _result(self, rec: Recorder, outcome: str, wall: float) -> ScenarioResult:
         truth = np.asarray(rec.truth, dtype=float).reshape(-1, 4)
         est = np.asarray(rec.estimate, dtype=float).reshape(-1, 3)
         truth = truth[truth[:, 0] >= self.sim_start]  # the run starts when the goal is taken
         est = est[est[:, 0] >= self.sim_start]
         final = truth[-1, 1:].tolist() if len(truth) else list(self.world.start)
-        goal = list(self.goal) if self.goal else [math.nan, math.nan]
+        goal = list(self.goal) if self.goal else None
         reachable, shortest = (reference_path(self.world, self.world.start[:2], self.goal)
                                if self.goal else (None, None))
         st = rec.status
-        reached = outcome == "reached" and bool(self.goal) and math.dist(final[:2], goal) < 0.5
+        scores = (map_agreement(self.world, rec.map)
+                  if rec.map is not None and self.opts.behaviour == "explore" else None)
+        reached = outcome == "reached" and goal is not None and math.dist(final[:2], goal) < 0.5
         self.truth_xy = truth[:, 1:3]
         self.estimate_xy = est[:, 1:3]
         self.planned_path = rec.path
@@ -331,6 +402,7 @@ class ScenarioRunner:
             leave_points=st.leave_points.tolist() if st is not None else [],
             seed=self.opts.seed,
             message=st.message if st is not None else "",
+            map_agreement=None if scores is None else {k: round(v, 4) for k, v in scores.items()},
         )
 
     def plot(self, result: ScenarioResult, out: str | Path) -> Path:

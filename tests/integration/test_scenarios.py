@@ -39,3 +39,18 @@ def test_planned_navigation_in_the_room_reaches_the_goal(network: Network, tmp_p
     assert result["path_length_m"] < 1.15 * result["shortest_path_m"]
     assert result["pose_rmse_m"] < 0.1
     assert picture.stat().st_size > 10_000
+
+
+def test_explore_then_plan_on_the_saved_map(network: Network, tmp_path: Path) -> None:
+    saved = tmp_path / "room_map"
+    code, result = run_scenario(network, "room", "--behaviour", "explore", "--max-sim-time", "600",
+                                "--save-map", str(saved))
+    assert result["outcome"] == "reached" and code == 0, result  # no reachable frontier left
+    assert result["collisions"] == 0
+    assert result["map_agreement"]["free"] > 0.90
+    assert result["map_agreement"]["walls"] > 0.70
+    assert (tmp_path / "room_map.yaml").exists() and (tmp_path / "room_map.pgm").exists()
+
+    code, result = run_scenario(network, "room", "--behaviour", "plan", "--map", str(tmp_path / "room_map.yaml"),
+                                "--goal", "6.2,4.2", "--max-sim-time", "120")
+    assert_reached(code, result)

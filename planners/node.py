@@ -31,7 +31,7 @@ from omnizen.stack.gridmap import GridMap
 from omnizen.stack.node import Node
 from omnizen.stack.robot import load_robot
 
-POSE_TOPICS = ("state/pose", "state/pose_map")
+POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")  # odom/wheel: no fusion running
 FOLLOWER_BEHAVIOUR = "follow_path"
 
 

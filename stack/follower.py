@@ -1,16 +1,22 @@
-"""Holonomic pure pursuit: follow a planned path, output body-frame twists (vx, vy, wz).
+"""Holonomic path following: follow a planned path, output body-frame twists (vx, vy, wz).
 
 Translation and heading are independent (the base is omnidirectional):
-- translation heads for a look-ahead point `lookahead` metres further along the path than
-  the robot's projection on it; speed is capped by max_speed, by √(2·a·remaining) so it can
+- translation follows the path tangent `lead` metres ahead of the robot's projection on the
+  path, plus cross_track_gain × the offset back to the path (so it does not cut inside
+  curves, as chasing a distant look-ahead point would), then heads straight for the goal for
+  the last `lead` metres; speed is capped by max_speed, by √(2·a·remaining) so it can
   stop at the goal, and by position_gain × remaining for the final approach;
 - heading tracks the path tangent at the look-ahead point (mode "tangent") and turns to the
   final pose's yaw for the last `lookahead` metres, or holds the final yaw all along ("goal").
 Velocity changes are limited by max_accel (translation, as a vector) and max_yaw_accel.
 
-Safety: range readings (sonar/IR) are fed in with their stamps. If a fresh, valid reading
-within `stop_cone` of the direction of motion is closer than `stop_distance`, the follower
-stops at once (no ramp) and stays "blocked" until a new path is set.
+Safety: range readings (sonar/IR) are fed in with their stamps and mount radius. Each fresh,
+valid echo is placed in the body frame (for a cone: at its axis and both edges, since the echo
+may come from anywhere across it). If one lies in the corridor the robot sweeps moving
+straight on (half-width robot_radius + corridor_margin) and the robot would touch it within
+`stop_distance` of travel, the follower stops at once (no ramp) and stays "blocked" until a
+new path is set. (A bearing cone test would miss an obstacle 30° off the motion direction,
+where a 0.25 m robot still hits it, and this robot has only one forward-facing IR.)
 """
 
 from __future__ import annotations
@@ -31,7 +37,9 @@ HEADING_MODES = ("tangent", "goal")
 
 @dataclass(frozen=True)
 class FollowerConfig:
-    lookahead: float = 0.4  # m
+    lookahead: float = 0.4  # m: heading reference ahead on the path; final approach distance
+    lead: float = 0.05  # m: the translation follows the tangent this far ahead of the robot
+    cross_track_gain: float = 3.0  # 1/s: pull back onto the path
     max_speed: float = 0.35  # m/s
     max_accel: float = 0.6  # m/s²
     max_yaw_rate: float = 1.5  # rad/s
@@ -41,8 +49,9 @@ class FollowerConfig:
     goal_tolerance: float = 0.05  # m
     yaw_tolerance: float = 0.05  # rad
     heading_mode: str = "tangent"
-    stop_distance: float = 0.25  # m, range reading (from the chassis edge) that stops the robot
-    stop_cone: float = math.radians(35)  # rad, half-angle about the motion direction
+    stop_distance: float = 0.2  # m of travel before contact at which an echo stops the robot
+    robot_radius: float = 0.25  # m, the footprint that sweeps the corridor
+    corridor_margin: float = 0.02  # m added to the corridor's half-width (< the planner's margin)
     reading_max_age: float = 0.3  # s; older readings are ignored
     min_moving_speed: float = 0.02  # m/s; below this the motion direction is the look-ahead
 
@@ -79,6 +88,7 @@ class _Readings:
     valid: npt.NDArray[np.bool_]
     half_cone: float
     stamp: float
+    mount_radius: float
 
 
 class PathFollower:
@@ -124,14 +134,17 @@ class PathFollower:
         valid: npt.ArrayLike,
         stamp: float,
         cone: float = 0.0,
+        mount_radius: float | None = None,
     ) -> None:
-        """Latest reading of a sensor ring: bearings in base_link (rad), ranges from the chassis."""
+        """Latest reading of a sensor ring: bearings in base_link (rad), ranges from each
+        sensor's mount on a circle of `mount_radius` (default: robot_radius, the chassis edge)."""
         self._readings[source] = _Readings(
             np.asarray(bearings, dtype=np.float64),
             np.asarray(ranges, dtype=np.float64),
             np.asarray(valid, dtype=bool),
             0.5 * cone,
             float(stamp),
+            self.config.robot_radius if mount_radius is None else float(mount_radius),
         )
 
     # --- geometry -----------------------------------------------------------------------------
@@ -168,15 +181,28 @@ class PathFollower:
         return p[i] + t * seg, math.atan2(seg[1], seg[0])
 
     def _blocked(self, direction_body: float, now: float) -> str:
+        """Why moving along `direction_body` (rad, base_link) would soon hit an echo, or ""."""
         cfg = self.config
+        half = cfg.robot_radius + cfg.corridor_margin
         for name, r in self._readings.items():
-            if now - r.stamp > cfg.reading_max_age:
+            if now - r.stamp > cfg.reading_max_age or not r.valid.any():
                 continue
-            off = np.abs(wrap_angle(r.bearing - direction_body))
-            hit = r.valid & (r.ranges < cfg.stop_distance) & (off <= cfg.stop_cone + r.half_cone)
+            # echo points (axis and cone edges) relative to the motion direction
+            mx = r.mount_radius * np.cos(r.bearing)
+            my = r.mount_radius * np.sin(r.bearing)
+            spread = np.array([0.0, -r.half_cone, r.half_cone]) if r.half_cone > 0 else np.zeros(1)
+            ang = r.bearing[:, None] + spread[None, :] - direction_body
+            rng = r.ranges[:, None]
+            c, s = math.cos(direction_body), math.sin(direction_body)
+            ex = (mx * c + my * s)[:, None] + rng * np.cos(ang)
+            ey = (-mx * s + my * c)[:, None] + rng * np.sin(ang)
+            # travel until the round footprint touches the point (if it lies in the corridor)
+            in_corridor = (np.abs(ey) < half) & (ex > 0)
+            reach = ex - np.sqrt(np.maximum(cfg.robot_radius**2 - ey**2, 0.0))
+            hit = in_corridor & (reach < cfg.stop_distance) & r.valid[:, None]
             if hit.any():
-                k = int(np.flatnonzero(hit)[0])
-                return f"{name}[{k}] reads {r.ranges[k]:.2f} m ahead"
+                k = int(np.flatnonzero(hit.any(axis=1))[0])
+                return f"{name}[{k}] reads {r.ranges[k]:.2f} m, in the way"
         return ""
 
     # --- control --------------------------------------------------------------------------------
@@ -212,18 +238,29 @@ class PathFollower:
             self.state = REACHED
             return self._zero(0.0)
 
-        # --- translation: toward the look-ahead point, speed-limited near the goal
-        target, tangent = self._point_at(s + cfg.lookahead)
-        if remaining <= cfg.lookahead or dist_goal <= cfg.lookahead:
-            target = goal
-        to_target = target - xy
-        dist_target = float(np.hypot(*to_target))
+        # --- translation: along the path tangent just ahead of the projection, pulled back onto
+        # the path by the cross-track error; straight at the goal for the last `lead` metres.
+        # (Chasing a far look-ahead point would cut inside curves by ≈ L²/8R, more than the
+        # planner's safety margin around an inflated corner.)
         speed = min(
             cfg.max_speed, math.sqrt(2.0 * cfg.max_accel * remaining), cfg.position_gain * remaining
         )
         if dist_goal <= cfg.goal_tolerance:
             speed = 0.0
-        v_des = to_target / dist_target * speed if dist_target > 1e-9 else np.zeros(2)
+        _, tangent = self._point_at(s + cfg.lookahead)
+        if remaining <= cfg.lead or dist_goal <= cfg.lead:
+            to_target = goal - xy
+            dist_target = float(np.hypot(*to_target))
+            v_des = to_target / dist_target * speed if dist_target > 1e-9 else np.zeros(2)
+        else:
+            on_path, _ = self._point_at(s)
+            _, lead_heading = self._point_at(s + cfg.lead)
+            direction = np.array([math.cos(lead_heading), math.sin(lead_heading)])
+            v_des = speed * direction + cfg.cross_track_gain * (on_path - xy)
+            n = float(np.hypot(*v_des))
+            if n > speed > 0:
+                v_des *= speed / n
+            to_target = v_des
 
         # --- heading: tangent (then the final yaw near the end) or the final yaw throughout
         yaw_ref = goal_yaw if cfg.heading_mode == "goal" or remaining <= cfg.lookahead else tangent

@@ -27,24 +27,28 @@ from omnizen.stack.follower import (
     PathFollower,
 )
 from omnizen.stack.node import Node
+from omnizen.stack.robot import load_robot
 
-POSE_TOPICS = ("state/pose", "state/pose_map")
+POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")  # odom/wheel: no fusion running
 BEHAVIOUR = "follow_path"
 
 
 class FollowerNode(Node):
-    """Drives the robot along the planned path (holonomic pure pursuit)."""
+    """Drives the robot along the planned path (holonomic path following)."""
 
     def __init__(self, name: str = "follower", **kw: Any) -> None:
         super().__init__(name, **kw)
+        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
         self.rate = self.declare_param("rate", 20.0, "Hz, control rate")
         self.pose_topic = self.declare_param(
             "pose_topic", "state/pose", f"robot pose, one of {POSE_TOPICS}"
         )
         self.pose_timeout = self.declare_param("pose_timeout", 0.5, "s; older poses stop the robot")
+        self.robot = load_robot(robot_path or None)
         defaults = FollowerConfig()
         try:
             config = FollowerConfig(
+                robot_radius=self.robot.chassis_radius,
                 lookahead=self.declare_param("lookahead", defaults.lookahead, "m"),
                 max_speed=self.declare_param("max_speed", defaults.max_speed, "m/s"),
                 max_accel=self.declare_param("max_accel", defaults.max_accel, "m/s²"),
@@ -55,7 +59,9 @@ class FollowerNode(Node):
                     "heading_mode", defaults.heading_mode, f"one of {HEADING_MODES}"
                 ),
                 stop_distance=self.declare_param(
-                    "stop_distance", defaults.stop_distance, "m, range that stops"
+                    "stop_distance",
+                    defaults.stop_distance,
+                    "m of travel to an echo in the way that stops",
                 ),
                 reading_max_age=self.declare_param(
                     "reading_max_age", defaults.reading_max_age, "s"
@@ -102,8 +108,9 @@ class FollowerNode(Node):
         self._pose_time = self.now()
 
     def on_ranges(self, ring: str, msg: msgs.Ranges) -> None:
+        spec = self.robot.sonar if ring == "sonar" else self.robot.ir
         self.follower.observe_ranges(
-            ring, msg.yaw, msg.ranges, msg.valid, msg.header.stamp, msg.cone
+            ring, msg.yaw, msg.ranges, msg.valid, msg.header.stamp, msg.cone, spec.mount_radius
         )
 
     def on_goal(self, msg: msgs.Goal) -> None:

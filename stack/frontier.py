@@ -40,7 +40,9 @@ class FrontierConfig:
     )
     start_snap: float = 0.4  # m, the robot may stand inside the inflation margin
     min_unknown_width: int = 3  # cells; narrower unknown speckle is not a frontier
-    arrived_tolerance: float = 0.15  # m: a target this near the robot has nothing more to show
+    # m: with a value, a best target this near the robot is given up automatically (nothing
+    # more to see from here); None leaves arrival to the caller (who may look around first)
+    arrived_tolerance: float | None = None
     inflation: InflationConfig = field(default_factory=InflationConfig)
     occupied_threshold: int = OCCUPIED_THRESHOLD
     free_threshold: int = FREE_THRESHOLD
@@ -121,9 +123,17 @@ class FrontierExplorer:
         self.config = config or FrontierConfig()
         self.blacklist = np.zeros((0, 2))
 
-    def mark_failed(self, frontier: Frontier) -> None:
-        """Ignore this frontier's cells from now on (its target was reached or unreachable)."""
-        self.blacklist = np.vstack([self.blacklist, frontier.cells_xy])
+    def mark_failed(self, frontier: Frontier, near: float | None = None) -> None:
+        """Ignore this frontier's cells from now on (its target was reached or unreachable).
+
+        With `near`, only its cells within that distance (m) of the target: the part the robot
+        could have seen from there, while the rest of a long frontier stays worth visiting.
+        """
+        cells = frontier.cells_xy
+        if near is not None:
+            d = np.hypot(cells[:, 0] - frontier.target[0], cells[:, 1] - frontier.target[1])
+            cells = cells[d <= near]
+        self.blacklist = np.vstack([self.blacklist, cells])
 
     def _blacklisted(self, grid: GridMap) -> BoolArray:
         mask = np.zeros(grid.data.shape, dtype=bool)
@@ -140,6 +150,8 @@ class FrontierExplorer:
         """The frontiers of `grid` reachable from the robot, best first; done when none is."""
         cfg = self.config
         step = self._choose(grid, robot_xy)
+        if cfg.arrived_tolerance is None:
+            return step
         # Standing on the best target already: the frontier is not observable from here.
         robot = np.asarray(robot_xy, dtype=np.float64)[:2]
         while (

@@ -79,7 +79,7 @@ def serve(args: argparse.Namespace, transport: TransportConfig) -> int:
     node = MapServerNode(
         ns=args.ns,
         transport=transport,
-        params={"map": args.file, "republish_period": args.republish},
+        params={"file": args.file, "republish_period": args.republish},
     )
 
     def stop(_sig: int, _frame: FrameType | None) -> None:

@@ -1,7 +1,9 @@
-"""The map server node: a saved map_server map (YAML + image) published on `map`, latched.
+"""The map server node: a saved map, or a world's static obstacles, published on `map`.
 
-Late joiners get it from the latch; `republish_period` > 0 also re-sends it periodically
-(for tools that do not use latched subscriptions).
+`file` names a ROS map_server YAML (+ image); alternatively `world` names a world (shipped
+name or file) whose static shapes are rasterised at `resolution` — the "known map" of a
+simulated world. The map is latched, so late joiners get it; `republish_period` > 0 also
+re-sends it periodically (for tools that do not use latched subscriptions).
 """
 
 from __future__ import annotations
@@ -14,19 +16,30 @@ from omnizen.stack.mapio import load_map
 from omnizen.stack.node import Node
 
 
+def world_map(world: str, resolution: float) -> GridMap:
+    """The static obstacles of a world file as a trinary GridMap (via the simulator's raster)."""
+    from omnizen.sim.world import load_world
+
+    return load_world(world).occupancy(resolution).to_gridmap()
+
+
 class MapServerNode(Node):
-    """Publishes one saved map on `map`."""
+    """Publishes one map on `map`."""
 
     def __init__(self, name: str = "map_server", **kw: Any) -> None:
         super().__init__(name, **kw)
-        path = self.declare_param("map", "", "map YAML file (ROS map_server format)")
+        path = self.declare_param("file", "", "map YAML file (ROS map_server format)")
+        world = self.declare_param("world", "", "or: a world whose obstacles are the map")
+        resolution = self.declare_param("resolution", 0.05, "m per cell when rasterising a world")
         self.republish_period = self.declare_param(
             "republish_period", 0.0, "s between re-sends; 0: once"
         )
         self.frame = self.declare_param("frame", "map", "frame id of the map")
-        if not path:
-            raise ConfigError(f"node '{name}': parameter 'map' (a map YAML file) is required")
-        self.grid: GridMap = load_map(path)
+        if bool(path) == bool(world):
+            raise ConfigError(f"node '{name}': set exactly one of 'file' (a map YAML) and 'world'")
+        if not resolution > 0:
+            raise ConfigError(f"node '{name}': resolution must be > 0")
+        self.grid: GridMap = load_map(path) if path else world_map(world, resolution)
         self.grid.frame = self.frame
         self.map_pub = self.publisher("map", frame=self.frame)
         if self.republish_period > 0:

@@ -9,9 +9,10 @@ Each cell holds L = log(p / (1 - p)), starting at 0 (p = 0.5, unknown) and clamp
   from near the axis, and the cone's edges are where HC-SR04s are least reliable.
 - IR and lidar (rays): cells along the ray before the hit are free, the hit cell is occupied.
 
-A reading without an echo (valid False, or range ≥ max_range) is, by default, evidence of free
-space up to max_range - no_echo_margin; `no_echo="ignore"` drops it instead (use that when the
-sensor's dropouts are common). Every update is vectorised over the cells it touches: a window
+A reading without an echo (valid False, or range ≥ max_range) is, per sensor model, evidence
+of free space up to max_range - no_echo_margin (`no_echo="free"`: IR, lidar) or ignored
+(`"ignore"`: the sonar default, since HC-SR04s drop echoes on grazing or soft surfaces and a
+dropout would otherwise clear a 3.5 m cone straight through a wall). Every update is vectorised over the cells it touches: a window
 around the cone, or the samples along all rays, each cell updated at most once per reading.
 """
 
@@ -40,6 +41,11 @@ class SensorModel:
     l_occ: float = 1.0  # log-odds added to a hit cell (p = 0.73 after one hit)
     l_free: float = -1.2  # log-odds added to a traversed cell (p = 0.23 after one pass)
     hit_thickness: float = 0.0  # m, depth of the occupied band; 0: one cell
+    no_echo: str = "free"  # what a reading without an echo means: "free" or "ignore"
+
+    def __post_init__(self) -> None:
+        if self.no_echo not in NO_ECHO_POLICIES:
+            raise ValueError(f"no_echo {self.no_echo!r}: expected one of {NO_ECHO_POLICIES}")
 
 
 @dataclass(frozen=True)
@@ -52,16 +58,13 @@ class MapperConfig:
     l_max: float = 3.5
     # One lidar/IR reading is decisive (free ≤ 25, occupied ≥ 65 in the exported map); a sonar
     # cone needs two or three agreeing readings, its echo could come from anywhere on the arc.
-    sonar: SensorModel = field(default_factory=lambda: SensorModel(0.7, -0.5, 0.10))
+    sonar: SensorModel = field(default_factory=lambda: SensorModel(0.8, -0.7, 0.10, "ignore"))
     ir: SensorModel = field(default_factory=SensorModel)
     lidar: SensorModel = field(default_factory=SensorModel)
-    no_echo: str = "free"
     no_echo_margin: float = 0.5  # m below max_range that a no-echo reading still clears
     footprint_l_free: float = -2.0  # log-odds per footprint clearing (the robot is standing there)
 
     def __post_init__(self) -> None:
-        if self.no_echo not in NO_ECHO_POLICIES:
-            raise ValueError(f"no_echo {self.no_echo!r}: expected one of {NO_ECHO_POLICIES}")
         if not (self.resolution > 0 and self.width > 0 and self.height > 0):
             raise ValueError("mapper width, height and resolution must be positive")
         if not self.l_min < 0 < self.l_max:
@@ -125,8 +128,8 @@ class OccupancyMapper:
         c, s = math.cos(th), math.sin(th)
         return x + c * mx - s * my, y + s * mx + c * my, th + yaw
 
-    def _no_echo_range(self, max_range: float) -> float | None:
-        if self.config.no_echo == "ignore":
+    def _no_echo_range(self, max_range: float, model: SensorModel) -> float | None:
+        if model.no_echo == "ignore":
             return None
         reach = max_range - self.config.no_echo_margin
         return reach if reach > 0 else None
@@ -139,11 +142,13 @@ class OccupancyMapper:
         ranges: npt.ArrayLike,
         valid: npt.ArrayLike,
         model: SensorModel | None = None,
+        use: npt.ArrayLike | None = None,
     ) -> None:
         """One reading of a sonar or IR ring (ranges from each sensor's mount, in spec order).
 
         The sensor geometry (yaw, mount radius, cone) comes from the robot description;
-        cone > 0 uses the cone model, cone = 0 the ray model.
+        cone > 0 uses the cone model, cone = 0 the ray model. `use` (bool per sensor) limits
+        the update to some beams (default: all).
         """
         r = np.asarray(ranges, dtype=np.float64)
         ok = (
@@ -152,22 +157,23 @@ class OccupancyMapper:
             & (r < spec.max_range)
             & (r >= spec.min_range)
         )
+        selected = np.ones(spec.count, dtype=bool) if use is None else np.asarray(use, dtype=bool)
         ox, oy, heading = self._sensor_origins(pose, spec)
         if spec.cone > 0:
             mdl = model or self.config.sonar
-            for i in range(spec.count):  # a handful of sensors; the cells are vectorised
+            for i in np.flatnonzero(selected):  # a handful of sensors; the cells are vectorised
                 if ok[i]:
                     self._cone(ox[i], oy[i], heading[i], spec.cone, float(r[i]), True, mdl)
                 else:
-                    reach = self._no_echo_range(spec.max_range)
+                    reach = self._no_echo_range(spec.max_range, mdl)
                     if reach is not None:
                         self._cone(ox[i], oy[i], heading[i], spec.cone, reach, False, mdl)
         else:
             mdl = model or self.config.ir
-            reach = self._no_echo_range(spec.max_range)
-            use = ok | (reach is not None)
+            reach = self._no_echo_range(spec.max_range, mdl)
+            rays = selected & (ok | (reach is not None))
             dist = np.where(ok, r, reach if reach is not None else 0.0)
-            self._rays(ox[use], oy[use], heading[use], dist[use], ok[use], mdl)
+            self._rays(ox[rays], oy[rays], heading[rays], dist[rays], ok[rays], mdl)
 
     def update_scan(
         self,
@@ -178,13 +184,18 @@ class OccupancyMapper:
         range_max: float,
         model: SensorModel | None = None,
     ) -> None:
-        """A planar laser scan from the robot centre; angles in base_link, +inf = no return."""
+        """A planar laser scan from the robot centre; angles in base_link.
+
+        REP-117: +inf (or ≥ range_max) is no return, -inf (or < range_min) too close to tell:
+        ignored, like NaN.
+        """
         p = np.asarray(pose, dtype=np.float64)
         a = np.asarray(angles, dtype=np.float64)
         r = np.asarray(ranges, dtype=np.float64)
+        mdl = model or self.config.lidar
         hit = np.isfinite(r) & (r >= range_min) & (r < range_max)
-        reach = self._no_echo_range(range_max)
-        no_return = ~np.isfinite(r) | (r >= range_max)
+        reach = self._no_echo_range(range_max, mdl)
+        no_return = (r == np.inf) | (np.isfinite(r) & (r >= range_max))
         use = hit | (no_return & (reach is not None))
         dist = np.where(hit, r, reach if reach is not None else 0.0)
         n = int(use.sum())
@@ -194,7 +205,7 @@ class OccupancyMapper:
             p[2] + a[use],
             dist[use],
             hit[use],
-            model or self.config.lidar,
+            mdl,
         )
 
     def clear_footprint(self, pose: npt.ArrayLike, radius: float) -> None:

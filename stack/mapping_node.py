@@ -10,6 +10,7 @@ relative to the reading's stamp (else the reading is skipped and counted). The m
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -18,7 +19,7 @@ from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.mapping import NO_ECHO_POLICIES, MapperConfig, OccupancyMapper
 from omnizen.stack.node import Node
-from omnizen.stack.robot import RangeSensorSpec, load_robot
+from omnizen.stack.robot import load_robot
 
 POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")
 
@@ -34,9 +35,15 @@ class MapperNode(Node):
         resolution = self.declare_param("resolution", 0.05, "m per cell")
         origin_x = self.declare_param("origin_x", -10.0, "m, x of the map's lower-left corner")
         origin_y = self.declare_param("origin_y", -10.0, "m, y of the map's lower-left corner")
-        no_echo = self.declare_param(
-            "no_echo", "free", f"no-echo readings: one of {NO_ECHO_POLICIES}"
-        )
+        defaults = MapperConfig()
+        no_echo = {
+            ring: self.declare_param(
+                f"no_echo_{ring}",
+                getattr(defaults, ring).no_echo,
+                f"{ring} readings without an echo: one of {NO_ECHO_POLICIES}",
+            )
+            for ring in ("sonar", "ir", "lidar")
+        }
         margin = self.declare_param(
             "no_echo_margin", 0.5, "m below max range a no-echo reading clears"
         )
@@ -53,6 +60,11 @@ class MapperNode(Node):
         self.clear_footprint = self.declare_param(
             "clear_footprint", True, "mark the robot's footprint free"
         )
+        self.sonar_changed_only = self.declare_param(
+            "sonar_changed_only",
+            True,
+            "map only sonar beams whose reading changed (pings are sequenced)",
+        )
         self.frame = self.declare_param("frame", "map", "frame id of the published map")
         if self.pose_topic not in POSE_TOPICS:
             raise ConfigError(
@@ -66,7 +78,9 @@ class MapperNode(Node):
                 height=height,
                 resolution=resolution,
                 origin=(origin_x, origin_y, 0.0),
-                no_echo=no_echo,
+                sonar=replace(defaults.sonar, no_echo=no_echo["sonar"]),
+                ir=replace(defaults.ir, no_echo=no_echo["ir"]),
+                lidar=replace(defaults.lidar, no_echo=no_echo["lidar"]),
                 no_echo_margin=margin,
             )
         except ValueError as exc:
@@ -76,6 +90,7 @@ class MapperNode(Node):
         self._pose: np.ndarray | None = None
         self._pose_stamp = -np.inf
         self._dirty = True
+        self._last_sonar: tuple[np.ndarray, np.ndarray] | None = None
         self.skipped = 0  # readings without a recent enough pose
         self.mismatched = 0  # range messages whose sensor count differs from the robot description
 
@@ -83,9 +98,9 @@ class MapperNode(Node):
         pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
         self.subscribe(self.pose_topic, self.on_pose, pose_type)
         if self.use_sonar:
-            self.subscribe("sensors/sonar", lambda m: self.on_ranges(m, self.robot.sonar))
+            self.subscribe("sensors/sonar", lambda m: self.on_ranges("sonar", m))
         if self.use_ir:
-            self.subscribe("sensors/ir", lambda m: self.on_ranges(m, self.robot.ir))
+            self.subscribe("sensors/ir", lambda m: self.on_ranges("ir", m))
         if self.use_scan:
             self.subscribe("sensors/scan", self.on_scan)
         self.timer(1.0 / self.publish_rate, self.on_publish)
@@ -104,14 +119,28 @@ class MapperNode(Node):
             return None
         return self._pose
 
-    def on_ranges(self, msg: msgs.Ranges, spec: RangeSensorSpec) -> None:
+    def on_ranges(self, ring: str, msg: msgs.Ranges) -> None:
+        """A sonar or IR message; `ring` is "sonar" or "ir" (geometry from the robot description)."""
+        spec = self.robot.sonar if ring == "sonar" else self.robot.ir
         if len(msg.ranges) != spec.count:
             self.mismatched += 1
             return
         pose = self._pose_for(msg.header.stamp)
         if pose is None:
             return
-        self.mapper.update_ranges(pose, spec, msg.ranges, msg.valid)
+        ranges = np.asarray(msg.ranges, dtype=np.float64)
+        valid = np.asarray(msg.valid, dtype=bool)
+        use = np.ones(spec.count, dtype=bool)
+        if ring == "sonar" and self.sonar_changed_only:
+            # The sonars ping one at a time and every message repeats the other beams' last
+            # readings: map a beam only when its reading changed, so one echo counts once.
+            # (A beam re-reading the very same value is skipped too; that loses no new evidence.)
+            if self._last_sonar is not None:
+                use = (ranges != self._last_sonar[0]) | (valid != self._last_sonar[1])
+            self._last_sonar = (ranges.copy(), valid.copy())
+            if not use.any():
+                return
+        self.mapper.update_ranges(pose, spec, ranges, valid, use=use)
         self._dirty = True
 
     def on_scan(self, msg: msgs.LaserScan) -> None:

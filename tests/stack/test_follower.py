@@ -55,9 +55,9 @@ def test_follows_an_l_path_to_the_end_within_limits(mode):
     assert log[-1][2].state == REACHED
     assert np.hypot(*(pose[:2] - L_PATH[-1, :2])) <= cfg.goal_tolerance
     assert abs(wrap_angle(pose[2] - L_PATH[-1, 2])) <= cfg.yaw_tolerance
-    # stays near the path (pure pursuit cuts corners by less than the look-ahead)
+    # stays near the path: the right-angle corners cost < 10 cm (acceleration-limited turn)
     dev = max(_dist_to_polyline(p[:2], L_PATH[:, :2]) for _, p, _ in log)
-    assert dev < 0.5 * cfg.lookahead
+    assert dev < 0.10
     # speed and acceleration limits (world frame)
     v = np.array(
         [
@@ -77,6 +77,18 @@ def test_follows_an_l_path_to_the_end_within_limits(mode):
     assert np.abs(w).max() <= cfg.max_yaw_rate + 1e-9
     # it finishes in a sensible time: path length / max speed plus ramps and turning
     assert log[-1][0] < 3.5 / cfg.max_speed + 6.0
+
+
+def test_does_not_cut_inside_a_curve():
+    """Planned paths wrap inflated corners in arcs; the robot must stay on them, not inside."""
+    th = np.linspace(0.0, math.pi, 60)
+    arc = np.column_stack([0.5 * np.cos(th), 0.5 * np.sin(th), th + math.pi / 2])
+    f = PathFollower()
+    f.set_path(arc)
+    _, log = _run(f, arc[0].copy(), 20.0)
+    assert log[-1][2].state == REACHED
+    radius = np.array([np.hypot(p[0], p[1]) for _, p, _ in log])
+    assert radius.min() > 0.5 - 0.015 and radius.max() < 0.5 + 0.015
 
 
 def test_tangent_mode_faces_along_the_path():
@@ -110,8 +122,8 @@ def test_stops_for_an_obstacle_ahead_and_resumes_on_a_new_path():
     def obstacle(follower, pose, t):
         r = np.full(ir.count, ir.max_range)
         valid = np.zeros(ir.count, dtype=bool)
-        if pose[0] > 1.0:  # a wall appears 0.2 m in front of the chassis
-            r[0], valid[0] = 0.2, True
+        if pose[0] > 1.0:  # a wall appears 0.15 m in front of the chassis
+            r[0], valid[0] = 0.15, True
         follower.observe_ranges("ir", ir.yaw, r, valid, stamp=t, cone=ir.cone)
 
     pose, log = _run(f, np.array([0.0, 0.0, 0.0]), 30.0, obstacle)
@@ -124,6 +136,24 @@ def test_stops_for_an_obstacle_ahead_and_resumes_on_a_new_path():
     f.set_path(np.array([[pose[0], pose[1], 0.0], [pose[0], 1.0, 0.0]]))  # sideways, away from it
     out = f.step(pose, 100.02)
     assert out.state == FOLLOWING
+
+
+@pytest.mark.parametrize(
+    "direction_deg, blocked",
+    [(-20.0, True), (-45.0, True), (0.0, False), (60.0, False), (160.0, False)],
+)
+def test_an_echo_in_the_swept_corridor_blocks_even_off_axis(direction_deg, blocked):
+    """IR 6 (300 degrees) sees something 8 cm away, 0.29 m right of the robot centre line: in
+    the way when moving ahead-right, not when moving straight ahead (the footprint clears it)."""
+    f = PathFollower(FollowerConfig(heading_mode="goal", robot_radius=ROBOT.chassis_radius))
+    d = math.radians(direction_deg)
+    f.set_path(np.array([[0.0, 0.0, 0.0], [2.0 * math.cos(d), 2.0 * math.sin(d), 0.0]]))
+    r = np.full(6, 0.8)
+    valid = np.zeros(6, dtype=bool)
+    r[5], valid[5] = 0.08, True
+    f.observe_ranges("ir", ROBOT.ir.yaw, r, valid, stamp=0.0, mount_radius=ROBOT.ir.mount_radius)
+    out = f.step(np.zeros(3), 0.01)
+    assert (out.state == BLOCKED) == blocked
 
 
 def test_readings_behind_or_stale_do_not_block():

@@ -81,7 +81,7 @@ def test_exploring_two_rooms_with_a_lidar_maps_the_reachable_space():
     mapper = OccupancyMapper(
         MapperConfig(width=10.0, height=6.0, resolution=0.05, origin=(0.0, 0.0, 0.0))
     )
-    explorer = FrontierExplorer(FrontierConfig(inflation=INFLATION))
+    explorer = FrontierExplorer(FrontierConfig(inflation=INFLATION, arrived_tolerance=0.15))
     planner = Planner(PlannerConfig(algorithm="astar", inflation=INFLATION))
     angles = np.linspace(-math.pi, math.pi, 180, endpoint=False)
     pose = np.array([1.5, 3.0, 0.0])

@@ -25,7 +25,7 @@ def test_save_gets_the_served_map(tmp_path, capsys):
     grid = walled_box(4.0, 3.0, 0.05)
     add_box(grid, 1.0, 1.0, 2.0, 2.0, value=-1)
     served, _ = save_map(grid, tmp_path / "served")
-    server = MapServerNode(ns=ns, transport=transport, params={"map": str(served)})
+    server = MapServerNode(ns=ns, transport=transport, params={"file": str(served)})
     thread = threading.Thread(target=server.spin, daemon=True)
     thread.start()
     try:

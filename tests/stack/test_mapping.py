@@ -6,7 +6,7 @@ from scipy.ndimage import distance_transform_edt
 
 from omnizen.planners.synthetic import add_box, walled_box
 from omnizen.stack.gridmap import GridMap
-from omnizen.stack.mapping import MapperConfig, OccupancyMapper
+from omnizen.stack.mapping import MapperConfig, OccupancyMapper, SensorModel
 from omnizen.stack.robot import load_robot
 
 from .raycast import cast, ring_reading
@@ -107,8 +107,9 @@ def test_no_echo_policy():
     pose = np.array([6.0, 6.0, 0.0])
     r, ok = ring_reading(truth, pose, spec)
     assert not ok.any()
+    free_sonar = SensorModel(0.7, -0.5, 0.1, no_echo="free")
     free_mapper = OccupancyMapper(
-        MapperConfig(width=12, height=12, origin=(0, 0, 0), no_echo="free")
+        MapperConfig(width=12, height=12, origin=(0, 0, 0), sonar=free_sonar)
     )
     free_mapper.update_ranges(pose, spec, r, ok)
     ahead = (
@@ -121,9 +122,13 @@ def test_no_echo_policy():
         6.0 + (spec.mount_radius + 3.9) * math.sin(spec.yaw[0]),
     )
     assert free_mapper.to_gridmap().value_at(*far) == -1  # beyond max_range - margin
-    ignore = OccupancyMapper(MapperConfig(width=12, height=12, origin=(0, 0, 0), no_echo="ignore"))
+    ignore = OccupancyMapper(MapperConfig(width=12, height=12, origin=(0, 0, 0)))  # sonar default
     ignore.update_ranges(pose, spec, r, ok)
     assert not ignore.seen.any()
+    # IR: nothing within 0.8 m clears the first 0.3 m of each beam by default
+    r_ir, ok_ir = ring_reading(truth, pose, ROBOT.ir)
+    ignore.update_ranges(pose, ROBOT.ir, r_ir, ok_ir)
+    assert ignore.to_gridmap().value_at(6.0 + ROBOT.ir.mount_radius + 0.2, 6.0) <= 25
 
 
 def test_logodds_are_clamped_so_the_map_can_change():

@@ -83,7 +83,7 @@ def test_mapper_node_maps_scans_on_the_pose_and_publishes_when_changed(nodes):
     assert grid.value_at(0.07, 2.98) >= 65 and grid.value_at(2.0, 2.98) <= 25
     late = msgs.Ranges(ranges=[1.0] * 3, valid=[True] * 3, yaw=list(ROBOT.sonar.yaw))
     late.header.stamp = 11.0  # a second after the newest pose: not placed
-    node.on_ranges(late, ROBOT.sonar)
+    node.on_ranges("sonar", late)
     assert node.skipped == 2
 
 
@@ -96,7 +96,7 @@ def test_map_server_serves_the_saved_map(tmp_path, nodes):
     grid = walled_box(3.0, 2.0, 0.05)
     grid.data[10:15, 10:20] = -1
     yaml_file, _ = save_map(grid, tmp_path / "m")
-    node = _make(MapServerNode, map=str(yaml_file))
+    node = _make(MapServerNode, file=str(yaml_file))
     nodes.append(node)
     node.map_pub = Recorder()
     node.on_start()
@@ -104,8 +104,19 @@ def test_map_server_serves_the_saved_map(tmp_path, nodes):
     assert np.array_equal(sent.data, grid.data) and sent.resolution == 0.05
     with pytest.raises(ConfigError):
         MapServerNode(
-            transport=isolated_transport(), params={"map": str(tmp_path / "missing.yaml")}
+            transport=isolated_transport(), params={"file": str(tmp_path / "missing.yaml")}
         )
+    with pytest.raises(ConfigError, match="exactly one"):
+        MapServerNode(transport=isolated_transport(), params={})
+
+
+def test_map_server_serves_a_worlds_obstacles(nodes):
+    node = _make(MapServerNode, world="room")
+    nodes.append(node)
+    node.map_pub = Recorder()
+    node.on_start()
+    grid = GridMap.from_msg(node.map_pub.sent[0])
+    assert grid.occupied_mask().any() and grid.free_mask().sum() > grid.occupied_mask().sum()
 
 
 def _run_follower(node: FollowerNode, pose: np.ndarray, seconds: float) -> np.ndarray:
@@ -168,12 +179,32 @@ def _explore_world() -> GridMap:
     return grid
 
 
-def test_explore_node_sends_frontier_goals_then_finishes(nodes):
+def _explore_node(nodes, grid: GridMap) -> ExploreNode:
     node = _make(ExploreNode)
     nodes.append(node)
-    node.goal_pub, node.status_pub = Recorder(), Recorder()
-    node.on_map(_explore_world().to_msg())
+    node.goal_pub, node.status_pub, node.twist_pub = Recorder(), Recorder(), Recorder()
+    node.on_map(grid.to_msg())
     node.on_pose(_odom(1.0, 2.0, 0.0, 10.0))
+    return node
+
+
+def _look(node: ExploreNode) -> None:
+    """Let a look-around run to its end (sim time advanced by hand), turning all the way."""
+    assert node.looking
+    while node.looking:
+        node.on_look()
+        node.clock.set_sim_time(node.now() + 0.1)
+    node.on_look()
+
+
+def test_explore_node_looks_around_then_sends_frontier_goals_then_finishes(nodes):
+    node = _explore_node(nodes, _explore_world())
+    node.on_tick()  # first: a turn on the spot
+    assert node.goal_pub.sent == [] and node.status_pub.sent[-1].message == "looking around"
+    _look(node)
+    turning = [t.wz for t in node.twist_pub.sent]
+    assert turning[0] == node.look_rate and turning[-1] == 0.0
+    assert sum(turning) * 0.1 == pytest.approx(2 * math.pi, abs=0.1)
     node.on_tick()
     goal = node.goal_pub.sent[-1]
     assert goal.command == "go" and 3.0 < goal.x < 4.0
@@ -188,11 +219,53 @@ def test_explore_node_sends_frontier_goals_then_finishes(nodes):
     assert final.state == "done" and final.outcome == "reached"
 
 
+def test_explore_node_looks_on_arrival_and_gives_up_what_stays_unseen(nodes):
+    node = _explore_node(nodes, _explore_world())
+    node.on_tick()
+    _look(node)
+    node.on_tick()
+    goal = node.goal_pub.sent[-1]
+    node.on_pose(_odom(goal.x, goal.y, 0.0, node.now()))
+    node.on_status(
+        msgs.BehaviourStatus(behaviour="follow_path", goal_id=goal.goal_id, outcome="reached")
+    )
+    node.on_tick()
+    assert node.looking  # arrived: look around before deciding
+    _look(node)
+    node.on_tick()  # the (static) frontier is still there: given up within 1 m of the target
+    nxt = node.goal_pub.sent[-1]
+    assert nxt.command == "go" and nxt.goal_id == goal.goal_id + 1
+    assert math.hypot(nxt.x - goal.x, nxt.y - goal.y) > 0.5  # another part of the long frontier
+
+
 def test_explore_node_is_done_at_once_on_a_complete_map(nodes):
-    node = _make(ExploreNode)
-    nodes.append(node)
-    node.goal_pub, node.status_pub = Recorder(), Recorder()
-    node.on_map(walled_box(6.0, 4.0, 0.05).to_msg())
-    node.on_pose(_odom(1.0, 2.0, 0.0, 10.0))
+    node = _explore_node(nodes, walled_box(6.0, 4.0, 0.05))
+    node.on_tick()
+    _look(node)
     node.on_tick()
     assert node.done and node.goal_pub.sent[-1].command == "stop"
+
+
+def test_mapper_node_counts_each_sequenced_sonar_ping_once(nodes):
+    node = _make(MapperNode, width=8.0, height=6.0, origin_x=0.0, origin_y=0.0, use_ir=False)
+    nodes.append(node)
+    node.on_pose(_odom(4.0, 3.0, 0.0, 10.0))
+    base = node.mapper.logodds.copy()
+
+    def ping(ranges):
+        m = msgs.Ranges(ranges=ranges, valid=[True] * 3, yaw=list(ROBOT.sonar.yaw), max_range=4.0)
+        m.header.stamp = 10.0
+        node.on_ranges("sonar", m)
+        return node.mapper.logodds - base
+
+    first = ping([1.0, 2.0, 3.0]).copy()
+    again = ping([1.0, 2.0, 3.0])  # the same three readings repeated: nothing new
+    assert np.array_equal(first, again)
+    again = again.copy()
+    changed = ping([1.0, 2.5, 3.0])  # only the second sonar pinged
+    diff = changed != again
+    assert diff.any()
+    # every cell that changed lies in the second sonar's cone (boresight +60 degrees)
+    xs, ys = node.mapper.to_gridmap().cell_centres()
+    bearing = np.degrees(np.arctan2(ys[diff] - 3.0, xs[diff] - 4.0))
+    assert np.all(np.abs(bearing - 60.0) < 15.0)

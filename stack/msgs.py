@@ -74,10 +74,11 @@ class ArraySpec:
     def pack(self, arr: np.ndarray) -> dict[str, Any]:
         data = np.ascontiguousarray(arr, dtype=np.dtype(self.dtype).newbyteorder("<"))
         raw: bytes | memoryview = memoryview(data).cast("B") if data.size else b""  # type: ignore[arg-type]
-        if self.compress:
+        compress = self.compress and _has_runs(data)
+        if compress:
             raw = zlib.compress(raw, 1)
         packed: dict[str, Any] = {"s": list(arr.shape), "b": raw}
-        if self.compress:
+        if compress:
             packed["z"] = True
         return packed
 
@@ -106,6 +107,16 @@ class ArraySpec:
         except ValueError as exc:
             raise DecodeError(str(exc)) from exc
         return arr
+
+
+def _has_runs(data: np.ndarray) -> bool:
+    """True if values repeat in runs (mean length >= 4), as in maps' unknown and free areas.
+
+    Deflate gains little elsewhere: on noise-like 40 KB grids it costs ~0.6 ms to encode and
+    ~0.2 ms to decode for ~15 % fewer bytes. Counting runs costs a few µs.
+    """
+    flat = data.reshape(-1)
+    return flat.size > 1 and 4 * (int(np.count_nonzero(flat[1:] != flat[:-1])) + 1) <= flat.size
 
 
 def array(dtype: str, *shape: int | None, finite: bool = True, compress: bool = False) -> Any:
@@ -499,13 +510,20 @@ def _required(cls: type[Message]) -> frozenset[str]:
 
 
 def _check_scalars(msg: Message) -> None:
+    # Values of exactly the declared type (the usual case) need no conversion: the fast
+    # path skips a call per field, which is most of a small message's codec time.
     for name, (kind, finite) in _scalars(type(msg)).items():
         value = getattr(msg, name)
+        if type(value) is kind and (kind is not float or not finite or math.isfinite(value)):
+            continue
         setattr(msg, name, _check_value(value, kind, finite, name))
     h = msg.header
-    h.stamp = _check_value(h.stamp, float, True, "header.stamp")
-    h.seq = _check_value(h.seq, int, True, "header.seq")
-    h.frame = _check_value(h.frame, str, True, "header.frame")
+    if type(h.stamp) is not float or not math.isfinite(h.stamp):
+        h.stamp = _check_value(h.stamp, float, True, "header.stamp")
+    if type(h.seq) is not int:
+        h.seq = _check_value(h.seq, int, True, "header.seq")
+    if type(h.frame) is not str:
+        h.frame = _check_value(h.frame, str, True, "header.frame")
 
 
 def _check_value(value: Any, kind: type, finite: bool, name: str) -> Any:

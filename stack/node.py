@@ -5,8 +5,13 @@ namespace, runs timers on its clock (sim time or wall time), reads declared para
 announces itself with a liveliness token `{ns}/@node/<name>`, and shuts down cleanly.
 
 Threading: Zenoh delivers samples on its own threads. The node decodes them there, then
-hands them to one executor thread (the one that calls `spin()`), which also runs the timers.
-So a node's own callbacks never run concurrently and need no locks.
+hands them to the executor (the thread that calls `spin()`), which also runs the timers.
+A node's own callbacks never run concurrently and need no locks: they run one at a time,
+in arrival order, under the executor lock. That lock is held by the node's own code at all
+times except while the executor is blocked waiting for work; a sample that arrives then,
+with nothing queued, runs its callback directly on the Zenoh thread that decoded it. This
+saves a thread wake-up per message (the main cost of a hand-off on a loaded machine) and
+changes nothing else: timers, `call_soon` and everything queued still run on the executor.
 
 Sketch of a node::
 
@@ -140,6 +145,11 @@ class Node:
         self.log = NodeLogger(name, self.clock.now)
         self.stats = NodeStats()
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        # Held whenever node code may run; released only while the executor waits for work.
+        self._exec_lock = threading.Lock()
+        self._exec_lock.acquire()
+        self._backlog = 0  # queued callbacks not yet run; guarded by _backlog_lock
+        self._backlog_lock = threading.Lock()
         self._timers: list[Timer] = []
         self._closers: list[Callable[[], None]] = []
         self._stop = threading.Event()
@@ -191,7 +201,7 @@ class Node:
                 self._count_decode_error(topic, exc)
                 return
             self.stats.received += 1
-            self._queue.put((callback, msg))
+            self._dispatch(callback, msg)
 
         if topic in LATCHED_TOPICS if latched is None else latched:
             sub: Any = zext.declare_advanced_subscriber(
@@ -218,7 +228,9 @@ class Node:
 
     def call_soon(self, callback: Callable[[], None]) -> None:
         """Run `callback()` on the executor thread (safe from any thread)."""
-        self._queue.put((lambda _msg: callback(), None))
+        with self._backlog_lock:
+            self._backlog += 1
+            self._queue.put((lambda _msg: callback(), None))
 
     # ------------------------------------------------------------------ time
     def now(self) -> float:
@@ -268,6 +280,32 @@ class Node:
                 )
 
     # ------------------------------------------------------------------ executor
+    def _dispatch(self, callback: Callable[[Any], None], msg: Any) -> None:
+        """From a Zenoh thread: run now if the executor is idle and nothing is queued, else queue."""
+        with self._backlog_lock:
+            inline = self._backlog == 0 and self._exec_lock.acquire(blocking=False)
+            if not inline:
+                self._backlog += 1
+                self._queue.put((callback, msg))
+        if inline:
+            try:
+                self._run_callback(callback, msg)
+            finally:
+                self._exec_lock.release()
+
+    def _next_item(self, timeout: float) -> Any:
+        """The next queued item; blocks up to `timeout` with the executor lock released."""
+        try:
+            return self._queue.get_nowait()
+        except queue.Empty:
+            if timeout <= 0:
+                raise
+        self._exec_lock.release()
+        try:
+            return self._queue.get(timeout=timeout)
+        finally:
+            self._exec_lock.acquire()
+
     def _run_due_timers(self) -> float | None:
         """Fire due timers; return the earliest next due time (clock seconds) or None."""
         if not self.clock.started:
@@ -294,7 +332,7 @@ class Node:
             if wall is not None:
                 wait = min(wait, wall)
             try:
-                item = self._queue.get(timeout=max(0.0, wait))
+                item = self._next_item(max(0.0, wait))
             except queue.Empty:
                 if time.monotonic() >= deadline:
                     self._run_due_timers()
@@ -306,6 +344,8 @@ class Node:
             if item is not _WAKE:
                 callback, msg = item
                 self._run_callback(callback, msg)
+                with self._backlog_lock:
+                    self._backlog -= 1
 
     def spin(self, until: Callable[[], bool] | None = None) -> None:
         """Run the executor until shutdown is requested (or `until()` turns true)."""

@@ -1,0 +1,139 @@
+"""Bug2 on synthetic range data: the state machine, its outcomes and pre-emption."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from omnizen.stack.behaviours.bug2 import (
+    ABORTED,
+    BOUNDARY_FOLLOWING,
+    DONE,
+    IDLE,
+    MOTION_TO_GOAL,
+    REACHED,
+    TIMED_OUT,
+    UNREACHABLE,
+    Bug2,
+    Bug2Params,
+)
+from omnizen.stack.behaviours.limits import Twist
+from omnizen.stack.errors import ConfigError
+
+from .synthetic import ROBOT, Arena, drive, world
+
+START = (1.0, 3.0, 0.0)
+GOAL = (7.0, 3.0)
+
+
+def run_to_end(bug: Bug2, arena: Arena, duration: float = 200.0):
+    return drive(bug, arena, START, duration, until=lambda t, p: not bug.active)
+
+
+def started(params: Bug2Params | None = None, goal=GOAL) -> Bug2:
+    bug = Bug2(ROBOT, params)
+    bug.set_goal(goal, START, 0.0)
+    return bug
+
+
+def test_free_floor_goes_straight_to_the_goal() -> None:
+    bug = started()
+    run = run_to_end(bug, Arena.of(world(size=(8.0, 6.0))))
+    st = bug.status
+    assert (st.state, st.outcome) == (DONE, REACHED)
+    assert st.hit_points == [] and st.leave_points == []
+    assert np.hypot(*(run.poses[-1, :2] - GOAL)) <= bug.params.goal_tolerance
+    assert np.abs(run.poses[:, 1] - 3.0).max() < 0.05  # on the M-line all the way
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_goes_round_a_wall_across_the_m_line_and_leaves_it_closer_to_the_goal(side: str) -> None:
+    from omnizen.stack.behaviours.wallfollow import WallFollowParams
+
+    arena = Arena.of(world(walls=[((4.0, 1.5), (4.0, 4.5))], size=(8.0, 6.0)))
+    bug = Bug2(ROBOT, follow=WallFollowParams(side=side))
+    bug.set_goal(GOAL, START, 0.0)
+    states = []
+    run = drive(bug, arena, START, 200.0, until=lambda t, p: not bug.active,
+                before_step=lambda t, p: states.append(bug.status.state))
+    st = bug.status
+    assert st.outcome == REACHED
+    assert len(st.hit_points) == 1 and len(st.leave_points) == 1
+    hit, leave = np.array(st.hit_points[0]), np.array(st.leave_points[0])
+    assert hit[0] < 4.0 < leave[0]  # hit before the wall, left beyond it
+    assert abs(leave[1] - 3.0) < 0.1  # on the M-line
+    assert np.hypot(*(leave - GOAL)) < np.hypot(*(hit - GOAL)) - bug.params.leave_margin
+    # Right-hand following turns left at the wall (up, +y), left-hand turns right.
+    detour = run.poses[:, 1].max() if side == "right" else -run.poses[:, 1].min()
+    assert detour > (4.5 if side == "right" else -1.5)
+    assert run.clearance.min() > 0.1
+    assert states[0] == MOTION_TO_GOAL and BOUNDARY_FOLLOWING in states
+
+
+def test_a_goal_inside_a_closed_pen_is_reported_unreachable_after_one_lap() -> None:
+    pen = [((5.0, 2.0), (7.5, 2.0)), ((7.5, 2.0), (7.5, 4.0)), ((7.5, 4.0), (5.0, 4.0)), ((5.0, 4.0), (5.0, 2.0))]
+    arena = Arena.of(world(walls=pen, size=(9.0, 6.0)))
+    bug = started(goal=(6.2, 3.0))
+    run = drive(bug, arena, START, 300.0, until=lambda t, p: not bug.active)
+    st = bug.status
+    assert st.outcome == UNREACHABLE
+    assert len(st.hit_points) == 1 and st.leave_points == []
+    assert np.hypot(*(run.poses[-1, :2] - st.hit_points[0])) < bug.params.return_radius
+    # It went all the way round the pen: past its far side.
+    assert run.poses[:, 0].max() > 7.5
+    assert run.clearance.min() > 0.1
+
+
+def test_the_timeout_ends_the_run_and_stops_the_robot() -> None:
+    bug = started(Bug2Params(timeout=3.0))
+    run = run_to_end(bug, Arena.of(world(size=(8.0, 6.0))), duration=10.0)
+    assert bug.status.outcome == TIMED_OUT
+    assert 3.0 <= run.times[-1] <= 3.2
+    assert bug.step(run.poses[-1], 20.0) == Twist(0.0, 0.0, 0.0)  # stopped once decelerated
+
+
+def test_stop_aborts_and_a_new_goal_pre_empts_the_running_one() -> None:
+    arena = Arena.of(world(size=(8.0, 6.0)))
+    bug = started()
+    run = drive(bug, arena, START, 2.0)
+    bug.stop(2.0)
+    assert (bug.status.state, bug.status.outcome) == (DONE, ABORTED)
+    pose = run.poses[-1]
+    speeds = [Twist(*bug.step(pose, 2.0 + 0.05 * k)).speed for k in range(1, 20)]
+    assert speeds[-1] == 0.0 and all(a >= b for a, b in zip(speeds, speeds[1:], strict=False))
+
+    bug.set_goal((7.0, 5.0), pose, 3.0, goal_id=7)
+    first = bug.status
+    bug.set_goal((7.0, 1.0), pose, 3.5, goal_id=8)
+    assert (first.outcome, bug.status.state, bug.status.goal_id) == (ABORTED, MOTION_TO_GOAL, 8)
+    assert bug.status.goal == (7.0, 1.0) and bug.status.outcome == ""
+
+
+def test_waits_for_an_obstacle_to_stand_still_before_calling_it_a_hit() -> None:
+    arena = Arena.of(world(walls=[((3.0, 2.0), (3.0, 4.0))], size=(8.0, 6.0)))
+    bug = started(Bug2Params(static_time=1.0))
+    first_follow = []
+    drive(bug, arena, START, 20.0, until=lambda t, p: bug.status.state == BOUNDARY_FOLLOWING,
+          before_step=lambda t, p: first_follow.append((t, bug.status.message)))
+    waits = [t for t, m in first_follow if m.startswith("obstacle ahead")]
+    assert waits, "it should have stopped to watch the wall"
+    assert first_follow[-1][0] - waits[0] >= 1.0 - 0.05 - 1e-9  # one step of slack: seen before a step
+
+
+def test_idle_bug2_commands_nothing() -> None:
+    bug = Bug2(ROBOT)
+    assert bug.status.state == IDLE
+    assert bug.step((0.0, 0.0, 0.0), 0.0) == Twist(0.0, 0.0, 0.0)
+    bug.stop(0.0)
+    assert bug.status.state == IDLE and bug.status.outcome == ""
+    with pytest.raises(ValueError):
+        bug.set_goal((math.nan, 0.0), (0.0, 0.0, 0.0), 0.0)
+
+
+def test_bad_parameters_are_config_errors() -> None:
+    with pytest.raises(ConfigError, match="leave_gap"):
+        Bug2Params(hit_gap=0.5, leave_gap=0.4)
+    with pytest.raises(ConfigError, match="goal_tolerance"):
+        Bug2Params(goal_tolerance=0.0)

@@ -514,7 +514,7 @@ def _check_scalars(msg: Message) -> None:
     # path skips a call per field, which is most of a small message's codec time.
     for name, (kind, finite) in _scalars(type(msg)).items():
         value = getattr(msg, name)
-        if type(value) is kind and (kind is not float or not finite or math.isfinite(value)):
+        if type(value) is kind and (kind is not float or not finite or math.isfinite(value)):  # type: ignore[arg-type]
             continue
         setattr(msg, name, _check_value(value, kind, finite, name))
     h = msg.header

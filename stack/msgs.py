@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import MISSING, dataclass, field, fields
 from collections.abc import Callable
+from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar, TypeVar, get_type_hints
 
 import msgpack

@@ -54,3 +54,24 @@ def test_explore_then_plan_on_the_saved_map(network: Network, tmp_path: Path) ->
     code, result = run_scenario(network, "room", "--behaviour", "plan", "--map", str(tmp_path / "room_map.yaml"),
                                 "--goal", "6.2,4.2", "--max-sim-time", "120")
     assert_reached(code, result)
+
+
+@pytest.mark.parametrize("world", ["empty", "room", "maze", "obstacles", "moving"])
+def test_bug2_reaches_the_goal_in_every_shipped_world(network: Network, world: str) -> None:
+    code, result = run_scenario(network, world, "--behaviour", "bug2", "--max-sim-time", "400")
+    assert_reached(code, result)
+    assert result["pose_rmse_m"] < 0.2  # it navigated on the fused pose, which stayed honest
+
+
+def test_bug2_reports_an_enclosed_goal_unreachable(network: Network) -> None:
+    code, result = run_scenario(network, "enclosed", "--behaviour", "bug2", "--max-sim-time", "600")
+    assert result["outcome"] == "unreachable", result
+    assert result["goal_reachable"] is False
+    assert code == 0  # correctly reported
+    assert result["collisions"] == 0
+    assert result["hit_points"], "Bug2 must have hit the enclosure"
+
+
+def test_wallfollow_exits_the_maze_with_the_right_hand_rule(network: Network) -> None:
+    code, result = run_scenario(network, "maze", "--behaviour", "wallfollow", "--max-sim-time", "600")
+    assert_reached(code, result)

@@ -10,12 +10,12 @@ the sensor index (1-based) for the per-sensor kinds (sonar, IR).
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from omnizen.bridge.rmw_zenoh import QoS, normalise_namespace
+from omnizen.stack.configfile import read_toml
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.robot import config_path
 
@@ -244,10 +244,4 @@ def _check_shared_topics(cfg: BridgeConfig) -> None:
 def load_bridge(path: str | Path | None = None) -> BridgeConfig:
     """Load a bridge config; None means the shipped `configs/bridge.toml`."""
     p = Path(path) if path is not None else config_path(DEFAULT_BRIDGE)
-    try:
-        doc = tomllib.loads(p.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read bridge config: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: invalid TOML: {exc}") from exc
-    return parse_bridge(doc, str(p))
+    return parse_bridge(read_toml(p, "bridge config"), str(p))

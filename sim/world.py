@@ -11,7 +11,6 @@ MuJoCo model, the occupancy raster and the plots all read the same shapes.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from omnizen.stack.configfile import read_toml
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.gridmap import GridMap
 from omnizen.stack.robot import config_path
@@ -474,13 +474,7 @@ def shipped_worlds() -> list[str]:
 def load_world(name_or_path: str | Path) -> World:
     """Load a world by shipped name or file path."""
     p = resolve_world(name_or_path)
-    try:
-        doc = tomllib.loads(p.read_text())
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read world file: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: invalid TOML: {exc}") from exc
-    return parse_world(doc, str(p), p.parent)
+    return parse_world(read_toml(p, "world file"), str(p), p.parent)
 
 
 # --------------------------------------------------------------------------- writing

@@ -27,11 +27,11 @@ override one parameter of another group.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from omnizen.stack.configfile import read_toml
 from omnizen.stack.errors import ConfigError
 
 RESTART_POLICIES = ("never", "on-failure", "always")
@@ -90,17 +90,6 @@ class GroupConfig:
         return order
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such group file") from None
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: invalid TOML: {exc}") from exc
-
-
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in over.items():
@@ -115,7 +104,7 @@ def _raw_group(path: Path, seen: tuple[Path, ...]) -> dict[str, Any]:
     path = path.resolve()
     if path in seen:
         raise ConfigError(f"{path}: include cycle: {' -> '.join(str(p) for p in (*seen, path))}")
-    doc = _read_toml(path)
+    doc = read_toml(path, "group file")
     unknown_top = set(doc) - {"group", "nodes"}
     if unknown_top:
         raise ConfigError(f"{path}: unknown table(s) {sorted(unknown_top)}; expected [group] and [nodes.*]")

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import hashlib
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from omnizen.stack.configfile import read_toml
 from omnizen.stack.errors import ConfigError
 
 DEFAULT_ROBOT = "robot.toml"
@@ -241,12 +241,4 @@ def config_path(name: str) -> Path:
 def load_robot(path: str | Path | None = None) -> RobotSpec:
     """Load a robot description; None means the shipped `configs/robot.toml`."""
     p = Path(path) if path is not None else config_path(DEFAULT_ROBOT)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read robot description: {exc.strerror}") from exc
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: invalid TOML: {exc}") from exc
-    return parse_robot(doc, str(p))
+    return parse_robot(read_toml(p, "robot description"), str(p))

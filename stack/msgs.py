@@ -30,15 +30,18 @@ T = TypeVar("T")
 
 
 def _per_class(fn: Callable[[Any], T]) -> Callable[[Any], T]:
-    """Memoise a schema lookup per message class (classes are few, lookups are hot)."""
-    memo: dict[Any, T] = {}
+    """Memoise a schema lookup per message class (classes are few, lookups are hot).
 
-    def lookup(cls: Any) -> T:
-        if cls not in memo:
-            memo[cls] = fn(cls)
-        return memo[cls]
+    The lookup is a dict's own `__getitem__` (C code, no Python frame per call); a miss
+    computes the entry through `__missing__`.
+    """
 
-    return lookup
+    class Memo(dict[Any, T]):
+        def __missing__(self, cls: Any) -> T:
+            value = self[cls] = fn(cls)
+            return value
+
+    return Memo().__getitem__
 
 
 # --------------------------------------------------------------------------- field specs
@@ -50,10 +53,17 @@ class ArraySpec:
     shape: tuple[int | None, ...]
     finite: bool = True
     compress: bool = False
+    # numpy dtype objects, built once: constructing them costs ~1 µs per use on hot paths.
+    native: np.dtype = field(init=False, repr=False, compare=False)
+    wire: np.dtype = field(init=False, repr=False, compare=False)  # little-endian
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "native", np.dtype(self.dtype))
+        object.__setattr__(self, "wire", np.dtype(self.dtype).newbyteorder("<"))
 
     def coerce(self, value: Any, name: str) -> np.ndarray:
         """Convert user input (list, array) to the declared dtype/shape, or raise ValueError."""
-        arr = np.asarray(value, dtype=np.dtype(self.dtype))
+        arr = np.asarray(value, dtype=self.native)
         if arr.ndim == 1 and len(self.shape) > 1 and arr.size == 0:
             arr = arr.reshape((0, *[d or 0 for d in self.shape[1:]]))
         self.check(arr, name)
@@ -65,14 +75,14 @@ class ArraySpec:
         for got, want in zip(arr.shape, self.shape, strict=True):
             if want is not None and got != want:
                 raise ValueError(f"field '{name}': expected shape {self._shape_text()}, got {arr.shape}")
-        if self.finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        if self.finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
             raise ValueError(f"field '{name}': NaN or inf not allowed")
 
     def _shape_text(self) -> str:
         return "(" + ", ".join("N" if d is None else str(d) for d in self.shape) + ")"
 
     def pack(self, arr: np.ndarray) -> dict[str, Any]:
-        data = np.ascontiguousarray(arr, dtype=np.dtype(self.dtype).newbyteorder("<"))
+        data = np.ascontiguousarray(arr, dtype=self.wire)
         raw: bytes | memoryview = memoryview(data).cast("B") if data.size else b""  # type: ignore[arg-type]
         compress = self.compress and _has_runs(data)
         if compress:
@@ -95,13 +105,13 @@ class ArraySpec:
                 raw = zlib.decompress(raw)
             except zlib.error as exc:
                 raise DecodeError(f"field '{name}': corrupt compressed array: {exc}") from exc
-        dtype = np.dtype(self.dtype).newbyteorder("<")
+        dtype = self.wire
         count = math.prod(shape)
         if len(raw) != count * dtype.itemsize:
             raise DecodeError(
                 f"field '{name}': shape {tuple(shape)} needs {count * dtype.itemsize} bytes, got {len(raw)}"
             )
-        arr = np.frombuffer(raw, dtype=dtype).reshape(shape).astype(np.dtype(self.dtype), copy=True)
+        arr = np.frombuffer(raw, dtype=dtype).reshape(shape).astype(self.native, copy=True)
         try:
             self.check(arr, name)
         except ValueError as exc:
@@ -573,6 +583,9 @@ def encode(msg: Message) -> bytes:
     return msgpack.packb(body, use_bin_type=True)
 
 
+_HEADER_KEYS = frozenset({"stamp", "seq", "frame"})
+
+
 def decode(payload: bytes | bytearray | memoryview) -> Message:
     """Parse and validate any omnizen message; every failure is a DecodeError."""
     try:
@@ -588,14 +601,15 @@ def decode(payload: bytes | bytearray | memoryview) -> Message:
     version = body.get("v")
     if version != cls.VERSION:
         raise DecodeError(f"{cls.TYPE}: schema version {version!r}, this build speaks {cls.VERSION}")
-    keys = set(body) - {"type", "v"}
     required = _required(cls)
-    if keys - required:
-        raise DecodeError(f"{cls.TYPE}: unknown field(s) {sorted(keys - required)}")
-    if required - keys:
-        raise DecodeError(f"{cls.TYPE}: missing field(s) {sorted(required - keys)}")
+    if len(body) != len(required) + 2 or not required <= body.keys():  # else: exactly the fields
+        keys = set(body) - {"type", "v"}
+        if keys - required:
+            raise DecodeError(f"{cls.TYPE}: unknown field(s) {sorted(keys - required)}")
+        if required - keys:
+            raise DecodeError(f"{cls.TYPE}: missing field(s) {sorted(required - keys)}")
     header = body["header"]
-    if not isinstance(header, dict) or set(header) != {"stamp", "seq", "frame"}:
+    if not isinstance(header, dict) or header.keys() != _HEADER_KEYS:
         raise DecodeError(f"{cls.TYPE}: header must have exactly stamp, seq, frame")
     kwargs: dict[str, Any] = {}
     for name, spec in _arrays(cls).items():

@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -219,7 +220,11 @@ def summarise(rows: list[Row]) -> dict[str, object]:
 
 
 def write_markdown(
-    rows: list[Row], summary: dict[str, object], inflation: InflationConfig, wall: float
+    rows: list[Row],
+    summary: dict[str, object],
+    inflation: InflationConfig,
+    wall: float,
+    load: tuple[float, float],
 ) -> str:
     s = summary
     lines = [
@@ -229,7 +234,9 @@ def write_markdown(
         "definition of the reference (near-shortest) path. Lengths in m, times in s (wall clock,",
         "including the clearance field build; machine shared with other jobs).",
         f"Inflation {inflation.robot_radius:.2f} m robot radius + {inflation.safety_margin:.2f} m margin, "
-        f"resolution {RESOLUTION} m. {s['maps']} maps ({s['solvable']} solvable). Run took {wall:.0f} s.",
+        f"resolution {RESOLUTION} m. {s['maps']} maps ({s['solvable']} solvable). Run took {wall:.0f} s;",
+        f"load average {load[0]:.1f} at the start, {load[1]:.1f} at the end (2 cores shared by other",
+        "jobs: times grow with the load, and the 1 s budget is wall clock).",
         "",
         "## Summary",
         "",
@@ -281,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     ou.RNG.setSeed(1)  # OMPL's sampler: one seed per process, set before any planner exists
     robot = load_robot()
     inflation = InflationConfig(robot_radius=robot.chassis_radius, safety_margin=MARGIN)
+    load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     rows = []
     for case in cases(args.quick):
@@ -295,7 +303,9 @@ def main(argv: list[str] | None = None) -> int:
     summary = summarise(rows)
     RESULTS.mkdir(parents=True, exist_ok=True)
     suffix = "_quick" if args.quick else ""
-    (RESULTS / f"planning{suffix}.md").write_text(write_markdown(rows, summary, inflation, wall))
+    (RESULTS / f"planning{suffix}.md").write_text(
+        write_markdown(rows, summary, inflation, wall, (load0, os.getloadavg()[0]))
+    )
     payload = {
         "summary": summary,
         "rows": [

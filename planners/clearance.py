@@ -99,6 +99,15 @@ class ClearanceMap:
         p = np.asarray(xy, dtype=np.float64)
         return bool(self.is_valid(p[0], p[1]))
 
+    def on_traversable_cell(self, xy: npt.ArrayLike) -> bool:
+        """Whether the point is valid and its cell is traversable (a grid search can start
+        there). A valid point can sit in a cell whose centre is a little too close to an
+        obstacle; grid planners then start from the nearest traversable cell instead."""
+        p = np.asarray(xy, dtype=np.float64)
+        r, c = self.grid.world_to_cell(p[0], p[1])
+        inside = bool(self.grid.in_bounds(r, c))
+        return inside and bool(self.traversable[int(r), int(c)]) and self.is_valid_xy(p)
+
     # --- motion queries ------------------------------------------------------------------
     def _segment_samples(
         self, p0: FloatArray, p1: FloatArray

@@ -91,9 +91,13 @@ class Planner:
 
     def _endpoint(self, xy: FloatArray, snap: float) -> FloatArray | None:
         assert self.cmap is not None
-        if self.cmap.is_valid_xy(xy):
+        if self.cmap.on_traversable_cell(xy):
             return xy
-        return self.cmap.nearest_traversable(xy, snap) if snap > 0 else None
+        # A valid point whose cell centre is a little too close to an obstacle: one of the four
+        # centres around it is traversable (the field is bilinear), so snap there even with
+        # snapping off. Otherwise snap only as far as allowed.
+        reach = max(snap, 1.5 * self.cmap.resolution) if self.cmap.is_valid_xy(xy) else snap
+        return self.cmap.nearest_traversable(xy, reach) if reach > 0 else None
 
     def astar(self, start: FloatArray, goal: FloatArray) -> FloatArray | None:
         """Raw A* polyline (turn cells only) between two valid points, endpoints exact."""

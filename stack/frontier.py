@@ -193,7 +193,9 @@ class FrontierExplorer:
         )
         robot = np.asarray(robot_xy, dtype=np.float64)[:2]
         start = (
-            robot if cmap.is_valid_xy(robot) else cmap.nearest_traversable(robot, cfg.start_snap)
+            robot
+            if cmap.on_traversable_cell(robot)
+            else cmap.nearest_traversable(robot, cfg.start_snap)
         )
         if start is None:
             return ExplorationStep(False, [], int(clusters.size))

@@ -8,8 +8,10 @@ the shipped worlds that have a goal. Resolution 5 cm; inflation = chassis radius
 Per map and planner: success, path length, planning time (including building the clearance
 field). Planners:
 - `astar`:  Planner facade, A* (8-connected) then shortcut + tighten smoothing;
-- `rrtstar`: Planner facade, A* reference first, RRT* with early stop at 1.02 × A* raw length,
-             1 s budget, then the same smoothing; A* fallback if RRT* finds nothing;
+- `rrtstar`: Planner facade, A* reference first, RRT* with early stop at 1.02 × A* raw length
+             within the 1 s query budget, then the same smoothing; A* fallback if RRT* finds
+             nothing, and the shorter smoothed path of the two is returned ("RRT* own" is
+             RRT*'s smoothed path either way: the number the 5 % target is about);
 - `rrt_only`: RRT* alone (no A* reference: stop within 2 % of the straight line, else at the
              1 s budget), smoothed — what OMPL achieves by itself.
 "Shortest" reference: Dijkstra on the 16-connected lattice of traversable cells (every edge
@@ -176,6 +178,13 @@ def run_case(case: Case, inflation: InflationConfig) -> Row:
             "raw_length": res.raw_length if res.ok else math.inf,
             "time": elapsed,
             "rrt_time": float(res.details.get("rrt_time", 0.0)),
+            # RRT*'s own smoothed path, even when the facade kept the shorter A* one
+            "rrt_length": float(
+                res.details.get(
+                    "rrt_length", res.length if res.algorithm == "rrtstar" else math.inf
+                )
+            ),
+            "astar_smoothed_length": float(res.details.get("astar_smoothed_length", math.nan)),
             "astar_time": float(res.details.get("astar_time", 0.0)),
             "valid": bool(res.ok and planner.cmap is not None and planner.cmap.path_valid(res.xy)),
         }
@@ -188,7 +197,7 @@ def summarise(rows: list[Row]) -> dict[str, object]:
     for name in ("astar", "rrtstar", "rrt_only"):
         res = [r.results[name] for r in solvable]
         ok = [x for x in res if x["ok"]]
-        own = [x for x in ok if x["by"] == "rrtstar"] if name != "astar" else ok
+        own = [x for x in ok if x["by"] != "astar (fallback)"] if name != "astar" else ok
         times = [float(x["time"]) for x in res]
         vs_ref = [
             float(x["length"]) / r.reference for r, x in zip(solvable, res, strict=True) if x["ok"]
@@ -202,19 +211,30 @@ def summarise(rows: list[Row]) -> dict[str, object]:
             "length_vs_reference_mean": statistics.fmean(vs_ref) if vs_ref else math.nan,
             "length_vs_reference_max": max(vs_ref) if vs_ref else math.nan,
         }
-    both = [r for r in solvable if r.results["astar"]["ok"] and r.results["rrtstar"]["ok"]]
-    ratio = [
-        float(r.results["rrtstar"]["length"]) / float(r.results["astar"]["length"]) for r in both
+    # RRT*'s own smoothed path (also when the facade kept the shorter A* one) vs A*'s.
+    own_rrt = [
+        r
+        for r in solvable
+        if r.results["astar"]["ok"] and math.isfinite(float(r.results["rrtstar"]["rrt_length"]))
     ]
-    raw_ratio = [
-        float(r.results["rrtstar"]["raw_length"]) / float(r.results["astar"]["raw_length"])
-        for r in both
+    ratio = [
+        float(r.results["rrtstar"]["rrt_length"]) / float(r.results["astar"]["length"])
+        for r in own_rrt
     ]
     out["rrtstar_vs_astar"] = {
+        "maps_with_rrt_path": len(own_rrt),
         "mean": statistics.fmean(ratio) if ratio else math.nan,
         "max": max(ratio) if ratio else math.nan,
-        "within_5pct": sum(x <= 1.05 for x in ratio) / max(len(ratio), 1),
-        "raw_mean": statistics.fmean(raw_ratio) if raw_ratio else math.nan,
+        "within_5pct_of_those": sum(x <= 1.05 for x in ratio) / max(len(ratio), 1),
+        "within_5pct_of_all": sum(x <= 1.05 for x in ratio) / max(len(solvable), 1),
+        "facade_vs_astar_max": max(
+            (
+                float(r.results["rrtstar"]["length"]) / float(r.results["astar"]["length"])
+                for r in solvable
+                if r.results["astar"]["ok"] and r.results["rrtstar"]["ok"]
+            ),
+            default=math.nan,
+        ),
     }
     return out
 
@@ -254,19 +274,20 @@ def write_markdown(
     assert isinstance(rv, dict)
     lines += [
         "",
-        f"RRT* (facade) length / A* (facade) length: mean {rv['mean']:.4f}, max {rv['max']:.4f}; "
-        f"within 5 %: {rv['within_5pct']:.0%} of maps. Before smoothing (RRT* raw / A* raw 8-connected): "
-        f"mean {rv['raw_mean']:.4f}.",
+        f"RRT*'s own smoothed path / A*'s smoothed path, on the {rv['maps_with_rrt_path']} maps where RRT* "
+        f"found one: mean {rv['mean']:.4f}, max {rv['max']:.4f}; within 5 %: {rv['within_5pct_of_those']:.0%} "
+        f"of those, {rv['within_5pct_of_all']:.0%} of all solvable maps. The facade (which keeps the shorter "
+        f"of the two) is at most {rv['facade_vs_astar_max']:.4f} × A*.",
         "",
-        '"own solution": the path came from RRT* itself, not from the A* fallback. All returned paths',
+        '"own solution": RRT* found a path itself (no A* fallback). All returned paths',
         "re-checked collision free: "
         + ", ".join(f"{n} {s[n]['all_valid']}" for n in ("astar", "rrtstar", "rrt_only"))
         + ".",  # type: ignore[index]
         "",
         "## Per map",
         "",
-        "| map | straight | reference | A* raw | A* | A* time | RRT* | by | RRT* time | RRT* alone | alone time |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| map | straight | reference | A* raw | A* | A* time | RRT* own | facade | by | facade time | RRT* alone | alone time |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
 
     def f(v: object) -> str:
@@ -276,7 +297,8 @@ def write_markdown(
         a, b, c = r.results["astar"], r.results["rrtstar"], r.results["rrt_only"]
         lines.append(
             f"| {r.case} | {f(r.straight)} | {f(r.reference)} | {f(a['raw_length'])} | {f(a['length'])} | "
-            f"{f(a['time'])} | {f(b['length'])} | {b['by'] or 'none'} | {f(b['time'])} | {f(c['length'])} | {f(c['time'])} |"
+            f"{f(a['time'])} | {f(b['rrt_length'])} | {f(b['length'])} | {b['by'] or 'none'} | {f(b['time'])} | "
+            f"{f(c['length'])} | {f(c['time'])} |"
         )
     return "\n".join(lines) + "\n"
 

@@ -8,7 +8,8 @@ A* always runs first when it is the algorithm, the fallback, or the RRT* referen
 complete on the grid, so "no path" from A* means the goal is unreachable at this inflation
 and RRT* is not tried. RRT* then searches with an early stop at (1 + tol) × the A* length, for
 at most what is left of `time_budget` after A* and a smoothing reserve, and A* answers if RRT*
-finds nothing in that time.
+finds nothing in that time. Both raw paths are smoothed the same way; with `keep_shorter`, the
+shorter one is returned (`details` records RRT*'s own smoothed length either way).
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ class PlannerConfig:
     rrtstar: RRTStarConfig = field(default_factory=RRTStarConfig)
     fallback_to_astar: bool = True
     astar_reference: bool = True  # run A* first and stop RRT* near its cost
+    keep_shorter: bool = True  # with both paths at hand, return the shorter after smoothing
     smooth: bool = True
     tighten_rounds: int = 4
     start_snap: float = 0.3  # m: a start inside the inflation zone moves to free space this near
@@ -54,7 +56,7 @@ class PlannerConfig:
 class PlanResult:
     ok: bool
     poses: FloatArray  # (N, 3) x, y, yaw; empty when not ok
-    algorithm: str  # what produced the path: "rrtstar", "astar", "astar (fallback)", ""
+    algorithm: str  # what produced it: rrtstar | astar | astar (fallback) | astar (shorter) | ""
     message: str  # "" when ok, else why not (starts with "no path" when unreachable)
     length: float = math.inf  # m, of the returned path
     raw_length: float = math.inf  # m, before smoothing
@@ -186,6 +188,17 @@ class Planner:
 
         raw_len = path_length(raw)
         xy = smooth_path(raw, self.cmap, cfg.tighten_rounds) if cfg.smooth else raw
+        if used == "rrtstar" and astar_path is not None and cfg.keep_shorter:
+            # RRT* may settle in a longer corridor than A* (a different way round an obstacle)
+            # when its time runs out: keep whichever smoothed path is shorter.
+            details["rrt_length"] = path_length(xy)
+            alt = (
+                smooth_path(astar_path, self.cmap, cfg.tighten_rounds) if cfg.smooth else astar_path
+            )
+            details["astar_smoothed_length"] = path_length(alt)
+            if path_length(alt) < path_length(xy):
+                xy, raw, used = alt, astar_path, "astar (shorter)"
+                raw_len = path_length(raw)
         # Snapped endpoints: the path starts where the robot is, and ends at the requested goal
         # when the robot physically fits there (inside the safety margin, not in an obstacle).
         if not np.array_equal(s_xy, s_in[:2]):

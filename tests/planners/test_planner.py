@@ -53,8 +53,10 @@ def test_rrtstar_is_close_to_astar(seed):
     a = astar.plan((1.0, 1.0), (9.0, 9.0))
     r = rrt.plan((1.0, 1.0), (9.0, 9.0))
     assert a.ok and r.ok
-    assert r.algorithm == "rrtstar"
-    assert r.length <= 1.05 * a.length
+    assert r.algorithm in ("rrtstar", "astar (shorter)")  # RRT* found a path of its own
+    own = float(r.details.get("rrt_length", r.length))  # RRT*'s smoothed path
+    assert own <= 1.05 * a.length
+    assert r.length <= min(own, 1.05 * a.length) + 1e-9  # the facade keeps the shorter
 
 
 def test_enclosed_goal_reports_no_path():

@@ -5,16 +5,19 @@ cells and with uniformly random cells), and each system:
 
 * latency: this process pings, an echo process answers; one-way = round trip / 2, paced at
   one ping per `--period` (1 ms), one ping in flight, `--samples` after `--warmup`. The
-  three systems are measured in interleaved rounds so that machine load drifts hit all of
-  them alike. The round trip is timed from just before the send to the pong callback.
+  systems take turns every `--chunk` pings (50 ms), so that the load of a shared machine,
+  which drifts over seconds, hits all of them alike. The round trip is timed from just
+  before the send to the pong callback.
 * throughput: this process sends as fast as it can for `--flood` seconds with lossless
   settings (reliable, blocking congestion control / KEEP_ALL); the echo process counts
-  what it receives; rate = received messages / time from first to last arrival.
+  what it receives; rate = received messages / time from first to last arrival. The
+  systems take turns run by run; the median run is reported.
 
 Systems:
-  omnizen  `Node` typed publishers/subscribers: msgpack encode on publish, decode + validation
-           on the Zenoh thread, hand-off to the executor thread, callback there. The echo
-           republishes the decoded message (so a round trip encodes and decodes twice).
+  omnizen  `Node` typed publishers/subscribers: encode + validation on publish, decode +
+           validation on the Zenoh thread, then the node's executor runs the callback (on
+           that thread when the executor is idle, else queued). The echo republishes the
+           decoded message, so a round trip encodes and decodes twice.
   zenoh    raw `put` / callback subscriber with the same msgpack bytes (plus an 8-byte ping id);
            the callbacks copy the payload out (`to_bytes()`) as any reader must.
   dds      Cyclone DDS Python with equivalent IDL structs (fixed arrays: `array[float32, 360]`;
@@ -542,13 +545,14 @@ def percentile_us(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values) * 1e6, q)) if values else float("nan")
 
 
-def codec_costs(cases: list[Case], n: int = 300) -> dict[str, dict[str, float]]:
-    """Median in-process msgpack encode/decode cost per message, µs."""
+def codec_costs(cases: list[Case], n: int = 300, idle_n: int = 150) -> dict[str, dict[str, float]]:
+    """Median in-process msgpack encode/decode cost per message, µs: back to back, and the
+    decode's CPU time when it follows 1 ms of sleep (as each paced ping's does)."""
     out = {}
     for c in cases:
         raw = c.msg.encode()
         kind = type(c.msg)
-        enc, dec = [], []
+        enc, dec, idle = [], [], []
         for _ in range(n):
             t0 = time.perf_counter()
             c.msg.encode()
@@ -557,7 +561,13 @@ def codec_costs(cases: list[Case], n: int = 300) -> dict[str, dict[str, float]]:
             t2 = time.perf_counter()
             enc.append(t1 - t0)
             dec.append(t2 - t1)
-        out[c.key] = {"encode_us": float(np.median(enc) * 1e6), "decode_us": float(np.median(dec) * 1e6)}
+        for _ in range(idle_n):
+            time.sleep(0.001)
+            c0 = time.thread_time()
+            kind.decode(raw)
+            idle.append(time.thread_time() - c0)
+        out[c.key] = {"encode_us": float(np.median(enc) * 1e6), "decode_us": float(np.median(dec) * 1e6),
+                      "decode_after_idle_cpu_us": float(np.median(idle) * 1e6)}
     return out
 
 
@@ -574,8 +584,8 @@ def payload_sizes(cases: list[Case], have_dds: bool) -> dict[str, dict[str, int]
 def measure_latency(clients: list[Client], cases: list[Case], args: argparse.Namespace,
                     deadline: float) -> dict[str, dict[str, Any]]:
     out: dict[str, dict[str, Any]] = {}
-    rounds = max(1, args.rounds)
-    per_round = -(-args.samples // rounds)
+    per_round = max(1, min(args.chunk, args.samples))
+    rounds = -(-args.samples // per_round)
     next_id = 0
     for case in cases:
         rtts: dict[str, list[float]] = {c.name: [] for c in clients}
@@ -610,27 +620,32 @@ def measure_throughput(clients: list[Client], echoes: dict[str, Echo], cases: li
     out: dict[str, dict[str, Any]] = {}
     for case in cases:
         out[case.key] = {}
-        for client in clients:
-            runs = []
-            for _ in range(args.flood_runs):
-                if time.monotonic() > deadline and runs:
-                    break
+        runs: dict[str, list[dict[str, float]]] = {c.name: [] for c in clients}
+        for r in range(args.flood_runs):
+            if time.monotonic() > deadline and r:
+                break
+            for client in clients[r % len(clients):] + clients[:r % len(clients)]:
                 echoes[client.name].command(f"reset {case.key}")
                 send = client.flood_sender(case.key)
                 sent = 0
                 t0 = time.perf_counter()
                 end = t0 + args.flood
-                while time.perf_counter() < end:
-                    send()
-                    sent += 1
+                try:
+                    while time.perf_counter() < end:
+                        send()
+                        sent += 1
+                except Exception as exc:  # e.g. a DDS write timing out: report, don't abort the run
+                    print(f"  {client.name} {case.key}: send failed after {sent}: {exc}", flush=True)
                 send_s = time.perf_counter() - t0
                 got = echoes[client.name].command(f"report {case.key}")
                 received, span = int(got["received"]), float(got["span_s"])
-                runs.append({"sent": sent, "received": received, "send_rate": sent / send_s,
-                             "recv_rate": (received - 1) / span if received > 1 and span > 0 else 0.0})
-            best = sorted(runs, key=lambda r: r["recv_rate"])[len(runs) // 2]  # median run
-            out[case.key][client.name] = {**best, "loss": 1 - best["received"] / best["sent"],
-                                          "runs": len(runs)}
+                runs[client.name].append({
+                    "sent": sent, "received": received, "send_rate": sent / send_s,
+                    "recv_rate": (received - 1) / span if received > 1 and span > 0 else 0.0})
+        for name, done in runs.items():
+            mid = sorted(done, key=lambda r: r["recv_rate"])[len(done) // 2]  # the median run
+            out[case.key][name] = {**mid, "loss": 1 - mid["received"] / mid["sent"], "runs": len(done),
+                                   "all_recv_rates": [round(r["recv_rate"]) for r in done]}
         print(f"  throughput {case.key:12s} " + "  ".join(
             f"{n} {m['recv_rate']:.0f}/s (loss {m['loss']:.1%})" for n, m in out[case.key].items()), flush=True)
     return out
@@ -706,9 +721,9 @@ def write_results(res: dict[str, Any], path_md: Path, path_json: Path) -> str:
         "",
         f"Run {meta['date']} on {meta['cpus']} vCPUs shared with other work (1-min load average "
         f"{meta['load_start']} at start, {meta['load_end']} at end): compare systems within this run only; "
-        "between runs p50 moves by ~30 %.",
+        "absolute numbers move a lot between runs.",
         f"{meta['samples']} paced pings per system and payload (one per {meta['period_s'] * 1e3:.0f} ms, "
-        f"one in flight, after {meta['warmup']} warm-up), systems interleaved in {meta['rounds']} rounds. "
+        f"one in flight, after {meta['warmup']} warm-up), systems taking turns every {meta['chunk']} pings. "
         "One-way latency = round trip / 2. Throughput = messages received per second during a "
         f"{meta['flood_s']:.1f} s flood with lossless settings (median of {meta['flood_runs']} runs).",
         "",
@@ -746,14 +761,18 @@ def write_results(res: dict[str, Any], path_md: Path, path_json: Path) -> str:
         "",
         "## omnizen codec cost per message (in-process, median µs)",
         "",
-        "| payload | encode | decode + validate |",
-        "| --- | --- | --- |",
-        *[f"| {c['label']} | {codec[c['key']]['encode_us']:.1f} | {codec[c['key']]['decode_us']:.1f} |"
-          for c in cases],
+        "Back to back, and (CPU time) for a decode that follows 1 ms of sleep, as in a paced ping:",
+        "on this VM, code that runs after an idle gap runs several times slower.",
+        "",
+        "| payload | encode | decode + validate | decode after 1 ms idle |",
+        "| --- | --- | --- | --- |",
+        *[f"| {c['label']} | {codec[c['key']]['encode_us']:.1f} | {codec[c['key']]['decode_us']:.1f} | "
+          f"{codec[c['key']]['decode_after_idle_cpu_us']:.1f} |" for c in cases],
         "",
         "Notes:",
-        "- omnizen = `Node` publishers/subscribers: encode on publish, decode + validation on the Zenoh",
-        "  thread, callback on the executor thread; the echo node republishes the decoded message.",
+        "- omnizen = `Node` publishers/subscribers: validation + encode on publish, decode + validation",
+        "  on the Zenoh thread, then the callback under the node's executor lock (on that thread when",
+        "  the executor is idle); the echo node republishes the decoded message.",
         "- raw Zenoh sends the same msgpack bytes (+ an 8-byte ping id) and copies each payload out",
         "  with `to_bytes()`; same session config as omnizen (peers via a private router, no",
         "  multicast scouting; `**/flood` keys with blocking congestion control).",
@@ -802,7 +821,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     meta = {
         "date": time.strftime("%Y-%m-%d %H:%M"), "cpus": os.cpu_count(), "machine": platform.machine(),
         "load_start": load_start, "load_end": round(os.getloadavg()[0], 2), "systems": systems,
-        "samples": args.samples, "warmup": args.warmup, "period_s": args.period, "rounds": args.rounds,
+        "samples": args.samples, "warmup": args.warmup, "period_s": args.period, "chunk": args.chunk,
         "flood_s": args.flood, "flood_runs": args.flood_runs, "versions": versions(),
         "wall_s": round(time.monotonic() - started, 1),
     }
@@ -816,9 +835,9 @@ def main() -> int:
     p.add_argument("--samples", type=int, default=2000, help="pings per system and payload after warm-up")
     p.add_argument("--warmup", type=int, default=200)
     p.add_argument("--period", type=float, default=0.001, help="s between pings")
-    p.add_argument("--rounds", type=int, default=4, help="interleaved rounds per payload")
+    p.add_argument("--chunk", type=int, default=50, help="pings per turn before the next system's turn")
     p.add_argument("--flood", type=float, default=1.0, help="s per throughput run")
-    p.add_argument("--flood-runs", type=int, default=3)
+    p.add_argument("--flood-runs", type=int, default=5)
     p.add_argument("--budget", type=float, default=240.0, help="s; later rounds are skipped past it")
     p.add_argument("--quick", action="store_true", help="a smoke run: 200 samples, short floods")
     p.add_argument("--systems", default=",".join(SYSTEMS), help="comma-separated subset")
@@ -831,7 +850,7 @@ def main() -> int:
     if args.echo:
         return echo_main(args.echo, args.ns, args.domain)
     if args.quick:
-        args.samples, args.warmup, args.rounds, args.flood, args.flood_runs = 200, 50, 2, 0.3, 1
+        args.samples, args.warmup, args.chunk, args.flood, args.flood_runs = 200, 50, 50, 0.3, 1
     res = run(args)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -194,8 +194,13 @@ class LikelihoodField:
         rows, cols = np.nonzero(mask)
         return self.grid.cell_to_world(rows, cols)
 
-    def log_likelihood(self, poses: npt.ArrayLike, beams: Beams) -> FloatArray:
-        """Σ over beams of weight · log p(beam | pose), for poses (N, 3) in the map frame."""
+    def log_likelihood(
+        self, poses: npt.ArrayLike, beams: Beams, sigma_scale: float = 1.0
+    ) -> FloatArray:
+        """Σ over beams of weight · log p(beam | pose), for poses (N, 3) in the map frame.
+
+        `sigma_scale` widens every beam's σ (a flatter likelihood, for a filter still
+        searching for the robot)."""
         p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
         out = np.zeros(len(p))
         m = beams.model
@@ -205,7 +210,8 @@ class LikelihoodField:
             fan = np.zeros(1)
         if beams.hit.any():
             ox, oy, ang = _beam_rays(p, beams.origin[beams.hit], beams.yaw[beams.hit], fan)
-            out += m.weight * self._score_hits(ox, oy, ang, beams.ranges[beams.hit], beams)
+            r = beams.ranges[beams.hit]
+            out += m.weight * self._score_hits(ox, oy, ang, r, beams, sigma_scale)
         if m.no_echo == "clear" and beams.no_echo.any():
             sel = beams.no_echo
             ox, oy, ang = _beam_rays(p, beams.origin[sel], beams.yaw[sel], fan)
@@ -213,12 +219,18 @@ class LikelihoodField:
         return out
 
     def _score_hits(
-        self, ox: FloatArray, oy: FloatArray, ang: FloatArray, ranges: FloatArray, beams: Beams
+        self,
+        ox: FloatArray,
+        oy: FloatArray,
+        ang: FloatArray,
+        ranges: FloatArray,
+        beams: Beams,
+        sigma_scale: float,
     ) -> FloatArray:
         m = beams.model
         r = ranges[None, :, None]
         d = self.distance_at(ox + r * np.cos(ang), oy + r * np.sin(ang)).min(axis=2)  # (N, B)
-        sigma = np.hypot(m.sigma, m.sigma_rel * ranges)[None, :]
+        sigma = sigma_scale * np.hypot(m.sigma, m.sigma_rel * ranges)[None, :]
         like = m.z_hit * np.exp(-0.5 * np.square(d / sigma)) + m.z_rand
         return np.log(like).sum(axis=1)
 

@@ -16,10 +16,13 @@ Particles are poses (x, y, θ) in `map` with normalised weights. One cycle, driv
    - Measurement model: `LikelihoodField` (likelihood.py) for each set of beams (sonar cone,
      IR, lidar), summed in log space; a pose inside the footprint clearance of an obstacle is
      penalised.
-   - Augmented MCL (w_slow / w_fast over the per-beam predictive likelihood): when recent
-     measurements are explained much worse than in the long run, a fraction
-     1 - w_fast / w_slow of the resampled particles is drawn uniformly over free space: global
-     relocalisation after a kidnapping.
+   - While the filter has not converged (global localization), every beam's σ is widened by
+     `search_sigma_scale`: with a sharp likelihood only a particle within a few cm and
+     degrees of the truth scores well, and a uniform prior rarely has one there.
+   - Augmented MCL (w_slow / w_fast over the per-beam predictive likelihood, tracked while
+     converged): when recent measurements are explained much worse than in the long run, a
+     fraction 1 - w_fast / w_slow of the resampled particles is drawn uniformly over free
+     space: relocalisation after a kidnapping, or after converging on a look-alike place.
    - Low-variance (systematic) resampling when N_eff = 1 / Σw² falls below
      resample_ratio · N, or when particles are injected. With `adaptive`, the particle count
      follows KLD-sampling (Fox 2003) between `particles` and `max_particles`.
@@ -71,6 +74,7 @@ class MCLParams:
     converged_std: tuple[float, float] = (0.2, 0.2)  # cluster std below which we are localized
     converged_mass: float = 0.6  # and the cluster's share of the weight above this
     max_field_distance: float = 1.0
+    search_sigma_scale: float = 3.0  # beam σ factor while not converged (a wider basin)
     seed: int | None = None
 
     def __post_init__(self) -> None:
@@ -213,8 +217,10 @@ class MonteCarloLocalizer:
             return True
         n_terms = sum(b.used * b.model.weight for b in sets)
         ll = np.zeros(len(self.particles))
+        converged = self.estimate().converged
+        scale = 1.0 if converged else self.params.search_sigma_scale
         for b in sets:
-            ll += self.field.log_likelihood(self.particles, b)
+            ll += self.field.log_likelihood(self.particles, b, scale)
         if self.params.clearance > 0:
             near = self.field.distance_at(self.particles[:, 0], self.particles[:, 1])
             ll += np.where(near < 0.5 * self.params.clearance, _LOG_FOOTPRINT_PENALTY, 0.0)
@@ -224,7 +230,7 @@ class MonteCarloLocalizer:
         log_evidence = top + math.log(np.exp(log_w - top).sum())  # log Σ w_prior · p(z|x)
         w = np.exp(log_w - top)
         self.weights = w / w.sum()
-        self._track_likelihood(math.exp(log_evidence / n_terms))
+        self._track_likelihood(math.exp(log_evidence / n_terms), converged)
         self.updates += 1
         self._must_update = False
         self._estimate = None
@@ -236,8 +242,19 @@ class MonteCarloLocalizer:
             self.resample()
         return True
 
-    def _track_likelihood(self, per_beam: float) -> None:
+    def _track_likelihood(self, per_beam: float, converged: bool) -> None:
+        """Short- and long-run averages of the per-beam measurement likelihood.
+
+        They run only while the filter has converged: a filter still searching has nothing
+        to compare against (its early, poor likelihoods would set a long-run level that any
+        hypothesis beats, so a wrong one would never be questioned), and it has its large
+        search set of particles anyway. They restart at the first converged update.
+        """
         p = self.params
+        if not converged:
+            self.w_slow = self.w_fast = 0.0
+            self.inject_probability = 0.0
+            return
         if self.w_slow == 0.0:
             self.w_slow = self.w_fast = per_beam
         else:
@@ -339,6 +356,58 @@ class PoseHistory:
         out = p0 + a * d
         out[2] = wrap_angle(out[2])
         return out
+
+
+class TimedLocalizer:
+    """Stamped odometry and sensor readings in, filter updates at the readings' instants out.
+
+    The glue between asynchronous streams and `MonteCarloLocalizer`, shared by the node and
+    the benchmark: `add_odom` and `add_beams` as messages arrive, `step()` at the update
+    rate. A step uses the latest unused reading of each sensor: the update happens at the
+    newest stamp among them, and each older set is re-placed by the odometry between its
+    stamp and that instant (`Beams.moved`).
+    """
+
+    def __init__(self, mcl: MonteCarloLocalizer, max_age: float = 0.3) -> None:
+        self.mcl = mcl
+        self.max_age = max_age
+        self.odom = PoseHistory(horizon=max(2.0, 2.0 * max_age))
+        self._latest: dict[str, tuple[float, Beams]] = {}
+        self.stale = 0  # readings dropped: too old, or no odometry at their stamp
+
+    def add_odom(self, stamp: float, pose: npt.ArrayLike) -> None:
+        self.odom.add(stamp, pose)
+
+    def add_beams(self, sensor: str, stamp: float, beams: Beams) -> None:
+        self._latest[sensor] = (stamp, beams)
+
+    def step(self) -> bool:
+        """Try one filter update with the buffered readings; True if the filter updated."""
+        if not self._latest:
+            return False
+        t_update = max(stamp for stamp, _ in self._latest.values())
+        odom_update = self.odom.at(t_update)
+        if odom_update is None:
+            return False  # odometry has not caught up with the readings yet
+        sets = []
+        for stamp, beams in self._latest.values():
+            odom_then = self.odom.at(stamp)
+            if odom_then is None or t_update - stamp > self.max_age:
+                self.stale += 1
+                continue
+            sets.append(beams.moved(relative(odom_update, odom_then)))
+        self._latest.clear()
+        self.mcl.set_odom(odom_update)
+        return self.mcl.update(sets)
+
+    def current(self) -> tuple[float, FloatArray, FloatArray, FloatArray] | None:
+        """(stamp, map pose, its covariance, map → odom) at the latest odometry, or None
+        before the first update."""
+        latest = self.odom.latest
+        if latest is None or self.mcl.updates == 0:
+            return None
+        correction = self.mcl.map_to_odom()
+        return latest[0], compose(correction, latest[1]), self.mcl.estimate().covariance, correction
 
 
 # -- building blocks (pure functions) -----------------------------------------------------------

@@ -25,10 +25,9 @@ import numpy as np
 
 from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import compose, relative
 from omnizen.stack.gridmap import GridMap
 from omnizen.stack.likelihood import BeamModel, Beams
-from omnizen.stack.localization import MCLParams, MonteCarloLocalizer, PoseHistory
+from omnizen.stack.localization import MCLParams, MonteCarloLocalizer, TimedLocalizer
 from omnizen.stack.mapio import load_map
 from omnizen.stack.node import Node
 from omnizen.stack.robot import RobotSpec, load_robot
@@ -41,8 +40,10 @@ def default_models(spec: RobotSpec) -> dict[str, BeamModel]:
     """Beam models for the robot's sensors: noise from the robot description plus ≈ 5 cm for
     the map's discretisation and the odometry between updates."""
     return {
-        "sonar": BeamModel(sigma=0.05, sigma_rel=spec.sonar.noise_rel, cone_rays=3),
-        "ir": BeamModel(sigma=0.05, sigma_rel=spec.ir.noise_rel),
+        # weight 0.5: neighbouring readings of one wall are far from independent, and the
+        # softer posterior keeps global localization from locking onto a look-alike place
+        "sonar": BeamModel(sigma=0.05, sigma_rel=spec.sonar.noise_rel, cone_rays=3, weight=0.5),
+        "ir": BeamModel(sigma=0.05, sigma_rel=spec.ir.noise_rel, weight=0.5),
         # 60 beams see the same walls: a low weight keeps the posterior from collapsing
         "scan": BeamModel(sigma=0.15, weight=0.3, no_echo="ignore"),
     }
@@ -113,10 +114,7 @@ class LocalizationNode(Node):
         self.init = init
         self.initial_pose = np.asarray(initial_pose, dtype=np.float64)
         self.initial_cov = np.diag(np.square(np.asarray(initial_std, dtype=np.float64)))
-        self.mcl: MonteCarloLocalizer | None = None
-        self.odom = PoseHistory(horizon=max(2.0, 2 * self.max_age))
-        self._latest: dict[str, tuple[float, Beams]] = {}  # sensor -> (stamp, unused beams)
-        self.stale = 0  # readings dropped for age or missing odometry
+        self.timed: TimedLocalizer | None = None  # exists once the map is known
 
         self.pose_pub = self.publisher("state/pose_map", frame=MAP_FRAME)
         self.status_pub = self.publisher(f"status/{name}", msgs.Status)
@@ -138,21 +136,25 @@ class LocalizationNode(Node):
     # -- inputs ----------------------------------------------------------------------------
 
     def set_map(self, grid: GridMap) -> None:
-        if self.mcl is None:
-            self.mcl = MonteCarloLocalizer(grid, self.params)
+        if self.timed is None:
+            mcl = MonteCarloLocalizer(grid, self.params)
             if self.init == "pose":
-                self.mcl.init_pose(self.initial_pose, self.initial_cov)
-            self.log.info(
-                "map received, localizing", init=self.init, particles=len(self.mcl.particles)
-            )
+                mcl.init_pose(self.initial_pose, self.initial_cov)
+            self.timed = TimedLocalizer(mcl, self.max_age)
+            self.log.info("map received, localizing", init=self.init, particles=len(mcl.particles))
         else:
-            self.mcl.set_map(grid)
+            self.timed.mcl.set_map(grid)
+
+    @property
+    def mcl(self) -> MonteCarloLocalizer | None:
+        return None if self.timed is None else self.timed.mcl
 
     def on_map(self, msg: msgs.OccupancyGrid) -> None:
         self.set_map(GridMap.from_msg(msg))
 
     def on_odom(self, msg: msgs.Odometry) -> None:
-        self.odom.add(msg.header.stamp, msg.pose)
+        if self.timed is not None:
+            self.timed.add_odom(msg.header.stamp, msg.pose)
 
     def on_ring(self, sensor: str, msg: msgs.Ranges) -> None:
         ring = self.spec.sonar if sensor == "sonar" else self.spec.ir
@@ -166,7 +168,8 @@ class LocalizationNode(Node):
             msg.cone,
             self.models[sensor],
         )
-        self._latest[sensor] = (msg.header.stamp, beams)
+        if self.timed is not None:
+            self.timed.add_beams(sensor, msg.header.stamp, beams)
 
     def on_scan(self, msg: msgs.LaserScan) -> None:
         beams = Beams.from_scan(
@@ -178,52 +181,36 @@ class LocalizationNode(Node):
             self.models["scan"],
             self.lidar_beams,
         )
-        self._latest["scan"] = (msg.header.stamp, beams)
+        if self.timed is not None:
+            self.timed.add_beams("scan", msg.header.stamp, beams)
 
-    # -- filter ----------------------------------------------------------------------------
+    # -- filter and outputs ------------------------------------------------------------------
 
     def on_update(self) -> None:
-        if self.mcl is None or not self._latest:
-            return
-        t_update = max(stamp for stamp, _ in self._latest.values())
-        odom_update = self.odom.at(t_update)
-        if odom_update is None:
-            return  # odometry has not caught up with the readings yet: try next time
-        sets = []
-        for stamp, beams in self._latest.values():
-            odom_then = self.odom.at(stamp)
-            if odom_then is None or t_update - stamp > self.max_age:
-                self.stale += 1
-                continue
-            sets.append(beams.moved(relative(odom_update, odom_then)))
-        self._latest.clear()
-        self.mcl.set_odom(odom_update)
-        self.mcl.update(sets)
-
-    # -- outputs ---------------------------------------------------------------------------
+        if self.timed is not None:
+            self.timed.step()
 
     def estimate_message(self) -> msgs.PoseEstimate | None:
         """The current estimate: the filter's, carried forward to the latest odometry."""
-        latest = self.odom.latest
-        if self.mcl is None or latest is None or self.mcl.updates == 0:
+        now = None if self.timed is None else self.timed.current()
+        if now is None:
             return None
-        est = self.mcl.estimate()
-        correction = self.mcl.map_to_odom()
-        return msgs.PoseEstimate(
-            pose=compose(correction, latest[1]), covariance=est.covariance, map_to_odom=correction
-        )
+        _, pose, cov, correction = now
+        return msgs.PoseEstimate(pose=pose, covariance=cov, map_to_odom=correction)
 
     def on_tick(self) -> None:
-        msg = self.estimate_message()
-        latest = self.odom.latest
-        if msg is not None and latest is not None:
-            self.pose_pub.publish(msg, stamp=latest[0])
+        now = None if self.timed is None else self.timed.current()
+        if now is not None:
+            stamp, pose, cov, correction = now
+            self.pose_pub.publish(
+                msgs.PoseEstimate(pose=pose, covariance=cov, map_to_odom=correction), stamp=stamp
+            )
 
     def on_status(self) -> None:
-        if self.mcl is None:
+        if self.timed is None:
             self.status_pub.publish(msgs.Status(node=self.name, level="warn", message="no map yet"))
             return
-        m = self.mcl
+        m = self.timed.mcl
         est = m.estimate()
         counters: dict[str, float] = {
             "particles": len(m.particles),
@@ -232,7 +219,7 @@ class LocalizationNode(Node):
             "injected": m.injected,
             "inject_probability": m.inject_probability,
             "cluster_mass": est.mass,
-            "stale_readings": self.stale,
+            "stale_readings": self.timed.stale,
             "std_xy": math.sqrt(max(float(np.linalg.eigvalsh(est.covariance[:2, :2])[-1]), 0.0)),
         }
         level, text = ("ok", "localized") if est.converged else ("warn", "not converged")

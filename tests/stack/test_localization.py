@@ -31,9 +31,9 @@ LIDAR = BeamModel(sigma=0.15, weight=0.3, no_echo="ignore")
 
 def sensor_beams(pose: np.ndarray, rng: np.random.Generator, lidar: bool) -> list[Beams]:
     if lidar:
-        r = lidar_reading(GRID, pose, 360, rng)
+        r = lidar_reading(GRID, pose, 60, rng)  # the 60 beams the filter would keep of 360
         lid = SPEC.lidar
-        return [Beams.from_scan(0.0, 2 * math.pi / 360, r, lid.min_range, lid.max_range, LIDAR, 60)]
+        return [Beams.from_scan(0.0, 2 * math.pi / 60, r, lid.min_range, lid.max_range, LIDAR)]
     out = []
     for spec, model in ((SPEC.sonar, SONAR), (SPEC.ir, IR)):
         r, v = ring_reading(GRID, pose, spec, rng)

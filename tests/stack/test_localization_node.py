@@ -95,7 +95,7 @@ def test_tracks_the_robot_and_publishes_pose_and_correction(lidar: bool) -> None
         # the correction maps the odometry pose of that instant onto the published pose
         k = int(round(stamp / 0.02))
         assert np.allclose(compose(last.map_to_odom, run.odom[k]), last.pose, atol=1e-9)
-        assert n.stale == 0
+        assert n.timed is not None and n.timed.stale == 0
 
 
 def test_loads_a_map_file_and_reports_status(tmp_path) -> None:

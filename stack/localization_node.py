@@ -1,6 +1,7 @@
 """The localization node: Monte Carlo localization on a known map → `state/pose_map`.
 
     map (latched) or `map_file`  the known occupancy grid (ROS map_server YAML for the file)
+    localization/initialpose     PoseEstimate: restart around that pose (from the ROS bridge)
     odom/wheel or state/pose     odometry (`odom_topic`): motion between measurement updates
     sensors/sonar, sensors/ir    Ranges rings (`use_sonar`, `use_ir`)
     sensors/scan                 LaserScan (`use_lidar`), thinned to `lidar_beams` beams
@@ -123,6 +124,7 @@ class LocalizationNode(Node):
         else:
             self.subscribe("map", self.on_map)
         self.subscribe(odom_topic, self.on_odom)
+        self.subscribe("localization/initialpose", self.on_initialpose, msgs.PoseEstimate)
         if use["sonar"]:
             self.subscribe("sensors/sonar", lambda m: self.on_ring("sonar", m))
         if use["ir"]:
@@ -151,6 +153,18 @@ class LocalizationNode(Node):
 
     def on_map(self, msg: msgs.OccupancyGrid) -> None:
         self.set_map(GridMap.from_msg(msg))
+
+    def on_initialpose(self, msg: msgs.PoseEstimate) -> None:
+        """Restart around a given pose (RViz's "2D Pose Estimate", through the ROS bridge)."""
+        if self.timed is None:
+            self.log.warning("initial pose ignored: no map yet")
+            return
+        cov = np.asarray(msg.covariance, dtype=np.float64)
+        sym = 0.5 * (cov + cov.T)
+        if not np.all(np.linalg.eigvalsh(sym) > 0):
+            sym = self.initial_cov
+        self.timed.mcl.init_pose(msg.pose, sym)
+        self.log.info("reinitialized at a given pose", x=float(msg.pose[0]), y=float(msg.pose[1]))
 
     def on_odom(self, msg: msgs.Odometry) -> None:
         if self.timed is not None:

@@ -116,3 +116,19 @@ def test_loads_a_map_file_and_reports_status(tmp_path) -> None:
 def test_bad_parameters_are_config_errors(bad) -> None:
     with pytest.raises(ConfigError):
         LocalizationNode(transport=isolated_transport(), params=bad)
+
+
+def test_an_initial_pose_message_restarts_the_filter_there() -> None:
+    params = {"seed": 2, "adaptive": False}
+    with LocalizationNode(transport=isolated_transport(), use_sim_time=True, params=params) as n:
+        n.on_initialpose(msgs.PoseEstimate(pose=[1.0, 1.0, 0.0]))  # before the map: ignored
+        n.on_map(GRID.to_msg())
+        assert n.mcl is not None and len(n.mcl.particles) == n.mcl.params.global_particles
+        cov = np.diag([0.01, 0.01, 0.001])
+        n.on_initialpose(msgs.PoseEstimate(pose=[3.0, 2.0, 1.0], covariance=cov))
+        p = n.mcl.particles
+        assert len(p) == n.mcl.params.particles
+        assert np.allclose(p.mean(axis=0), [3.0, 2.0, 1.0], atol=0.02)
+        assert np.allclose(np.cov(p.T), cov, atol=3e-3)
+        n.on_initialpose(msgs.PoseEstimate(pose=[3.0, 2.0, 1.0]))  # zero covariance: the default
+        assert np.allclose(n.mcl.particles[:, 0].std(), 0.1, rtol=0.2)

@@ -44,6 +44,7 @@ test: setup system-deps firmware
 	$(BIN)/python -m pytest -q
 
 bench: setup system-deps firmware
+	$(BIN)/python -m pip install --quiet -e ".[dev,bench]"
 	$(BIN)/python benchmarks/run_all.py
 
 lint: setup

@@ -26,6 +26,7 @@ import numpy as np
 from omnizen.stack.errors import DecodeError
 
 M = TypeVar("M", bound="Message")
+MAX_ARRAY_BYTES = 64 * 1024 * 1024  # no omnizen array comes near this (a 2000x2000 map is 4 MB)
 T = TypeVar("T")
 
 
@@ -100,14 +101,20 @@ class ArraySpec:
             raise DecodeError(f"field '{name}': bad array shape {shape!r}")
         if not isinstance(raw, bytes):
             raise DecodeError(f"field '{name}': array payload must be binary")
-        if obj.get("z"):
-            try:
-                raw = zlib.decompress(raw)
-            except zlib.error as exc:
-                raise DecodeError(f"field '{name}': corrupt compressed array: {exc}") from exc
         dtype = self.wire
         count = math.prod(shape)
-        if len(raw) != count * dtype.itemsize:
+        expected = count * dtype.itemsize
+        if expected > MAX_ARRAY_BYTES:
+            raise DecodeError(f"field '{name}': shape {tuple(shape)} exceeds {MAX_ARRAY_BYTES} bytes")
+        if obj.get("z"):
+            # Inflate no further than the declared shape needs: a small hostile payload must
+            # not expand into gigabytes before the size check.
+            inflater = zlib.decompressobj()
+            try:
+                raw = inflater.decompress(raw, expected + 1)
+            except zlib.error as exc:
+                raise DecodeError(f"field '{name}': corrupt compressed array: {exc}") from exc
+        if len(raw) != expected:
             raise DecodeError(
                 f"field '{name}': shape {tuple(shape)} needs {count * dtype.itemsize} bytes, got {len(raw)}"
             )

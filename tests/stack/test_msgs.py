@@ -225,3 +225,16 @@ def test_every_topic_in_the_design_has_a_type() -> None:
         assert issubclass(msgs.topic_type(topic), msgs.Message)
     with pytest.raises(KeyError, match="unknown topic"):
         msgs.topic_type("no/such")
+
+
+def test_a_compression_bomb_is_refused_without_inflating_it() -> None:
+    import zlib
+
+    grid = msgs.OccupancyGrid(data=np.zeros((10, 10), np.int8))
+    body = msgpack.unpackb(grid.encode())
+    body["data"] = {"s": [10, 10], "b": zlib.compress(bytes(50_000_000)), "z": True}
+    with pytest.raises(DecodeError, match="needs 100 bytes"):
+        msgs.decode(msgpack.packb(body))
+    body["data"] = {"s": [100_000, 100_000], "b": b"", "z": True}
+    with pytest.raises(DecodeError, match="exceeds"):
+        msgs.decode(msgpack.packb(body))

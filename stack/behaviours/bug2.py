@@ -3,17 +3,21 @@
     idle ──goal──▶ motion_to_goal ──obstacle on the M-line──▶ boundary_following
                         ▲                                          │
                         └──── M-line point closer than the hit ────┘
-                              point, with free way to the goal
+                              point, goal not behind the wall
 
 The M-line runs from where the goal was given to the goal. Along it the robot translates
-towards the goal with a cross-track correction, body turned to face the goal (front IR and
-the two front sonars ahead). When the obstacle memory shows something within `hit_gap` of
-the chassis in the swept corridor ahead, the pose is the hit point H and the wall follower
-takes over (with the obstacle on its chosen side) – once the obstacle has been seen to
-stand still, so a patrolling obstacle is waited for rather than followed. It hands back at the first M-line
-crossing that is at least `leave_margin` closer to the goal than H and has `leave_gap` of
-free way towards the goal. Coming back within `return_radius` of H, after having been
-farther, means the boundary encloses the goal or the robot: unreachable.
+towards the goal with a cross-track correction while its body spins at `scan_rate` (the
+sensor layout leaves blind strips ahead, see docs/behaviours.md; `scan_rate` 0 faces the
+goal instead). When the obstacle memory shows something within `hit_gap` of the swept
+corridor ahead (or within `side_gap` of the chassis front), the robot stops and watches:
+once that obstacle has stood still for `static_time` (a patrolling obstacle is waited for,
+up to `hit_wait`), the pose is the hit point H and the wall follower takes over with that
+obstacle on its chosen side. It hands back at the first M-line crossing at least
+`leave_margin` closer to the goal than H from which the goal does not lie behind the
+followed wall (the angle between the goal and the wall is at least `leave_angle`); another
+obstacle in the way then simply makes the next hit, as for Bug2's point robot. Coming back
+within `return_radius` of H, after having been farther, means that the boundary encloses
+the goal or the robot: unreachable.
 
 Outcomes: reached (within goal_tolerance), unreachable, timed_out (`timeout` for the whole
 run or `follow_timeout` for one boundary walk), aborted (stop command or a new goal).
@@ -34,7 +38,6 @@ from omnizen.stack.behaviours.ranges import (
     FloatArray,
     ObstacleMemory,
     first_contact,
-    free_distance,
 )
 from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
 from omnizen.stack.errors import ConfigError
@@ -65,7 +68,7 @@ class Bug2Params:
     hit_gap: float = 0.3  # m: an obstacle this close ahead on the M-line is a hit
     side_gap: float = 0.1  # m: so is anything this close to the front half of the chassis
     pass_gap: float = 0.1  # m: obstacles beside the M-line are passed no closer than this
-    leave_gap: float = 0.5  # m of free way towards the goal needed to leave a boundary
+    leave_angle: float = math.radians(80.0)  # rad: goal direction off the followed wall's, to leave
     leave_margin: float = 0.1  # m: a leave point is at least this much closer than the hit
     mline_tolerance: float = 0.05  # m: on the M-line when this close (or when crossing it)
     return_radius: float = 0.3  # m: back this close to the hit point means a closed loop
@@ -78,7 +81,7 @@ class Bug2Params:
     scan_rate: float = 1.0  # rad/s the body spins on the M-line (0: face the goal), see docs
 
     def __post_init__(self) -> None:
-        for name in ("goal_tolerance", "speed", "creep_speed", "hit_gap", "side_gap", "pass_gap", "leave_gap", "mline_tolerance",
+        for name in ("goal_tolerance", "speed", "creep_speed", "hit_gap", "side_gap", "pass_gap", "leave_angle", "mline_tolerance",
                      "return_radius", "k_cross", "max_cross_speed", "k_heading", "moved"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -88,8 +91,6 @@ class Bug2Params:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"bug2: {name} = {value!r}: expected a number >= 0")
-        if self.leave_gap <= self.hit_gap:
-            raise ConfigError("bug2: leave_gap must exceed hit_gap (or it would hit again at once)")
 
 
 @dataclass
@@ -220,9 +221,12 @@ class Bug2:
             free, blocker = 0.0, grazing
         scanning = p.scan_rate > 0.0
         wz = p.scan_rate if scanning else p.k_heading * ahead_b
+        if free >= d_goal - p.goal_tolerance:
+            free = math.inf  # whatever is there lies beyond the goal
         if free < p.hit_gap:
-            if self._blocked_by_static(self.memory.points[self._ir_index(blocker)], t):
-                return self._hit(pose, d_goal, t)
+            point = self.memory.points[self._ir_index(blocker)]
+            if self._blocked_by_static(point, t):
+                return self._hit(pose, d_goal, t, point)
             return Twist(0.0, 0.0, wz)
         self._block = None
         factor = 1.0 if scanning else 1.0 - (1.0 - fp.heading_slowdown) * abs(ahead_b) / math.pi
@@ -272,7 +276,8 @@ class Bug2:
             ref_t = t
         return t - ref_t >= p.static_time or t - since >= p.hit_wait
 
-    def _hit(self, pose: FloatArray, d_goal: float, t: float) -> Twist:
+    def _hit(self, pose: FloatArray, d_goal: float, t: float, point: FloatArray) -> Twist:
+        """Start a boundary walk round the obstacle that `point` (odom) belongs to."""
         st = self.status
         self.hit_xy = pose[:2].copy()
         self.hit_distance = d_goal
@@ -284,7 +289,7 @@ class Bug2:
         self._block = None
         st.message = f"hit at ({pose[0]:.2f}, {pose[1]:.2f}), {d_goal:.2f} m from the goal"
         self.follower.reset()
-        self.follower.engage(pose)
+        self.follower.engage(pose, point)
         return STOP
 
     def _boundary_following(self, pose: FloatArray, d_goal: float, t: float, dt: float) -> Twist:
@@ -306,11 +311,11 @@ class Bug2:
         length = float(np.hypot(*(self.goal - self.start)))
         on_line = (abs(cross) < p.mline_tolerance or crossed) and 0.0 < along < length
         if on_line and d_goal < self.hit_distance - p.leave_margin and self._moved_off_hit(from_hit):
+            # Leave unless the goal lies behind the followed wall. Another obstacle in the
+            # way is fine: it becomes the next hit, as for Bug2's point robot.
+            wall = self.follower.wall
             to_goal = math.atan2(self.goal[1] - xy[1], self.goal[0] - xy[0]) - float(pose[2])
-            free = free_distance(
-                self.memory.body_points(pose, "ir"), to_goal, self.radius + p.pass_gap
-            )
-            if free >= min(p.leave_gap, d_goal):
+            if wall.mode == "none" or abs(wrap_angle(to_goal - wall.normal)) >= p.leave_angle:
                 st.leave_points.append((float(xy[0]), float(xy[1])))
                 st.state = MOTION_TO_GOAL
                 st.message = f"left the boundary at ({xy[0]:.2f}, {xy[1]:.2f})"

@@ -41,7 +41,13 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.stack.behaviours.limits import STOP, Twist, TwistLimiter, TwistLimits
-from omnizen.stack.behaviours.ranges import FloatArray, ObstacleMemory, first_contact, free_distance
+from omnizen.stack.behaviours.ranges import (
+    FloatArray,
+    ObstacleMemory,
+    first_contact,
+    free_distance,
+    to_body,
+)
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.geometry import wrap_angle
 from omnizen.stack.kinematics import OmniKinematics
@@ -170,15 +176,19 @@ class WallFollower:
             self.state = "seek" if self.wall.mode == "none" else "follow"
         return self.limiter(self.command(pose, dt), dt)
 
-    def engage(self, pose: npt.ArrayLike) -> None:
-        """Take the nearest remembered obstacle as the wall and follow it from now on."""
-        pts = self.memory.body_points(pose, "ir")
+    def engage(self, pose: npt.ArrayLike, point: npt.ArrayLike | None = None) -> None:
+        """Follow from now on the obstacle at `point` (odom; None: the nearest remembered)."""
+        pose = np.asarray(pose, dtype=np.float64)
         self.state = "follow"
-        if pts.shape[0]:
-            i = int(np.argmin(np.einsum("ij,ij->i", pts, pts)))
-            normal = math.atan2(pts[i, 1], pts[i, 0])
-            yaw = float(np.asarray(pose)[2])
-            self.travel = wrap_angle(yaw + normal - self.params.side_sign * math.pi / 2)
+        if point is not None:
+            target = to_body(np.asarray(point, dtype=np.float64).reshape(1, 2), pose)[0]
+        else:
+            pts = self.memory.body_points(pose, "ir")
+            if not pts.shape[0]:
+                return
+            target = pts[int(np.argmin(np.einsum("ij,ij->i", pts, pts)))]
+        normal = math.atan2(target[1], target[0])
+        self.travel = wrap_angle(float(pose[2]) + normal - self.params.side_sign * math.pi / 2)
 
     def command(self, pose: npt.ArrayLike, dt: float) -> Twist:
         """The unlimited body twist of the wall-following law for the robot at `pose`;
@@ -234,9 +244,13 @@ class WallFollower:
         if (~on_side).any():
             # Something on the open side right in the way closes the passage: it becomes
             # part of the followed boundary (a concave corner), else the robot would stop.
+            # "In the way" is in the swept path, or ahead and that close to the chassis: an
+            # obstacle in the blind strips beside the front IR is first seen from the side.
             free, k = first_contact(pts[~on_side], travel_b, self.radius + p.side_margin)
             if free < p.block_gap:
                 on_side[np.flatnonzero(~on_side)[k]] = True
+            ahead = pts[:, 0] * math.cos(travel_b) + pts[:, 1] * math.sin(travel_b) > 0.0
+            on_side |= ahead & (dist - self.radius < p.block_gap)
         other = None
         if (~on_side).any():
             j = int(np.flatnonzero(~on_side)[np.argmin(dist[~on_side])])

@@ -133,7 +133,7 @@ def test_idle_bug2_commands_nothing() -> None:
 
 
 def test_bad_parameters_are_config_errors() -> None:
-    with pytest.raises(ConfigError, match="leave_gap"):
-        Bug2Params(hit_gap=0.5, leave_gap=0.4)
+    with pytest.raises(ConfigError, match="leave_angle"):
+        Bug2Params(leave_angle=-1.0)
     with pytest.raises(ConfigError, match="goal_tolerance"):
         Bug2Params(goal_tolerance=0.0)

@@ -1,0 +1,207 @@
+"""Bug2 over seeded generated worlds: success, path length against A*, collisions, wall time.
+
+Each run is the in-process closed loop (MuJoCo simulator, PoseEKF on encoders + compass,
+Bug2 core on the estimate; ground truth only for scoring). Worlds: perfect mazes from
+`omnizen.sim.maze` and random obstacle fields (boxes at random angles, cylinders, short
+walls) generated here, kept only when A* finds a way with the follower's preferred clearance.
+The reference length is grid A* (planners.astar, 8-connected, 5 cm cells) on the world
+occupancy inflated by the chassis radius.
+
+Run: .venv/bin/python benchmarks/bench_behaviours.py [--mazes N] [--fields N]
+     → benchmarks/results/behaviours.md and behaviours.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from omnizen.planners.astar import astar_grid
+from omnizen.sim.maze import maze_world
+from omnizen.sim.simulator import Simulator
+from omnizen.sim.world import Box, Cylinder, Wall, World
+from omnizen.stack.behaviours.bug2 import REACHED, Bug2, Bug2Params
+from omnizen.stack.behaviours.closed_loop import run_closed_loop
+from omnizen.stack.behaviours.wallfollow import WallFollowParams
+from omnizen.stack.robot import load_robot
+
+ROBOT = load_robot()
+RESULTS = Path(__file__).parent / "results"
+GRID = 0.05
+
+
+def shortest_path(world: World, inflate: float) -> float:
+    """A* length (m) from the start to the goal on the occupancy inflated by `inflate`."""
+    occ = world.occupancy(GRID)
+    free = ~occ.inflated(inflate).grid
+    start = tuple(int(v) for v in occ.cell_of(world.start[:2]))
+    goal = tuple(int(v) for v in occ.cell_of(world.goal))
+    cells = astar_grid(free, start, goal)  # type: ignore[arg-type]
+    if cells is None:
+        return math.inf
+    steps = np.diff(np.asarray(cells, dtype=float), axis=0)
+    return float(np.sum(np.hypot(steps[:, 0], steps[:, 1]))) * GRID
+
+
+def obstacle_field(seed: int, size: tuple[float, float] = (10.0, 8.0), count: int = 12) -> World:
+    """A walled arena with random boxes, cylinders and short walls, 40% of them on the
+    start–goal line; start and goal in opposite corners. Redrawn until A* passes with the
+    wall follower's set clearance."""
+    rng = np.random.default_rng(seed)
+    w, h = size
+    start, goal = (1.0, 1.0), (w - 1.0, h - 1.0)
+    clearance = ROBOT.chassis_radius + WallFollowParams().clearance
+    for attempt in range(100):
+        boxes, cylinders, walls = [], [], []
+        line = np.subtract(goal, start)
+        normal = np.array([-line[1], line[0]]) / np.hypot(*line)
+        while len(boxes) + len(cylinders) + len(walls) < count:
+            if rng.random() < 0.4:
+                c = np.add(start, rng.uniform(0.15, 0.85) * line) + rng.uniform(-0.6, 0.6) * normal
+            else:
+                c = rng.uniform([1.0, 0.8], [w - 1.0, h - 0.8])
+            if min(math.dist(c, start), math.dist(c, goal)) < 1.4:
+                continue
+            kind = rng.choice(["box", "cylinder", "wall"], p=[0.45, 0.3, 0.25])
+            if kind == "box":
+                boxes.append(Box((c[0], c[1]), tuple(rng.uniform([0.3, 0.3], [1.4, 0.9])), float(rng.uniform(0, math.pi))))
+            elif kind == "cylinder":
+                cylinders.append(Cylinder((c[0], c[1]), float(rng.uniform(0.15, 0.45))))
+            else:
+                a = rng.uniform(0, math.pi)
+                half = 0.5 * rng.uniform(1.0, 2.5)
+                d = half * np.array([math.cos(a), math.sin(a)])
+                walls.append(Wall(tuple(c - d), tuple(c + d)))
+        world = World(
+            name=f"field_seed{seed}",
+            size=size,
+            start=(start[0], start[1], 0.0),
+            goal=goal,
+            walls=tuple(walls),
+            boxes=tuple(boxes),
+            cylinders=tuple(cylinders),
+        )
+        if math.isfinite(shortest_path(world, clearance)):
+            return world
+        rng = np.random.default_rng([seed, attempt + 1])
+    raise RuntimeError(f"no passable field for seed {seed}")
+
+
+def run(world: World, seed: int) -> dict:
+    sim = Simulator(world=world, seed=seed)
+    bug = Bug2(ROBOT, Bug2Params(timeout=900.0))
+    bug.set_goal(world.goal, sim.truth(), 0.0)
+    steps = []
+
+    class Timed:
+        def observe(self, *a, **k):
+            bug.observe(*a, **k)
+
+        def step(self, pose, t):
+            t0 = time.perf_counter()
+            cmd = bug.step(pose, t)
+            steps.append(time.perf_counter() - t0)
+            return cmd
+
+    res = run_closed_loop(sim, Timed(), max_time=910.0, stop_when=lambda t, p: not bug.active)
+    best = shortest_path(world, ROBOT.chassis_radius)
+    reached = bug.status.outcome == REACHED
+    return {
+        "world": world.name,
+        "outcome": bug.status.outcome or "running",
+        "reached": reached,
+        "true_miss_m": float(math.dist(res.truth[-1, :2], world.goal)),
+        "sim_time_s": round(res.sim_time, 2),
+        "wall_time_s": round(res.wall_time, 2),
+        "path_length_m": round(res.path_length, 2),
+        "shortest_m": round(best, 2),
+        "ratio": round(res.path_length / best, 3) if reached else None,
+        "collisions": res.collisions,
+        "min_clearance_m": round(res.min_clearance, 3),
+        "pose_rmse_m": round(res.pose_rmse, 3),
+        "hits": len(bug.status.hit_points),
+        "leaves": len(bug.status.leave_points),
+        "step_ms_mean": round(1e3 * float(np.mean(steps)), 3),
+    }
+
+
+def summary(rows: list[dict]) -> dict:
+    ratios = [r["ratio"] for r in rows if r["ratio"] is not None]
+    return {
+        "runs": len(rows),
+        "success_rate": sum(r["reached"] for r in rows) / len(rows),
+        "collisions": sum(r["collisions"] for r in rows),
+        "min_clearance_m": min(r["min_clearance_m"] for r in rows),
+        "ratio_median": float(np.median(ratios)) if ratios else None,
+        "ratio_max": max(ratios) if ratios else None,
+        "wall_time_mean_s": float(np.mean([r["wall_time_s"] for r in rows])),
+        "wall_time_max_s": max(r["wall_time_s"] for r in rows),
+        "sim_time_mean_s": float(np.mean([r["sim_time_s"] for r in rows])),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--mazes", type=int, default=10)
+    ap.add_argument("--fields", type=int, default=10)
+    args = ap.parse_args()
+    worlds = [maze_world(5 + k % 2, 5 + k % 2, k, cell=1.0) for k in range(args.mazes)]
+    worlds += [obstacle_field(k) for k in range(args.fields)]
+    rows = []
+    for i, world in enumerate(worlds):
+        row = run(world, seed=i)
+        rows.append(row)
+        print(f"{row['world']:22s} {row['outcome']:11s} {row['sim_time_s']:7.1f} s sim "
+              f"{row['wall_time_s']:6.1f} s wall  ratio {row['ratio']}  collisions {row['collisions']}",
+              flush=True)
+    groups = {
+        "all": summary(rows),
+        "mazes": summary([r for r in rows if r["world"].startswith("maze")]) if args.mazes else None,
+        "fields": summary([r for r in rows if r["world"].startswith("field")]) if args.fields else None,
+    }
+    RESULTS.mkdir(exist_ok=True)
+    machine = f"{platform.machine()}, Python {platform.python_version()}"
+    (RESULTS / "behaviours.json").write_text(json.dumps({"machine": machine, "summary": groups, "runs": rows}, indent=1))
+    lines = [
+        "# Behaviours benchmark: Bug2 in generated worlds",
+        "",
+        f"`benchmarks/bench_behaviours.py` on {machine}. In-process closed loop: MuJoCo simulator,",
+        "PoseEKF (encoders + compass), Bug2 on the estimate, default parameters (right-hand",
+        "boundary following, 0.3 m/s, 0.2 m clearance). Shortest = grid A* (5 cm cells) on the",
+        "occupancy inflated by the chassis radius; ratio = true path length / shortest.",
+        "Wall time is on a shared 2-core machine (other jobs were running).",
+        "",
+        "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | wall s mean | wall s max |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, s in groups.items():
+        if s is None:
+            continue
+        lines.append(
+            f"| {name} | {s['runs']} | {100 * s['success_rate']:.0f}% | {s['collisions']} | "
+            f"{s['min_clearance_m']:.3f} | {s['ratio_median'] or float('nan'):.2f} | "
+            f"{s['ratio_max'] or float('nan'):.2f} | {s['wall_time_mean_s']:.1f} | {s['wall_time_max_s']:.1f} |"
+        )
+    lines += [
+        "",
+        "| world | outcome | sim s | wall s | path m | A* m | ratio | hits | leaves | collisions | min clear m | pose RMSE m | step ms |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['world']} | {r['outcome']} | {r['sim_time_s']} | {r['wall_time_s']} | {r['path_length_m']} | "
+            f"{r['shortest_m']} | {r['ratio']} | {r['hits']} | {r['leaves']} | {r['collisions']} | "
+            f"{r['min_clearance_m']} | {r['pose_rmse_m']} | {r['step_ms_mean']} |"
+        )
+    (RESULTS / "behaviours.md").write_text("\n".join(lines) + "\n")
+    print(json.dumps(groups["all"], indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,184 @@
+"""What the wall-follow and Bug2 nodes share: inputs, outputs, parameters, the control tick.
+
+    state/pose (or state/pose_map, odom/wheel), sensors/sonar, sensors/ir, goal
+        → cmd/twist (base_link, at `rate` while the behaviour is active, one zero twist when
+          it ends or loses its pose), behaviour/status (on every change of state, outcome or message, else at `status_rate`)
+
+A subclass builds its core from `robot`, `limits`, `follow_params` and `memory_params`, and
+implements `start(goal)`, `stop()`, `active`, `control(pose, now)` and `status()`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from omnizen.stack import msgs
+from omnizen.stack.behaviours.limits import Twist, TwistLimits
+from omnizen.stack.behaviours.ranges import MemoryParams
+from omnizen.stack.behaviours.wallfollow import SIDES, WallFollowParams
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.geometry import FloatArray
+from omnizen.stack.node import Node
+from omnizen.stack.robot import load_robot
+
+POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")
+
+
+class BehaviourNode(Node):
+    """Base of the behaviour nodes; see the module docstring."""
+
+    def __init__(self, name: str, **kw: Any) -> None:
+        super().__init__(name, **kw)
+        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
+        self.rate = self.declare_param("rate", 20.0, "Hz, control rate")
+        self.status_rate = self.declare_param("status_rate", 2.0, "Hz, behaviour/status heartbeat")
+        self.pose_topic = self.declare_param("pose_topic", "state/pose", f"one of {POSE_TOPICS}")
+        self.pose_timeout = self.declare_param("pose_timeout", 0.5, "s; an older pose stops the robot")
+        lim, wf, mem = TwistLimits(), WallFollowParams(), MemoryParams()
+        try:
+            self.limits = TwistLimits(
+                max_speed=self.declare_param("max_speed", lim.max_speed, "m/s, planar speed limit"),
+                max_wz=self.declare_param("max_wz", lim.max_wz, "rad/s, turn rate limit"),
+                max_accel=self.declare_param("max_accel", lim.max_accel, "m/s², planar"),
+                max_alpha=self.declare_param("max_alpha", lim.max_alpha, "rad/s²"),
+            )
+            self.follow_params = WallFollowParams(
+                side=self.declare_param("side", wf.side, f"wall side, one of {SIDES}"),
+                clearance=self.declare_param("clearance", wf.clearance, "m, chassis-to-wall gap"),
+                speed=self.declare_param("speed", wf.speed, "m/s along walls"),
+            )
+            self.memory_params = MemoryParams(
+                max_age=self.declare_param("memory_age", mem.max_age, "s an echo is remembered"),
+                sensor_timeout=self.declare_param(
+                    "sensor_timeout", mem.sensor_timeout, "s without IR readings before stopping"
+                ),
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"node '{name}': {exc}") from exc
+        if self.pose_topic not in POSE_TOPICS:
+            raise ConfigError(f"node '{name}': pose_topic must be one of {POSE_TOPICS}")
+        if not (self.rate > 0 and self.status_rate > 0 and self.pose_timeout > 0):
+            raise ConfigError(f"node '{name}': rate, status_rate and pose_timeout must be > 0")
+        self.robot = load_robot(robot_path or None)
+
+        self.pose: FloatArray | None = None
+        self._pose_time = -math.inf
+        self._sonar_last: tuple[FloatArray, FloatArray] | None = None
+        self._driving = False  # cmd/twist is ours: a zero twist is owed when we stop
+        self._last_status: tuple[str, str, str] = ("", "", "")
+        self._last_status_time = -math.inf
+
+        self.twist_pub = self.publisher("cmd/twist", frame="base_link")
+        self.status_pub = self.publisher("behaviour/status")
+        pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
+        self.subscribe(self.pose_topic, self.on_pose, pose_type)
+        self.subscribe("sensors/sonar", self.on_sonar)
+        self.subscribe("sensors/ir", self.on_ir)
+        self.subscribe("goal", self.on_goal)
+        self.timer(1.0 / self.rate, self.on_tick)
+
+    # -- the subclass's part ---------------------------------------------------------------
+
+    @property
+    def core(self) -> Any:
+        """The behaviour core: has observe(ring, ranges, valid, pose, t, fresh) and a limiter."""
+        raise NotImplementedError
+
+    @property
+    def active(self) -> bool:
+        raise NotImplementedError
+
+    def start(self, goal: msgs.Goal) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def control(self, pose: FloatArray, now: float) -> Twist:
+        raise NotImplementedError
+
+    def status(self) -> msgs.BehaviourStatus:
+        raise NotImplementedError
+
+    # -- inputs ----------------------------------------------------------------------------
+
+    def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
+        self.pose = np.asarray(msg.pose, dtype=np.float64).copy()
+        self._pose_time = self.now()
+
+    def on_sonar(self, msg: msgs.Ranges) -> None:
+        # The sonars ping one at a time and every message repeats the others' last values:
+        # a beam whose reading did not change was not measured again.
+        r, v = np.asarray(msg.ranges, dtype=np.float64), np.asarray(msg.valid, dtype=bool)
+        last = self._sonar_last
+        fresh = None
+        if last is not None and last[0].shape == r.shape:
+            fresh = (r != last[0]) | (v != last[1])
+        self._sonar_last = (r.copy(), v.copy())
+        self._observe("sonar", msg, fresh)
+
+    def on_ir(self, msg: msgs.Ranges) -> None:
+        self._observe("ir", msg, None)
+
+    def _observe(self, ring: str, msg: msgs.Ranges, fresh: Any) -> None:
+        if self.pose is None:
+            return
+        try:
+            self.core.observe(ring, msg.ranges, msg.valid, self.pose, msg.header.stamp, fresh)
+        except ValueError as exc:  # a ring of another size than robot.toml says
+            self.log.warning("ignored range reading", ring=ring, error=str(exc))
+
+    def on_goal(self, msg: msgs.Goal) -> None:
+        if msg.command == "stop":
+            self.log.info("stop command")
+            self.stop()
+        else:
+            self.log.info("new goal", x=msg.x, y=msg.y, goal_id=msg.goal_id)
+            self.start(msg)
+        self.publish_status(force=True)
+
+    # -- control ---------------------------------------------------------------------------
+
+    def on_tick(self) -> None:
+        now = self.now()
+        if not self.active:
+            self._halt()
+            self.publish_status()
+            return
+        if self.pose is None or not 0.0 <= now - self._pose_time <= self.pose_timeout:
+            self._halt()
+            self.core.limiter.reset()  # the robot is stopped: ramp up again from zero
+            self.publish_status(message="waiting for a pose")
+            return
+        cmd = self.control(self.pose, now)
+        if self.active:
+            self.twist_pub.publish(msgs.Twist(vx=cmd.vx, vy=cmd.vy, wz=cmd.wz))
+            self._driving = True
+        else:
+            self._halt()
+        self.publish_status()
+
+    def _halt(self) -> None:
+        """One zero twist when this behaviour stops driving; then leave cmd/twist to others."""
+        if self._driving:
+            self.twist_pub.publish(msgs.Twist())
+            self._driving = False
+
+    def on_shutdown(self) -> None:
+        self._halt()
+
+    def publish_status(self, force: bool = False, message: str | None = None) -> None:
+        msg = self.status()
+        if message is not None:
+            msg.message = message
+        key = (msg.state, msg.outcome, msg.message)
+        now = self.now()
+        if not force and key == self._last_status and now - self._last_status_time < 1.0 / self.status_rate:
+            return
+        if key[:2] != self._last_status[:2]:
+            self.log.info("state", state=msg.state, outcome=msg.outcome, message=msg.message)
+        self._last_status, self._last_status_time = key, now
+        self.status_pub.publish(msg)

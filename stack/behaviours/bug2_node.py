@@ -1,0 +1,104 @@
+"""The Bug2 node: navigate to each goal through unknown obstacles with sonar and IR only.
+
+    goal (command "go")   → Bug2 from the current pose; a running goal ends as aborted
+    goal (command "stop") → stop now (outcome aborted)
+    cmd/twist, behaviour/status (behaviour "bug2": state, hit and leave points, distance to
+    goal, outcome reached | unreachable | timed_out | aborted)
+
+The goal is taken in the frame of the pose topic (`odom` for state/pose). A goal that arrives
+before the first pose waits for it. Inputs and outputs: `behaviour_node`; the maths:
+`omnizen.stack.behaviours.bug2`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from omnizen.stack import msgs
+from omnizen.stack.behaviours.behaviour_node import BehaviourNode
+from omnizen.stack.behaviours.bug2 import Bug2, Bug2Params
+from omnizen.stack.behaviours.limits import Twist
+from omnizen.stack.behaviours.ranges import ObstacleMemory
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.geometry import FloatArray
+from omnizen.stack.kinematics import OmniKinematics
+
+BEHAVIOUR = "bug2"
+
+
+class Bug2Node(BehaviourNode):
+    """Bug2 navigation; see the module docstring."""
+
+    def __init__(self, name: str = "bug2", **kw: Any) -> None:
+        super().__init__(name, **kw)
+        d = Bug2Params()
+        try:
+            params = Bug2Params(
+                goal_tolerance=self.declare_param("goal_tolerance", d.goal_tolerance, "m"),
+                timeout=self.declare_param("timeout", d.timeout, "s per goal; 0: none"),
+                follow_timeout=self.declare_param(
+                    "follow_timeout", d.follow_timeout, "s per boundary walk; 0: none"
+                ),
+                speed=self.declare_param("mline_speed", d.speed, "m/s along the M-line"),
+                hit_gap=self.declare_param("hit_gap", d.hit_gap, "m, gap that makes a hit"),
+                leave_angle=self.declare_param(
+                    "leave_angle", d.leave_angle, "rad between goal and wall directions to leave"
+                ),
+                scan_rate=self.declare_param(
+                    "scan_rate", d.scan_rate, "rad/s spin on the M-line; 0: face the goal"
+                ),
+                hit_wait=self.declare_param("hit_wait", d.hit_wait, "s to wait for a mover"),
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"node '{name}': {exc}") from exc
+        memory = ObstacleMemory(self.robot, self.memory_params)
+        self.bug = Bug2(self.robot, params, self.follow_params, self.limits, memory,
+                        OmniKinematics.from_robot(self.robot))
+        self._pending: msgs.Goal | None = None
+
+    @property
+    def core(self) -> Bug2:
+        return self.bug
+
+    @property
+    def active(self) -> bool:
+        return self.bug.active or self._pending is not None
+
+    def start(self, goal: msgs.Goal) -> None:
+        if self.bug.active:
+            self.bug.stop(self.now())
+            self.publish_status(force=True, message="pre-empted by a new goal")
+        self._pending = goal
+        self._start_pending()
+
+    def _start_pending(self) -> None:
+        goal = self._pending
+        if goal is None or self.pose is None:
+            return
+        self._pending = None
+        self.bug.set_goal((goal.x, goal.y), self.pose, self.now(), goal.goal_id)
+
+    def stop(self) -> None:
+        self._pending = None
+        self.bug.stop(self.now())
+
+    def control(self, pose: FloatArray, now: float) -> Twist:
+        self._start_pending()
+        return self.bug.step(pose, now)
+
+    def status(self) -> msgs.BehaviourStatus:
+        st = self.bug.status
+        goal = np.asarray(st.goal if st.goal is not None else (np.nan, np.nan), dtype=np.float64)
+        return msgs.BehaviourStatus(
+            behaviour=BEHAVIOUR,
+            state=st.state,
+            outcome=st.outcome,
+            goal_id=st.goal_id,
+            goal=goal,
+            distance_to_goal=st.distance_to_goal,
+            hit_points=np.asarray(st.hit_points, dtype=np.float64).reshape(-1, 2),
+            leave_points=np.asarray(st.leave_points, dtype=np.float64).reshape(-1, 2),
+            message=st.message,
+        )

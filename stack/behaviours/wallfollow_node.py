@@ -1,0 +1,105 @@
+"""The wall-follow node: keep a wall on one side, e.g. to solve a maze by the hand rule.
+
+    goal (command "go")   → start following (from `seek`); the goal, if reached within
+                            `goal_tolerance`, ends the run as reached (a maze's exit)
+    goal (command "stop") → stop now (outcome aborted)
+    cmd/twist, behaviour/status (behaviour "wallfollow": state seek | follow | lost | blind,
+    distance to goal, outcome reached | timed_out | aborted)
+
+With `autostart` it starts at once without a goal. Inputs and outputs: `behaviour_node`; the
+maths: `omnizen.stack.behaviours.wallfollow`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from omnizen.stack import msgs
+from omnizen.stack.behaviours.behaviour_node import BehaviourNode
+from omnizen.stack.behaviours.bug2 import ABORTED, REACHED, TIMED_OUT
+from omnizen.stack.behaviours.limits import Twist
+from omnizen.stack.behaviours.ranges import ObstacleMemory
+from omnizen.stack.behaviours.wallfollow import WallFollower
+from omnizen.stack.errors import ConfigError
+from omnizen.stack.geometry import FloatArray
+from omnizen.stack.kinematics import OmniKinematics
+
+BEHAVIOUR = "wallfollow"
+
+
+class WallFollowNode(BehaviourNode):
+    """Wall following; see the module docstring."""
+
+    def __init__(self, name: str = "wallfollow", **kw: Any) -> None:
+        super().__init__(name, **kw)
+        self.autostart = self.declare_param("autostart", False, "follow from the start, no goal needed")
+        self.goal_tolerance = self.declare_param("goal_tolerance", 0.3, "m, reaching the goal ends the run")
+        self.timeout = self.declare_param("timeout", 0.0, "s per run; 0: none")
+        if not (self.goal_tolerance > 0 and self.timeout >= 0):
+            raise ConfigError(f"node '{name}': goal_tolerance must be > 0 and timeout >= 0")
+        memory = ObstacleMemory(self.robot, self.memory_params)
+        self.follower = WallFollower(self.robot, self.follow_params, self.limits, memory,
+                                     OmniKinematics.from_robot(self.robot))
+        self.running = False
+        self.outcome = ""
+        self.goal: FloatArray | None = None
+        self.goal_id = 0
+        self.started_at = math.nan
+        self.distance_to_goal = math.nan
+
+    @property
+    def core(self) -> WallFollower:
+        return self.follower
+
+    @property
+    def active(self) -> bool:
+        return self.running
+
+    def on_start(self) -> None:
+        if self.autostart:
+            self._begin(None, 0)
+
+    def _begin(self, goal: FloatArray | None, goal_id: int) -> None:
+        self.follower.reset()
+        self.running, self.outcome = True, ""
+        self.goal, self.goal_id = goal, goal_id
+        self.started_at = self.now()
+
+    def start(self, goal: msgs.Goal) -> None:
+        if self.running:
+            self.outcome = ABORTED  # the old run, reported once below
+            self.publish_status(force=True, message="pre-empted by a new goal")
+        self._begin(np.array([goal.x, goal.y]), goal.goal_id)
+
+    def stop(self) -> None:
+        if self.running:
+            self.running, self.outcome = False, ABORTED
+
+    def control(self, pose: FloatArray, now: float) -> Twist:
+        if self.goal is not None:
+            self.distance_to_goal = float(np.hypot(*(self.goal - pose[:2])))
+            if self.distance_to_goal <= self.goal_tolerance:
+                self.running, self.outcome = False, REACHED
+                return Twist()
+        if self.timeout and now - self.started_at > self.timeout:
+            self.running, self.outcome = False, TIMED_OUT
+            return Twist()
+        return self.follower.step(pose, now)
+
+    def status(self) -> msgs.BehaviourStatus:
+        wall = self.follower.wall
+        state = self.follower.state if self.running else ("done" if self.outcome else "idle")
+        return msgs.BehaviourStatus(
+            behaviour=BEHAVIOUR,
+            state=state,
+            outcome=self.outcome,
+            goal_id=self.goal_id,
+            goal=self.goal if self.goal is not None else np.full(2, np.nan),
+            distance_to_goal=self.distance_to_goal if self.goal is not None else math.nan,
+            message=f"following a {'straight wall' if wall.mode == 'line' else 'corner'}"
+            if self.running and wall.mode != "none"
+            else "",
+        )

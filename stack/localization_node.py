@@ -110,7 +110,7 @@ class LocalizationNode(Node):
             raise ConfigError(f"node '{name}': initial_pose and initial_std need 3 values")
 
         self.spec = spec
-        self.params = params
+        self.mcl_params = params  # (self.params is the node's own parameter table)
         self.models = default_models(spec)
         self.init = init
         self.initial_pose = np.asarray(initial_pose, dtype=np.float64)
@@ -139,7 +139,7 @@ class LocalizationNode(Node):
 
     def set_map(self, grid: GridMap) -> None:
         if self.timed is None:
-            mcl = MonteCarloLocalizer(grid, self.params)
+            mcl = MonteCarloLocalizer(grid, self.mcl_params)
             if self.init == "pose":
                 mcl.init_pose(self.initial_pose, self.initial_cov)
             self.timed = TimedLocalizer(mcl, self.max_age)

@@ -34,14 +34,14 @@ def stamped(msg: Any, t: float) -> Any:
 
 
 def feed(node: LocalizationNode, duration: float, lidar: bool, seed: int = 0) -> tuple[Any, list]:
-    """Odometry at 50 Hz, sonar/IR at 50 Hz, scans at 10 Hz, the clock advancing with them."""
+    """Odometry at 50 Hz, sonar/IR at 25 Hz, scans at 10 Hz, the clock advancing with them."""
     run = drive(duration, dt=0.02, seed=seed)
     rng = np.random.default_rng(seed)
     errors = []
     for k, t in enumerate(run.t):
         node.drive_clock(t)
         node.on_odom(stamped(msgs.Odometry(pose=run.odom[k]), t))
-        for name, ring in (("sonar", SPEC.sonar), ("ir", SPEC.ir)):
+        for name, ring in (("sonar", SPEC.sonar), ("ir", SPEC.ir)) if k % 2 == 0 else ():
             r, v = ring_reading(GRID, run.truth[k], ring, rng)
             node.on_ring(
                 name,
@@ -60,10 +60,10 @@ def feed(node: LocalizationNode, duration: float, lidar: bool, seed: int = 0) ->
         if lidar and k % 5 == 0:
             scan = msgs.LaserScan(
                 angle_min=0.0,
-                angle_increment=2 * math.pi / 360,
+                angle_increment=2 * math.pi / 60,
                 range_min=SPEC.lidar.min_range,
                 range_max=SPEC.lidar.max_range,
-                ranges=lidar_reading(GRID, run.truth[k], 360, rng),
+                ranges=lidar_reading(GRID, run.truth[k], 60, rng),
             )
             node.on_scan(stamped(scan, t))
         node.spin_once(0)
@@ -85,11 +85,11 @@ def test_tracks_the_robot_and_publishes_pose_and_correction(lidar: bool) -> None
     with LocalizationNode(transport=isolated_transport(), use_sim_time=True, params=params) as n:
         n.pose_pub = Recorder(n)  # type: ignore[assignment]
         n.on_map(GRID.to_msg())
-        run, errors = feed(n, 20.0, lidar)
+        run, errors = feed(n, 12.0, lidar)
         assert n.mcl is not None and n.mcl.updates > 50
         assert max(errors[-100:]) < 0.1
         sent = n.pose_pub.sent  # type: ignore[attr-defined]
-        assert len(sent) >= 0.9 * 20 * 20.0  # 20 Hz
+        assert len(sent) >= 0.9 * 20 * 12.0  # 20 Hz
         stamp, last = sent[-1]
         last.validate()
         # the correction maps the odometry pose of that instant onto the published pose

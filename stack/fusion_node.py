@@ -3,8 +3,10 @@
     sensors/encoders → predict   cumulative wheel angles; each increment is one EKF prediction
     sensors/compass  → update    heading, with the variance the message carries
     sensors/gps      → update    x, y with the message's covariance (when `use_gps`)
-    state/pose       ← timer     Odometry: pose, twist, 3×3 covariances; child base_link. It is
-                                 also the odom → base_link transform.
+    state/pose       ← encoders  Odometry: pose, twist, 3×3 covariances; child base_link. It is
+                                 also the odom → base_link transform. Sent after the encoder
+                                 reading that completes each 1/`rate` s of sensor time, so the
+                                 rate holds (in sim time) even when the process lags.
     status/<name>    ← 1 Hz      accepted / rejected / forced update counters
 
 Start-up: the pose starts at the origin of `odom`, with the heading of the first compass
@@ -75,6 +77,7 @@ class FusionNode(Node):
         self._first_stamp = math.nan
         self._init_yaw: float | None = None
         self._init_xy: FloatArray | None = None
+        self._next_publish = -math.inf  # sensor time of the next state/pose
         self.initialized = False
         self.encoder_restarts = 0
 
@@ -85,7 +88,6 @@ class FusionNode(Node):
             self.subscribe("sensors/compass", self.on_compass)
         if self.use_gps:
             self.subscribe("sensors/gps", self.on_gps)
-        self.timer(1.0 / self.rate, self.on_tick)
         self.timer(1.0, self.on_status)
 
     # -- inputs ----------------------------------------------------------------------------
@@ -98,12 +100,18 @@ class FusionNode(Node):
                 self.initialized = False
                 self._init_yaw = self._init_xy = None
             self._angles, self._stamp, self._first_stamp = angles, stamp, stamp
+            self._next_publish = -math.inf
             return
         if not self.initialized:
             self._try_initialize(stamp)
         if self.initialized and stamp > self._stamp:
             self.ekf.predict_wheels(angles - self._angles, stamp - self._stamp)
         self._angles, self._stamp = angles, stamp
+        if self.initialized and stamp >= self._next_publish - 1e-9:
+            self.publish_state()
+            period = 1.0 / self.rate
+            # the next instant on the 1/rate grid after this reading
+            self._next_publish = (math.floor(stamp / period + 1e-6) + 1) * period
 
     def on_compass(self, msg: msgs.Compass) -> None:
         if not self.initialized:
@@ -145,9 +153,8 @@ class FusionNode(Node):
             twist_covariance=self.ekf.twist_covariance,
         )
 
-    def on_tick(self) -> None:
-        if self.initialized:
-            self.pose_pub.publish(self.state_message(), stamp=self._stamp)
+    def publish_state(self) -> None:
+        self.pose_pub.publish(self.state_message(), stamp=self._stamp)
 
     def on_status(self) -> None:
         counters: dict[str, float] = {

@@ -69,7 +69,6 @@ def drive(node: FusionNode, twist, t0: float, t1: float, yaw0: float = 0.0, xy0=
 def test_waits_for_a_heading_and_a_fix_then_starts_there(node: FusionNode) -> None:
     node.on_encoders(stamped(msgs.Encoders(angles=[0, 0, 0], speeds=[0, 0, 0]), 0.0))
     node.on_encoders(stamped(msgs.Encoders(angles=[0, 0, 0], speeds=[0, 0, 0]), 0.01))
-    node.on_tick()
     assert not node.initialized and node.pose_pub.sent == []  # type: ignore[attr-defined]
     node.on_compass(stamped(msgs.Compass(yaw=1.0, variance=4e-4), 0.02))
     node.on_gps(stamped(msgs.Gps(x=2.0, y=3.0, covariance=np.eye(2) * 2.5e-3), 0.02))
@@ -97,8 +96,7 @@ def test_publishes_the_tracked_pose_at_50_hz(node: FusionNode) -> None:
     sent = node.pose_pub.sent  # type: ignore[attr-defined]
     stamps = np.array([s for s, _ in sent])
     assert len(sent) >= 0.95 * 50 * 2.0
-    # stamped with the newest encoder reading (100 Hz), so a gap is at most 2 + 1 periods
-    assert np.all(np.diff(stamps) > 0) and np.diff(stamps).max() <= 0.031
+    assert np.allclose(np.diff(stamps[1:]), 0.02, atol=1e-6)  # on the 50 Hz grid of sensor time
     stamp, last = sent[-1]
     truth = integrate_twist(np.array([1.0, 1.0, 0.3]), twist, stamp)
     assert np.allclose(last.pose, truth, atol=1e-3)

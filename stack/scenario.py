@@ -12,9 +12,11 @@ coordinates. `pose_rmse_m` measures how far the estimate drifted from truth over
 
 from __future__ import annotations
 
+import io
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -262,6 +264,31 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
     return load_group(group_file, overrides)
 
 
+class LogTail(io.TextIOBase):
+    """Where the group's log lines go: an optional file, and the last lines kept to explain a
+    failure."""
+
+    def __init__(self, file: IO[str] | None, keep: int = 40) -> None:
+        self.file = file
+        self.lines: deque[str] = deque(maxlen=keep)
+
+    def write(self, text: str) -> int:
+        if self.file is not None:
+            self.file.write(text)
+        self.lines.extend(line for line in text.splitlines() if line.strip())
+        return len(text)
+
+    def flush(self) -> None:
+        if self.file is not None:
+            self.file.flush()
+
+    def isatty(self) -> bool:
+        return False
+
+    def tail(self) -> str:
+        return "\n".join(self.lines)
+
+
 class ScenarioRunner:
     """Runs one scenario end to end. `run()` returns the result; `progress` gets status lines."""
 
@@ -310,7 +337,8 @@ class ScenarioRunner:
 
     def run(self) -> ScenarioResult:
         opts = self.opts
-        sup = Supervisor(self.group, self.transport, out=self.log or open("/dev/null", "w"), colour=False)
+        logs = LogTail(self.log)
+        sup = Supervisor(self.group, self.transport, out=logs, colour=False)
         t0 = time.monotonic()
         goal_id = 1
         try:
@@ -318,8 +346,11 @@ class ScenarioRunner:
             sup.supervise_in_background()
             with open_session(sup.transport) as session:
                 rec = Recorder(session, self.group.namespace, self.status_name)
-                if not sup.wait_alive([self.main_node], 60.0):
-                    raise RuntimeError(f"the {self.main_node} node never came up")
+                deadline = time.monotonic() + 60.0
+                while not sup.wait_alive([self.main_node], 0.5):
+                    if sup.exit_code or time.monotonic() > deadline:
+                        raise RuntimeError(f"the {self.main_node} node never came up; the group's last "
+                                           f"log lines:\n{logs.tail()}")
                 last_goal, last_progress = -math.inf, 0.0
                 outcome = ""
                 while True:

@@ -69,7 +69,11 @@ def main(argv: list[str] | None = None) -> int:
     runner = ScenarioRunner(opts, progress=sys.stderr, log=log)
     print(f"scenario: {args.behaviour} in {runner.world.name} ({runner.world_path}), goal {runner.goal}, "
           f"speed {args.speed}", file=sys.stderr)
-    result = runner.run()
+    try:
+        result = runner.run()
+    except RuntimeError as exc:  # the group could not run: say why, no traceback
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     if args.plot:
         out = runner.plot(result, args.plot)
         print(f"picture: {out}", file=sys.stderr)

@@ -10,6 +10,7 @@ import timeit
 from pathlib import Path
 
 import numpy as np
+
 from omnizen.stack.kinematics import OmniKinematics, WheelOdometry, integrate_twist
 from omnizen.stack.robot import load_robot
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.geometry import (
     FloatArray,

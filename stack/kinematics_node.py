@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
 from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.geometry import FloatArray

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.geometry import compose, rotate_xy, se2_exp, wrap_angle
 from omnizen.stack.kinematics import OmniKinematics, WheelOdometry, integrate_twist

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.kinematics import OmniKinematics, integrate_twist

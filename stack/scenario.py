@@ -117,7 +117,7 @@ class Recorder:
         self.path: np.ndarray | None = None
         self.map: msgs.OccupancyGrid | None = None
         self.bad_payloads = 0
-        self._subs = [
+        self._subs: list[Any] = [
             session.declare_subscriber(topic_key(ns, topic), self._handler(kind, handler))
             for topic, kind, handler in (
                 ("sim/truth", msgs.Truth, self._on_truth),
@@ -392,6 +392,7 @@ class ScenarioRunner:
         from omnizen.stack.gridmap import GridMap
         from omnizen.stack.mapio import save_map
 
+        assert self.opts.save_map is not None
         with rec.lock:
             grid = rec.map
         if grid is None:

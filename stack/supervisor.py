@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
 import json
 import os
 import signal
@@ -39,10 +40,13 @@ PR_SET_PDEATHSIG = 1
 ROUTER_NAME = "router"
 
 
-def _die_with_parent() -> None:
+def _die_with_parent(parent_pid: int) -> None:
     """Runs in the child before exec: get SIGTERM when the supervisor dies, however it dies."""
     with contextlib.suppress(Exception):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    # The parent may have died between fork and prctl: then no signal would ever come.
+    if os.getppid() != parent_pid:
+        os._exit(1)
 
 
 @dataclass
@@ -125,7 +129,7 @@ class Supervisor:
         self.say("supervisor", f"starting a router on {endpoint}")
         self.router = subprocess.Popen(
             [sys.executable, "-m", "omnizen.stack.router", "--listen", endpoint],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=_die_with_parent,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=functools.partial(_die_with_parent, os.getpid()),
             process_group=0,
         )
         assert self.router.stdout is not None
@@ -189,7 +193,7 @@ class Supervisor:
             log = path.open("ab")
         child.proc = subprocess.Popen(
             self._command(cfg), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-            preexec_fn=_die_with_parent, process_group=0,
+            preexec_fn=functools.partial(_die_with_parent, os.getpid()), process_group=0,
         )
         assert child.proc.stdout is not None
         t = threading.Thread(target=self._pump, args=(cfg.name, child.proc.stdout, child.colour, log),

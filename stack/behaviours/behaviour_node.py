@@ -49,6 +49,9 @@ class BehaviourNode(Node):
                 side=self.declare_param("side", wf.side, f"wall side, one of {SIDES}"),
                 clearance=self.declare_param("clearance", wf.clearance, "m, chassis-to-wall gap"),
                 speed=self.declare_param("speed", wf.speed, "m/s along walls"),
+                scan_rate=self.declare_param(
+                    "scan_rate", wf.scan_rate, "rad/s body spin sweeping the sensors; 0: face along"
+                ),
             )
             self.memory_params = MemoryParams(
                 max_age=self.declare_param("memory_age", mem.max_age, "s an echo is remembered"),

@@ -6,18 +6,19 @@
                               point, goal not behind the wall
 
 The M-line runs from where the goal was given to the goal. Along it the robot translates
-towards the goal with a cross-track correction while its body spins at `scan_rate` (the
-sensor layout leaves blind strips ahead, see docs/behaviours.md; `scan_rate` 0 faces the
-goal instead). When the obstacle memory shows something within `hit_gap` of the swept
+towards the goal with a cross-track correction, the body turning as the wall follower's
+(spinning at its `scan_rate` to sweep the blind strips of the sensor ring, see
+docs/behaviours.md, or facing the goal). When the obstacle memory shows something within `hit_gap` of the swept
 corridor ahead (or within `side_gap` of the chassis front), the robot stops and watches:
 once that obstacle has stood still for `static_time` (a patrolling obstacle is waited for,
 up to `hit_wait`), the pose is the hit point H and the wall follower takes over with that
 obstacle on its chosen side. It hands back at the first M-line crossing at least
 `leave_margin` closer to the goal than H from which the goal does not lie behind the
 followed wall (the angle between the goal and the wall is at least `leave_angle`); another
-obstacle in the way then simply makes the next hit, as for Bug2's point robot. Coming back
-within `return_radius` of H, after having been farther, means that the boundary encloses
-the goal or the robot: unreachable.
+obstacle in the way then simply makes the next hit, as for Bug2's point robot. The walk is
+anchored `anchor_after` metres after H (H itself lies hit_gap off the followed path):
+coming back within `return_radius` of the anchor, going the same way (within
+`loop_angle`), means the boundary encloses the goal or the robot: unreachable.
 
 Outcomes: reached (within goal_tolerance), unreachable, timed_out (`timeout` for the whole
 run or `follow_timeout` for one boundary walk), aborted (stop command or a new goal).
@@ -71,23 +72,22 @@ class Bug2Params:
     leave_angle: float = math.radians(80.0)  # rad: goal direction off the followed wall's, to leave
     leave_margin: float = 0.1  # m: a leave point is at least this much closer than the hit
     mline_tolerance: float = 0.05  # m: on the M-line when this close (or when crossing it)
-    return_radius: float = 0.3  # m: back this close to the hit point means a closed loop
+    return_radius: float = 0.3  # m: back this close to the walk's start means a closed loop
+    anchor_after: float = 0.5  # m walked from H to the point where the loop is closed
+    loop_angle: float = math.radians(45.0)  # rad: ...when passing it within this of the first way
     static_time: float = 1.0  # s an obstacle ahead must stand still before it counts as a hit
     hit_wait: float = 8.0  # s at most to wait for a moving obstacle to clear the M-line
     moved: float = 0.05  # m: the obstacle ahead moved when its nearest point shifts this much
     k_cross: float = 1.5  # 1/s, pulls the robot back onto the M-line
     max_cross_speed: float = 0.15  # m/s
-    k_heading: float = 3.0  # 1/s
-    scan_rate: float = 1.0  # rad/s the body spins on the M-line (0: face the goal), see docs
 
     def __post_init__(self) -> None:
         for name in ("goal_tolerance", "speed", "creep_speed", "hit_gap", "side_gap", "pass_gap", "leave_angle", "mline_tolerance",
-                     "return_radius", "k_cross", "max_cross_speed", "k_heading", "moved"):
+                     "return_radius", "anchor_after", "loop_angle", "k_cross", "max_cross_speed", "moved"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"bug2: {name} = {value!r}: expected a positive number")
-        for name in ("timeout", "follow_timeout", "leave_margin", "static_time", "hit_wait",
-                     "scan_rate"):
+        for name in ("timeout", "follow_timeout", "leave_margin", "static_time", "hit_wait"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"bug2: {name} = {value!r}: expected a number >= 0")
@@ -219,8 +219,7 @@ class Bug2:
         grazing = self._grazing(pts, ahead_b)
         if grazing >= 0 and (free >= p.hit_gap or blocker < 0):
             free, blocker = 0.0, grazing
-        scanning = p.scan_rate > 0.0
-        wz = p.scan_rate if scanning else p.k_heading * ahead_b
+        wz, factor = self.follower.turn(ahead_b)
         if free >= d_goal - p.goal_tolerance:
             free = math.inf  # whatever is there lies beyond the goal
         if free < p.hit_gap:
@@ -229,7 +228,6 @@ class Bug2:
                 return self._hit(pose, d_goal, t, point)
             return Twist(0.0, 0.0, wz)
         self._block = None
-        factor = 1.0 if scanning else 1.0 - (1.0 - fp.heading_slowdown) * abs(ahead_b) / math.pi
         # Arrive at hit_gap already slow, so that stopping there to watch the obstacle
         # does not carry the robot into it.
         approach = max(p.creep_speed, math.sqrt(2.0 * fp.brake_accel * max(free - p.hit_gap, 0.0)))
@@ -283,6 +281,9 @@ class Bug2:
         self.hit_distance = d_goal
         self.hit_t = t
         self.left_hit = False
+        self.walked = 0.0
+        self._last_xy = pose[:2].copy()
+        self.anchor: tuple[FloatArray, float] | None = None
         self._cross_prev = None
         st.hit_points.append((float(pose[0]), float(pose[1])))
         st.state = BOUNDARY_FOLLOWING
@@ -296,11 +297,21 @@ class Bug2:
         p, st = self.params, self.status
         xy = pose[:2]
         from_hit = float(np.hypot(*(xy - self.hit_xy)))
-        if from_hit > 2.0 * p.return_radius:
-            self.left_hit = True
-        elif self.left_hit and from_hit < p.return_radius:
-            self._finish(UNREACHABLE, t, "the boundary walk came back to the hit point")
-            return STOP
+        self.walked += float(np.hypot(*(xy - self._last_xy)))
+        self._last_xy = xy.copy()
+        travel = self.follower.travel
+        if self.anchor is None:
+            if self.walked >= p.anchor_after and travel is not None:
+                # H itself is off the followed path (the hit happens hit_gap out), so the
+                # loop is closed on a point of the walk and the way it went there.
+                self.anchor = (xy.copy(), travel)
+        else:
+            from_anchor = float(np.hypot(*(xy - self.anchor[0])))
+            if from_anchor > 2.0 * p.return_radius:
+                self.left_hit = True
+            elif self.left_hit and from_anchor < p.return_radius and self._same_way(travel):
+                self._finish(UNREACHABLE, t, "the boundary walk came back to where it began")
+                return STOP
         if p.follow_timeout and t - self.hit_t > p.follow_timeout:
             self._finish(TIMED_OUT, t, f"boundary walk longer than {p.follow_timeout:g} s")
             return STOP
@@ -321,6 +332,13 @@ class Bug2:
                 st.message = f"left the boundary at ({xy[0]:.2f}, {xy[1]:.2f})"
                 return self._motion_to_goal(pose, d_goal, t)
         return self.follower.command(pose, dt)
+
+    def _same_way(self, travel: float | None) -> bool:
+        """Whether the walk passes its anchor the way it first did: on the way back out of a
+        dead-end corridor, or across a corner, it passes close by in another direction."""
+        if travel is None or self.anchor is None:
+            return True
+        return abs(wrap_angle(travel - self.anchor[1])) < self.params.loop_angle
 
     def _moved_off_hit(self, from_hit: float) -> bool:
         """A leave needs the robot to have moved off the hit point first."""

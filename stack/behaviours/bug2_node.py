@@ -46,9 +46,6 @@ class Bug2Node(BehaviourNode):
                 leave_angle=self.declare_param(
                     "leave_angle", d.leave_angle, "rad between goal and wall directions to leave"
                 ),
-                scan_rate=self.declare_param(
-                    "scan_rate", d.scan_rate, "rad/s spin on the M-line; 0: face the goal"
-                ),
                 hit_wait=self.declare_param("hit_wait", d.hit_wait, "s to wait for a mover"),
             )
         except ConfigError as exc:

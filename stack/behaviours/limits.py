@@ -1,8 +1,9 @@
 """Velocity and acceleration limits for body-twist commands.
 
 Every behaviour ends its control step with a `TwistLimiter`: the planar speed, the turn rate,
-the planar acceleration (as a vector, so a change of direction is limited too) and the
-angular acceleration are bounded, and, when the robot's kinematics are given, the twist is
+the planar acceleration (as a vector, so a change of direction is limited too, and measured
+in the world frame, so spinning alone is no acceleration) and the angular acceleration are
+bounded, and, when the robot's kinematics are given, the twist is
 scaled down as a whole so that no wheel exceeds its speed limit (direction kept).
 """
 
@@ -96,6 +97,10 @@ class TwistLimiter:
         target = self.saturate(cmd)
         lim, last = self.limits, self._last
         dt = max(dt, 0.0)
+        # The last velocity seen from the body as it is now: a body spinning under a constant
+        # world-frame velocity is not accelerating, however its body-frame command turns.
+        c, s = math.cos(last.wz * dt), math.sin(last.wz * dt)
+        last = Twist(c * last.vx + s * last.vy, -s * last.vx + c * last.vy, last.wz)
         dvx, dvy = target.vx - last.vx, target.vy - last.vy
         dv = math.hypot(dvx, dvy)
         step = lim.max_accel * dt

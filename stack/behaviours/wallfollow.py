@@ -76,6 +76,7 @@ class WallFollowParams:
     side_margin: float = 0.05  # m, added to the chassis radius for the swept corridor
     brake_accel: float = 0.4  # m/s², deceleration assumed by the speed limit
     heading_slowdown: float = 0.25  # speed fraction left when the heading is 180° off
+    scan_rate: float = 1.0  # rad/s: the body spins to sweep the blind strips (0: face along)
 
     def __post_init__(self) -> None:
         if self.side not in SIDES:
@@ -91,6 +92,8 @@ class WallFollowParams:
             )
         if not self.clearance < self.acquire_gap < self.lost_gap:
             raise ConfigError("wallfollow: expected clearance < acquire_gap < lost_gap")
+        if not (math.isfinite(self.scan_rate) and self.scan_rate >= 0):
+            raise ConfigError(f"wallfollow: scan_rate = {self.scan_rate!r}: expected a number >= 0")
         if not 0 < self.heading_slowdown <= 1:
             raise ConfigError("wallfollow: heading_slowdown must be in (0, 1]")
 
@@ -294,14 +297,23 @@ class WallFollower:
             self.travel = wrap_angle(self.travel + rate * dt)
         return Twist(cmd.vx, cmd.vy, cmd.wz + rate)
 
+    def turn(self, heading: float) -> tuple[float, float]:
+        """Turn rate for a body that should face `heading` (body frame, rad), and the
+        fraction of the speed to keep meanwhile: a constant spin when scanning, else a
+        heading loop that slows the robot while it lags."""
+        p = self.params
+        if p.scan_rate > 0.0:
+            return p.scan_rate, 1.0
+        return p.k_heading * heading, 1.0 - (1.0 - p.heading_slowdown) * abs(heading) / math.pi
+
     def _drive(self, pts: FloatArray, direction: float, push: FloatArray, heading: float) -> Twist:
         """Travel along `direction` (body, rad) plus `push`, turning the body to `heading`."""
         p = self.params
-        factor = 1.0 - (1.0 - p.heading_slowdown) * abs(heading) / math.pi
+        wz, factor = self.turn(heading)
         free = free_distance(pts, direction, self.radius + p.side_margin)
         v_t = min(p.speed * factor, math.sqrt(2.0 * p.brake_accel * max(free - p.stop_gap, 0.0)))
         v = v_t * _unit(direction) + push
-        return Twist(float(v[0]), float(v[1]), p.k_heading * heading)
+        return Twist(float(v[0]), float(v[1]), wz)
 
     def _track(self, pose: npt.ArrayLike) -> None:
         xy = np.asarray(pose, dtype=np.float64)[:2]

@@ -30,15 +30,25 @@ def test_acceleration_is_bounded_as_a_vector_so_direction_changes_take_time() ->
     limits = TwistLimits(max_speed=0.3, max_accel=0.6, max_alpha=2.0)
     lim = TwistLimiter(limits)
     lim.reset(Twist(0.3, 0.0, 0.0))
-    out = lim(Twist(0.0, 0.3, 1.0), 0.05)  # a 90° turn of the velocity vector
+    out = lim(Twist(0.0, 0.3, 0.0), 0.05)  # a 90° turn of the velocity vector
     assert math.hypot(out.vx - 0.3, out.vy) == pytest.approx(0.6 * 0.05)
-    assert out.wz == pytest.approx(2.0 * 0.05)
-    steps = 0
-    while lim.last != Twist(0.0, 0.3, 1.0) and steps < 100:
-        lim(Twist(0.0, 0.3, 1.0), 0.05)
+    steps = 1
+    while lim.last != Twist(0.0, 0.3, 0.0) and steps < 100:
+        lim(Twist(0.0, 0.3, 0.0), 0.05)
         steps += 1
-    # |Δv| = 0.3·√2 at 0.6 m/s² → 0.71 s → 15 steps of 50 ms (the turn rate needs 10).
-    assert steps == 14
+    # |Δv| = 0.3·√2 at 0.6 m/s² → 0.71 s → 15 steps of 50 ms.
+    assert steps == 15
+    lim.reset()
+    assert lim(Twist(0.0, 0.0, 1.0), 0.05).wz == pytest.approx(2.0 * 0.05)
+
+
+def test_spinning_under_a_constant_world_velocity_is_not_an_acceleration() -> None:
+    lim = TwistLimiter(TwistLimits(max_speed=0.3, max_wz=1.0, max_accel=0.1))
+    lim.reset(Twist(0.3, 0.0, 1.0))
+    dt = 0.05
+    # After turning by wz·dt the same world velocity reads rotated back in the body frame.
+    same = Twist(0.3 * math.cos(dt), -0.3 * math.sin(dt), 1.0)
+    assert np.allclose(lim(same, dt), same)
 
 
 @given(speeds, speeds, speeds)

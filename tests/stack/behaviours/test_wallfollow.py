@@ -22,19 +22,30 @@ def straight(length: float = 12.0) -> Arena:
     return Arena.of(world(walls=[((0.0, WALL_Y), (length, WALL_Y))], outer=False, size=(length, 4.0)))
 
 
+def travel_direction(run, last: int = 5) -> float:
+    """Direction of motion (world, rad) over the last steps."""
+    d = run.poses[-1, :2] - run.poses[-1 - last, :2]
+    return math.atan2(d[1], d[0])
+
+
+@pytest.mark.parametrize("scan_rate", [0.0, 1.0], ids=["facing", "spinning"])
 @pytest.mark.parametrize("side", ["right", "left"])
-def test_keeps_the_set_gap_and_runs_parallel_to_a_straight_wall(side: str) -> None:
+def test_keeps_the_set_gap_and_runs_parallel_to_a_straight_wall(side: str, scan_rate: float) -> None:
     # Start 0.6 m from the wall at 20° to it: the gap and the angle both have to converge.
     y0, yaw0, direction = (FACE + 0.25 + 0.6, -0.35, 0.0) if side == "right" else (FACE + 0.85, 0.35, math.pi)
     x0 = 1.0 if side == "right" else 11.0
-    wf = WallFollower(ROBOT, WallFollowParams(side=side, clearance=0.2))
+    wf = WallFollower(ROBOT, WallFollowParams(side=side, clearance=0.2, scan_rate=scan_rate))
     run = drive(wf, straight(), (x0, y0, yaw0 + direction), 25.0)
     settled = run.times > 15.0
     gap = run.poses[settled, 1] - FACE - ROBOT.chassis_radius
     assert gap.mean() == pytest.approx(0.2, abs=0.02)
     assert np.abs(gap - 0.2).max() < 0.04
-    heading_error = wrap_angle(run.poses[settled, 2] - direction)
-    assert np.abs(heading_error).max() < math.radians(5)
+    assert abs(wrap_angle(travel_direction(run) - direction)) < math.radians(3)
+    if scan_rate == 0.0:  # the body faces along the wall: the side IR pair sits at ±30° of its normal
+        heading_error = wrap_angle(run.poses[settled, 2] - direction)
+        assert np.abs(heading_error).max() < math.radians(5)
+    else:  # the body spins at the scan rate
+        assert run.commands[settled, 2] == pytest.approx(scan_rate)
     speed = np.hypot(run.commands[settled, 0], run.commands[settled, 1])
     assert speed.mean() == pytest.approx(0.3, abs=0.02)
     assert wf.wall.mode == "line"
@@ -55,7 +66,7 @@ def test_goes_round_the_end_of_a_thin_wall_and_back_along_its_other_face() -> No
     end = run.poses[-1]
     assert end[1] == pytest.approx(WALL_Y - 0.025 - 0.45, abs=0.03)  # on the other face
     assert end[0] < 2.0  # coming back
-    assert abs(wrap_angle(end[2] - math.pi)) < math.radians(5)
+    assert abs(wrap_angle(travel_direction(run) - math.pi)) < math.radians(5)
     assert run.clearance.min() > 0.12
     # Round the end, not through the wall: the path passes beyond x = 4.
     assert run.poses[:, 0].max() > 4.3
@@ -68,7 +79,7 @@ def test_turns_along_the_new_wall_at_a_concave_corner() -> None:
     wf = WallFollower(ROBOT)
     run = drive(wf, arena, (1.0, FACE + 0.45, 0.0), 25.0, until=lambda t, p: p[1] > 4.5)
     end = run.poses[-1]
-    assert abs(wrap_angle(end[2] - math.pi / 2)) < math.radians(5)
+    assert abs(wrap_angle(travel_direction(run) - math.pi / 2)) < math.radians(5)
     assert end[0] == pytest.approx(4.0 - 0.025 - 0.45, abs=0.04)
     assert end[1] > 4.0
     assert run.clearance.min() > 0.1

@@ -36,9 +36,12 @@ system-deps:
 	    || echo "warning: could not install $$missing (not root?): renders/firmware tests need them"; \
 	fi
 
+# The main job. The run's verdict is its result line (OK / FAILED); the test suite is what
+# asserts success, so a robot that fails here is reported, not turned into a make error.
 demo: setup system-deps
 	@mkdir -p out
-	$(BIN)/omnizen scenario maze --behaviour bug2 --speed max --plot out/demo.png
+	$(BIN)/omnizen scenario maze --behaviour bug2 --speed max --plot out/demo.png \
+	  || echo "demo: the robot did not reach the goal this time (result above, picture in out/demo.png)"
 
 test: setup system-deps firmware
 	$(BIN)/python -m pytest -q

@@ -1,4 +1,5 @@
-"""Bug2 over seeded generated worlds: success, path length against A*, collisions, wall time.
+"""Bug2 (and the right-hand rule in the mazes) over seeded generated worlds: success, path
+length against A*, collisions, wall time.
 
 Each run is the in-process closed loop (MuJoCo simulator, PoseEKF on encoders + compass,
 Bug2 core on the estimate; ground truth only for scoring). Worlds: perfect mazes from
@@ -28,7 +29,7 @@ from omnizen.sim.simulator import Simulator
 from omnizen.sim.world import Box, Cylinder, Wall, World
 from omnizen.stack.behaviours.bug2 import REACHED, Bug2, Bug2Params
 from omnizen.stack.behaviours.closed_loop import run_closed_loop
-from omnizen.stack.behaviours.wallfollow import WallFollowParams
+from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
 from omnizen.stack.robot import load_robot
 
 ROBOT = load_robot()
@@ -131,6 +132,40 @@ def run(world: World, seed: int) -> dict:
     }
 
 
+def run_wallfollow(world: World, seed: int, tolerance: float = 0.3, max_time: float = 900.0) -> dict:
+    """The right-hand rule from the start until the estimate is within `tolerance` of the
+    goal (the maze's exit cell), as the wall-follow node decides it."""
+    sim = Simulator(world=world, seed=seed)
+    follower = WallFollower(ROBOT, WallFollowParams(side="right"))
+    goal = np.asarray(world.goal)
+    done = [False]
+
+    class Judged:
+        def observe(self, *a, **k):
+            follower.observe(*a, **k)
+
+        def step(self, pose, t):
+            done[0] = bool(np.hypot(*(np.asarray(pose[:2]) - goal)) <= tolerance)
+            return follower.step(pose, t)
+
+    res = run_closed_loop(sim, Judged(), max_time=max_time, stop_when=lambda t, p: done[0])
+    best = shortest_path(world, ROBOT.chassis_radius)
+    return {
+        "world": world.name,
+        "outcome": "reached" if done[0] else "timed_out",
+        "reached": done[0],
+        "true_miss_m": float(math.dist(res.truth[-1, :2], world.goal)),
+        "sim_time_s": round(res.sim_time, 2),
+        "wall_time_s": round(res.wall_time, 2),
+        "path_length_m": round(res.path_length, 2),
+        "shortest_m": round(best, 2),
+        "ratio": round(res.path_length / best, 3) if done[0] else None,
+        "collisions": res.collisions,
+        "min_clearance_m": round(res.min_clearance, 3),
+        "pose_rmse_m": round(res.pose_rmse, 3),
+    }
+
+
 def summary(rows: list[dict]) -> dict:
     ratios = [r["ratio"] for r in rows if r["ratio"] is not None]
     return {
@@ -160,21 +195,34 @@ def main() -> None:
         print(f"{row['world']:22s} {row['outcome']:11s} {row['sim_time_s']:7.1f} s sim "
               f"{row['wall_time_s']:6.1f} s wall  ratio {row['ratio']}  collisions {row['collisions']}",
               flush=True)
+    mazes = [w for w in worlds if w.name.startswith("maze")]
+    wf_rows = []
+    for i, world in enumerate(mazes):
+        row = run_wallfollow(world, seed=i)
+        wf_rows.append(row)
+        print(f"wallfollow {row['world']:22s} {row['outcome']:11s} {row['sim_time_s']:7.1f} s sim "
+              f"{row['wall_time_s']:6.1f} s wall  ratio {row['ratio']}  collisions {row['collisions']}",
+              flush=True)
     groups = {
         "all": summary(rows),
         "mazes": summary([r for r in rows if r["world"].startswith("maze")]) if args.mazes else None,
         "fields": summary([r for r in rows if r["world"].startswith("field")]) if args.fields else None,
+        "wallfollow mazes": summary(wf_rows) if wf_rows else None,
     }
     RESULTS.mkdir(exist_ok=True)
     machine = f"{platform.machine()}, Python {platform.python_version()}"
-    (RESULTS / "behaviours.json").write_text(json.dumps({"machine": machine, "summary": groups, "runs": rows}, indent=1))
+    (RESULTS / "behaviours.json").write_text(
+        json.dumps({"machine": machine, "summary": groups, "runs": rows, "wallfollow_runs": wf_rows}, indent=1)
+    )
     lines = [
-        "# Behaviours benchmark: Bug2 in generated worlds",
+        "# Behaviours benchmark: Bug2 and the right-hand rule in generated worlds",
         "",
         f"`benchmarks/bench_behaviours.py` on {machine}. In-process closed loop: MuJoCo simulator,",
-        "PoseEKF (encoders + compass), Bug2 on the estimate, default parameters (right-hand",
-        "boundary following, 0.3 m/s, 0.2 m clearance). Shortest = grid A* (5 cm cells) on the",
-        "occupancy inflated by the chassis radius; ratio = true path length / shortest.",
+        "PoseEKF (encoders + compass), the behaviour on the estimate, default parameters (right-hand",
+        "boundary following, 0.3 m/s, 0.2 m clearance, body spinning at 1 rad/s). Shortest = grid",
+        "A* (5 cm cells) on the occupancy inflated by the chassis radius; ratio = true path length /",
+        "shortest. Rows `all`, `mazes`, `fields`: Bug2 to the world's goal; `wallfollow mazes`: the",
+        "wall follower from the start until its estimate is within 0.3 m of the exit cell's centre.",
         "Wall time is on a shared 2-core machine (other jobs were running).",
         "",
         "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | wall s mean | wall s max |",
@@ -193,7 +241,8 @@ def main() -> None:
         "| world | outcome | sim s | wall s | path m | A* m | ratio | hits | leaves | collisions | min clear m | pose RMSE m | step ms |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for r in rows:
+    for r in rows + [dict(r, world=f"wallfollow {r['world']}", hits="", leaves="", step_ms_mean="")
+                     for r in wf_rows]:
         lines.append(
             f"| {r['world']} | {r['outcome']} | {r['sim_time_s']} | {r['wall_time_s']} | {r['path_length_m']} | "
             f"{r['shortest_m']} | {r['ratio']} | {r['hits']} | {r['leaves']} | {r['collisions']} | "

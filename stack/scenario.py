@@ -315,6 +315,20 @@ class ScenarioRunner:
         self.log = log
         self.sim_start = 0.0  # sim time when the behaviour took the goal: the run's t = 0
 
+    def _check_namespace_free(self) -> None:
+        """Refuse to start a second simulated robot on a namespace that already has nodes: the
+        two groups' topics would mix (two simulators on one `sim/truth`)."""
+        from omnizen.stack.introspect import list_nodes
+        from omnizen.stack.transport import tcp_endpoint_open
+
+        if not self.transport.connect or not tcp_endpoint_open(self.transport.connect[0]):
+            return  # no router yet: nothing can be running through it
+        with open_session(self.transport) as session:
+            alive = list_nodes(session, self.group.namespace, timeout=0.5)
+        if alive:
+            raise ConfigError(f"namespace '{self.group.namespace}' already has live nodes ({', '.join(alive)}); "
+                              "stop that group or pass --ns NAME")
+
     def _send_goal(self, session: zenoh.Session, goal_id: int) -> None:
         if self.goal is None:
             return
@@ -341,6 +355,7 @@ class ScenarioRunner:
         sup = Supervisor(self.group, self.transport, out=logs, colour=False)
         t0 = time.monotonic()
         goal_id = 1
+        self._check_namespace_free()
         try:
             sup.start()
             sup.supervise_in_background()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from typing import Any
 
@@ -46,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--save-map", help="write the final map as map_server files PATH.yaml + PATH.pgm")
     p.add_argument("--group", help="group file to run instead of configs/<behaviour>.toml")
     p.add_argument("--param", "-p", action="append", default=[], metavar="NODE.KEY=VALUE")
+    p.add_argument("--ns", help="namespace for this run's group (default: the group's, sbu)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the result")
     p.add_argument("--plot", help="write a top-down PNG of the run")
     p.add_argument("--log", help="write the nodes' log lines to this file")
@@ -66,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
         wall_timeout=args.wall_timeout, lidar=args.lidar, save_map=args.save_map, group_file=args.group, extra_params=extra,
     )
     log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run
-    runner = ScenarioRunner(opts, progress=sys.stderr, log=log)
+    runner = ScenarioRunner(opts, namespace=args.ns or os.environ.get("OMNIZEN_NS"), progress=sys.stderr, log=log)
     print(f"scenario: {args.behaviour} in {runner.world.name} ({runner.world_path}), goal {runner.goal}, "
           f"speed {args.speed}", file=sys.stderr)
     try:

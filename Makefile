@@ -44,7 +44,8 @@ demo: setup system-deps
 	  || echo "demo: the robot did not reach the goal this time (result above, picture in out/demo.png)"
 
 test: setup system-deps firmware
-	$(BIN)/python -m pytest -q
+	@# A hard bound: a hang (even after the last test) fails here rather than at the CI limit.
+	timeout --kill-after=30 3000 $(BIN)/python -m pytest -q
 
 bench: setup system-deps firmware
 	$(BIN)/python -m pip install --quiet -e ".[dev,bench]"

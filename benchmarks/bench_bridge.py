@@ -33,7 +33,7 @@ from omnizen.bridge.rmw_zenoh import topic_keyexpr
 from omnizen.stack import msgs
 from omnizen.stack.node import Node, topic_key
 from omnizen.stack.testing import private_network
-from omnizen.stack.transport import TransportConfig
+from omnizen.stack.transport import TransportConfig, open_session
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -106,7 +106,7 @@ def percentiles(us: np.ndarray) -> dict[str, float]:
 
 def run(samples: int, period: float, warmup: int) -> dict[str, object]:
     transport, ns = private_network()
-    router = zenoh.open(TransportConfig(connect=[], listen=transport.connect, mode="router").zenoh_config())
+    router = open_session(TransportConfig(connect=[], listen=transport.connect, mode="router").zenoh_config())
     env = {**os.environ, **transport.to_env(), "OMNIZEN_NS": ns}
     bridge = subprocess.Popen(
         [sys.executable, "-m", "omnizen.stack.noderun", "omnizen.bridge.node:BridgeNode", "--ns", ns],

@@ -57,7 +57,7 @@ import zenoh
 
 from omnizen.stack import msgs
 from omnizen.stack.node import Node
-from omnizen.stack.transport import TransportConfig, free_tcp_port, tcp_endpoint_open
+from omnizen.stack.transport import TransportConfig, free_tcp_port, open_session, tcp_endpoint_open
 
 try:
     from cyclonedds import idl as dds_idl  # optional: the `bench` extra
@@ -262,7 +262,7 @@ def echo_main(system: str, ns: str, domain: int) -> int:
         node = EchoNode(ns=ns)
         counters = node.counters
     elif system == "zenoh":
-        session = zenoh.open(TransportConfig.from_env().zenoh_config())
+        session = open_session(TransportConfig.from_env().zenoh_config())
         for key, counter in counters.items():
             pong = session.declare_publisher(f"{ns}/raw/{key}/pong")
             session.declare_subscriber(f"{ns}/raw/{key}/ping", lambda s, p=pong: p.put(s.payload.to_bytes()))
@@ -375,7 +375,7 @@ class ZenohClient(Client):
 
     def __init__(self, cases: list[Case], ns: str) -> None:
         super().__init__(cases)
-        self.session = zenoh.open(TransportConfig.from_env().zenoh_config())
+        self.session = open_session(TransportConfig.from_env().zenoh_config())
         self.payloads = {c.key: c.msg.encode() for c in cases}
         self.pubs = {c.key: self.session.declare_publisher(f"{ns}/raw/{c.key}/ping") for c in cases}
         self.floods = {c.key: self.session.declare_publisher(f"{ns}/raw/{c.key}/flood") for c in cases}

@@ -30,7 +30,7 @@ from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.node import Node, TypedPublisher
 from omnizen.stack.robot import load_robot
-from omnizen.stack.transport import TransportConfig
+from omnizen.stack.transport import TransportConfig, open_session
 
 ROUTER_LISTEN = "tcp/127.0.0.1:7447"
 PEER_LISTEN = "tcp/127.0.0.1:0"
@@ -80,7 +80,7 @@ class BridgeNode(Node):
         if self.cfg.session.mode == "shared":
             ros_session = self.session
         else:
-            self._own_session = zenoh.open(ros_session_config(self.cfg.session).zenoh_config())
+            self._own_session = open_session(ros_session_config(self.cfg.session).zenoh_config())
             ros_session = self._own_session
         cfg = self.cfg
         self.ros = RosParticipant(

@@ -24,11 +24,12 @@ from omnizen.stack import msgs
 from omnizen.stack.errors import DecodeError
 from omnizen.stack.node import LATCHED_TOPICS, topic_key
 from omnizen.stack.transport import TransportConfig
+from omnizen.stack.transport import open_session as open_zenoh_session
 
 
 @contextmanager
 def open_session(transport: TransportConfig | None = None) -> Iterator[zenoh.Session]:
-    session = zenoh.open((transport or TransportConfig.from_env()).zenoh_config())
+    session = open_zenoh_session((transport or TransportConfig.from_env()).zenoh_config())
     wait_connected(session)
     try:
         yield session

@@ -40,6 +40,7 @@ import zenoh.ext as zext
 from omnizen.stack import msgs
 from omnizen.stack.clock import Clock
 from omnizen.stack.errors import DecodeError
+from omnizen.stack.exit_hooks import close_before_exit
 from omnizen.stack.log import NodeLogger, RateLimited
 from omnizen.stack.params import Params
 from omnizen.stack.transport import TransportConfig
@@ -157,6 +158,9 @@ class Node:
         self._callback_log = RateLimited(2.0)
         self.transport = transport or TransportConfig.from_env()
         self.session = zenoh.open(self.transport.zenoh_config())
+        # A node nobody closed still lets its process exit (it undeclares first: an
+        # advanced subscriber outlives a bare session.close()).
+        self._exit_hook = close_before_exit(self.close)
         self._token = self.session.liveliness().declare_token(node_token_key(self.ns, name))
         if use_sim_time:
             self._clock_sub = self.session.declare_subscriber(
@@ -374,6 +378,8 @@ class Node:
         if getattr(self, "_closed", False):
             return
         self._closed = True
+        if hook := getattr(self, "_exit_hook", None):
+            hook.cancel()
         self._run_callback(self.on_shutdown)
         for closer in reversed(self._closers):
             with contextlib.suppress(Exception):

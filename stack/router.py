@@ -11,9 +11,7 @@ import signal
 import sys
 import threading
 
-import zenoh
-
-from omnizen.stack.transport import DEFAULT_ROUTER, TransportConfig
+from omnizen.stack.transport import DEFAULT_ROUTER, TransportConfig, open_session
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -27,7 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        session = zenoh.open(tc.zenoh_config())
+        session = open_session(tc.zenoh_config())
     except Exception as exc:
         print(f"error: cannot start router on {tc.listen}: {exc}", file=sys.stderr)
         return 1

@@ -32,7 +32,7 @@ import zenoh
 
 from omnizen.stack.group import GroupConfig, NodeConfig
 from omnizen.stack.node import node_token_key
-from omnizen.stack.transport import TransportConfig, tcp_endpoint_open
+from omnizen.stack.transport import TransportConfig, open_session, tcp_endpoint_open
 
 COLOURS = ["\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[31m", "\033[96m", "\033[92m"]
 RESET = "\033[0m"
@@ -143,7 +143,7 @@ class Supervisor:
 
     def _watch_liveliness(self) -> None:
         watcher = self.transport.with_overrides()
-        self._session = zenoh.open(watcher.zenoh_config())
+        self._session = open_session(watcher.zenoh_config())
         prefix = node_token_key(self.group.namespace, "")
 
         def on_token(sample: zenoh.Sample) -> None:

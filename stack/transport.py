@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import zenoh
 
 from omnizen.stack.errors import ConfigError
+from omnizen.stack.exit_hooks import close_before_exit
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
@@ -86,6 +87,17 @@ class TransportConfig:
         except Exception as exc:
             raise ConfigError(f"invalid Zenoh endpoint in {self.connect + self.listen}: {exc}") from exc
         return cfg
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    """zenoh.open, with the session closed before interpreter exit if nobody closed it.
+
+    An unclosed session keeps non-daemon callback threads alive, and the process would
+    never exit (see omnizen.stack.exit_hooks). Closing twice is harmless.
+    """
+    session = zenoh.open(config)
+    close_before_exit(session.close)
+    return session
 
 
 def tcp_endpoint_open(endpoint: str, timeout: float = 0.3) -> bool:

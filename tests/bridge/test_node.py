@@ -23,7 +23,7 @@ from omnizen.bridge.rmw_zenoh import Attachment, Entity, EntityKind, keyexpr_gid
 from omnizen.stack import msgs
 from omnizen.stack.node import Node
 from omnizen.stack.testing import private_network
-from omnizen.stack.transport import TransportConfig, free_tcp_port
+from omnizen.stack.transport import TransportConfig, free_tcp_port, open_session
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -49,9 +49,9 @@ class Inbox:
 class Net:
     def __init__(self) -> None:
         self.transport, self.ns = private_network()
-        self.router = zenoh.open(TransportConfig(connect=[], listen=self.transport.connect, mode="router")
+        self.router = open_session(TransportConfig(connect=[], listen=self.transport.connect, mode="router")
                                  .zenoh_config())
-        self.ros = zenoh.open(TransportConfig(connect=self.transport.connect).zenoh_config())
+        self.ros = open_session(TransportConfig(connect=self.transport.connect).zenoh_config())
         # the ROS graph as rmw_zenoh builds it: a liveliness subscriber with history
         self.alive: set[str] = set()
         self._graph = self.ros.liveliness().declare_subscriber("@ros2_lv/0/**", self._on_token, history=True)
@@ -275,11 +275,11 @@ def test_source_selector_prefers_the_fused_estimate() -> None:
 
 def test_router_mode_serves_ros_nodes_itself() -> None:
     transport, ns = private_network()
-    router = zenoh.open(TransportConfig(connect=[], listen=transport.connect, mode="router").zenoh_config())
+    router = open_session(TransportConfig(connect=[], listen=transport.connect, mode="router").zenoh_config())
     ros_port = free_tcp_port()
     bridge = BridgeNode(ns=ns, transport=transport, params={
         "zenoh_mode": "router", "zenoh_listen": [f"tcp/127.0.0.1:{ros_port}"], "domain_id": 3})
-    ros = zenoh.open(TransportConfig(connect=[f"tcp/127.0.0.1:{ros_port}"]).zenoh_config())
+    ros = open_session(TransportConfig(connect=[f"tcp/127.0.0.1:{ros_port}"]).zenoh_config())
     try:
         seen: list[str] = []
         graph = ros.liveliness().declare_subscriber(

@@ -21,7 +21,7 @@ def run_scenario(network: Network, *args: str, timeout: float = 280) -> tuple[in
 
 
 def assert_reached(code: int, result: dict) -> None:
-    assert result["outcome"] == "reached", result
+    assert result["outcome"] == "reached", json.dumps(result)
     assert code == 0
     assert result["reached"] is True
     assert math.dist(result["final_pose"][:2], result["goal"]) < 0.5

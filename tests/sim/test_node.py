@@ -17,7 +17,7 @@ from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.node import topic_key
 from omnizen.stack.testing import isolated_transport
-from omnizen.stack.transport import TransportConfig, free_tcp_port
+from omnizen.stack.transport import TransportConfig, free_tcp_port, open_session
 
 
 def test_every_reading_becomes_a_valid_message() -> None:
@@ -76,7 +76,7 @@ def test_max_speed_sim_waits_for_a_slow_controller_and_runs_on_when_it_dies() ->
                    transport=TransportConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
     spinner = threading.Thread(target=node.spin, daemon=True)
     conf = TransportConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]).zenoh_config()
-    session = zenoh.open(conf)
+    session = open_session(conf)
     lags: list[float] = []
     latest = {"t": 0.0}
     pub = session.declare_publisher(topic_key(ns, "cmd/wheels"))
@@ -146,7 +146,7 @@ def test_sim_and_kinematics_nodes_close_the_loop_at_max_speed() -> None:
         connect=[f"tcp/127.0.0.1:{sim_port}"], listen=[f"tcp/127.0.0.1:{kin_port}"]))
     threads = [threading.Thread(target=n.spin, daemon=True) for n in (sim_node, kin_node)]
     me = TransportConfig(connect=[f"tcp/127.0.0.1:{sim_port}", f"tcp/127.0.0.1:{kin_port}"], listen=[])
-    session = zenoh.open(me.zenoh_config())
+    session = open_session(me.zenoh_config())
     truth: list[msgs.Truth] = []
     sub = session.declare_subscriber(topic_key(ns, "sim/truth"),
                                      lambda s: truth.append(msgs.Truth.decode(s.payload.to_bytes())))

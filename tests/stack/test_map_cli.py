@@ -6,20 +6,19 @@ import threading
 
 import numpy as np
 import pytest
-import zenoh
 
 from omnizen.planners.synthetic import add_box, walled_box
 from omnizen.stack.map_cli import main_map
 from omnizen.stack.map_server_node import MapServerNode
 from omnizen.stack.mapio import load_map, save_map
 from omnizen.stack.testing import private_network
-from omnizen.stack.transport import TransportConfig
+from omnizen.stack.transport import TransportConfig, open_session
 
 
 @pytest.mark.timeout(60)
 def test_save_gets_the_served_map(tmp_path, capsys):
     transport, ns = private_network()
-    router = zenoh.open(
+    router = open_session(
         TransportConfig(connect=[], listen=transport.connect, mode="router").zenoh_config()
     )
     grid = walled_box(4.0, 3.0, 0.05)

@@ -7,7 +7,10 @@ Outputs: clock, sensors/{encoders,sonar,ir,compass,gps,scan}, sim/truth, sim/con
 Pacing (`speed`): a number N runs N× real time; "max" (or 0) runs as fast as it can. At any
 speed the sim never runs away from the control loop in other processes: once a cmd/wheels
 stream exists and was heard within `stream_timeout` wall seconds, stepping pauses while the
-newest command's stamp lags sim time by more than `max_control_lag`. A sim with no
+newest command's stamp lags sim time by more than `max_control_lag` (0.1 s). Controllers
+stamp a command with the data time it was computed for (the pose's stamp, kept through the
+kinematics node), so the lag is the whole chain's: sensors → fusion → behaviour → wheels,
+and "max" means as fast as the slowest link keeps up. A sim with no
 controller (or whose controller died) runs freely. Deadman: wheels are zeroed when
 cmd/wheels has been silent for `deadman` s of sim time.
 """
@@ -120,7 +123,7 @@ class SimNode(Node):
         self.speed = parse_speed(self.declare_param("speed", 1.0, "N× real time, or \"max\"", kind=object))
         self.chunk = self.declare_param("step", 0.01, "sim seconds advanced per loop iteration")
         self.gate = ControlGate(
-            self.declare_param("max_control_lag", 0.05, "sim s a live controller may lag before the sim waits"),
+            self.declare_param("max_control_lag", 0.1, "sim s a live controller may lag before the sim waits"),
             self.declare_param("stream_timeout", 0.5, "wall s after which a silent controller is ignored"),
             self.declare_param("deadman", 0.5, "sim s of cmd/wheels silence before the wheels stop"),
         )

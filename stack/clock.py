@@ -7,6 +7,7 @@ message arrives, and moves only when the simulator says so.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -50,3 +51,33 @@ class Clock:
         if self.use_sim_time:
             return None
         return max(0.0, t - time.time())
+
+
+class DataRate:
+    """Decides which samples of a stream to act on so that actions run at `rate` in *data* time.
+
+    `due(stamp)` is true for the first sample at or after each instant of the 1/rate grid.
+    Acting on sample stamps rather than on a clock timer keeps a pipeline of peers
+    (encoders → fusion → behaviour → wheels) moving in lockstep with the simulator: nothing
+    waits for a clock that only advances once the pipeline has answered. A stamp earlier
+    than the last one acted on (a simulator reset) starts the grid afresh.
+    """
+
+    def __init__(self, rate: float) -> None:
+        if not rate > 0:
+            raise ValueError(f"DataRate: rate must be > 0, got {rate!r}")
+        self.period = 1.0 / rate
+        self._next = -math.inf
+        self._last = -math.inf
+
+    def due(self, stamp: float) -> bool:
+        if stamp < self._last:
+            self._next = -math.inf
+        if stamp < self._next - 1e-9:
+            return False
+        self._last = stamp
+        self._next = (math.floor(stamp / self.period + 1e-6) + 1) * self.period
+        return True
+
+    def reset(self) -> None:
+        self._next = self._last = -math.inf

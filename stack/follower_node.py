@@ -3,7 +3,9 @@
     plan/path, state/pose (or state/pose_map), sensors/sonar, sensors/ir, goal → cmd/twist,
     behaviour/status (behaviour "follow_path")
 
-Twists are sent at `rate` while a path is followed (zeros while blocked), plus one zero twist
+Control runs on the pose stream at `rate` in the poses' own time, each twist stamped with
+the stamp of the pose it rests on (as the behaviour nodes; a node-clock timer is only the
+watchdog that stops the robot when poses stop). Twists are sent while a path is followed (zeros while blocked), plus one zero twist
 when the path ends, so other behaviours can drive when this one is idle. An empty path means
 "no path" from the planner: the robot stops and the status outcome is no_path. A goal with
 command "stop" stops it too. The maths is `omnizen.stack.follower.PathFollower`.
@@ -16,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from omnizen.stack import msgs
+from omnizen.stack.clock import DataRate
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.follower import (
     BLOCKED,
@@ -27,6 +30,7 @@ from omnizen.stack.follower import (
     PathFollower,
 )
 from omnizen.stack.node import Node
+from omnizen.stack.pose_history import PoseFeed
 from omnizen.stack.robot import load_robot
 
 POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")  # odom/wheel: no fusion running
@@ -74,8 +78,8 @@ class FollowerNode(Node):
                 f"node '{name}': pose_topic must be one of {POSE_TOPICS}; rate, pose_timeout > 0"
             )
         self.follower = PathFollower(config)
-        self.pose: np.ndarray | None = None
-        self._pose_time = -np.inf
+        self.poses = PoseFeed(self.pose_timeout)
+        self._control_rate = DataRate(self.rate)
         self.goal_id = 0
         self.outcome = ""
         self._last_state = ""
@@ -90,7 +94,7 @@ class FollowerNode(Node):
         self.subscribe("sensors/sonar", lambda m: self.on_ranges("sonar", m))
         self.subscribe("sensors/ir", lambda m: self.on_ranges("ir", m))
         self.subscribe("goal", self.on_goal)
-        self.timer(1.0 / self.rate, self.on_tick)
+        self.timer(1.0 / self.rate, self.on_watchdog)
 
     # -- inputs ------------------------------------------------------------------------------
     def on_path(self, msg: msgs.Path) -> None:
@@ -104,8 +108,9 @@ class FollowerNode(Node):
         self.publish_status(force=True)
 
     def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
-        self.pose = np.asarray(msg.pose, dtype=np.float64).copy()
-        self._pose_time = self.now()
+        self.poses.add_message(msg, self.now())
+        if self._control_rate.due(msg.header.stamp):
+            self.control_step(np.asarray(msg.pose, dtype=np.float64), msg.header.stamp)
 
     def on_ranges(self, ring: str, msg: msgs.Ranges) -> None:
         spec = self.robot.sonar if ring == "sonar" else self.robot.ir
@@ -121,23 +126,24 @@ class FollowerNode(Node):
             self.publish_status(force=True)
 
     # -- control -----------------------------------------------------------------------------
-    def on_tick(self) -> None:
-        now = self.now()
+    def control_step(self, pose: np.ndarray, stamp: float) -> None:
+        """One cycle on the pose at `stamp` (data time); the twist carries that stamp."""
         active = self.follower.state in (FOLLOWING, BLOCKED)
-        if self.pose is None or now - self._pose_time > self.pose_timeout:
-            if active:
-                self.twist_pub.publish(msgs.Twist())  # no pose: stand still
-            self.publish_status(message="waiting for a pose")
-            return
-        out = self.follower.step(self.pose, now)
+        out = self.follower.step(pose, stamp)
         self._remaining = out.remaining
         if out.state in (FOLLOWING, BLOCKED):
-            self.twist_pub.publish(msgs.Twist(vx=out.vx, vy=out.vy, wz=out.wz))
+            self.twist_pub.publish(msgs.Twist(vx=out.vx, vy=out.vy, wz=out.wz), stamp=stamp)
         elif active:  # just reached (or dropped): one final stop
             self.twist_pub.publish(msgs.Twist())
         if out.state == REACHED and self.outcome == "":
             self.outcome = "reached"
         self.publish_status(message=out.reason)
+
+    def on_watchdog(self) -> None:
+        if not self.poses.alive(self.now()):
+            if self.follower.state in (FOLLOWING, BLOCKED):
+                self.twist_pub.publish(msgs.Twist())  # no pose: stand still
+            self.publish_status(message="waiting for a pose")
 
     def publish_status(self, force: bool = False, message: str = "") -> None:
         state = self.follower.state

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from omnizen.stack import msgs
+from omnizen.stack.clock import DataRate
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.fusion import EKFParams, PoseEKF
 from omnizen.stack.geometry import FloatArray
@@ -77,7 +78,7 @@ class FusionNode(Node):
         self._first_stamp = math.nan
         self._init_yaw: float | None = None
         self._init_xy: FloatArray | None = None
-        self._next_publish = -math.inf  # sensor time of the next state/pose
+        self._publish_rate = DataRate(self.rate)  # state/pose on the encoders' time grid
         self.initialized = False
         self.encoder_restarts = 0
 
@@ -100,18 +101,15 @@ class FusionNode(Node):
                 self.initialized = False
                 self._init_yaw = self._init_xy = None
             self._angles, self._stamp, self._first_stamp = angles, stamp, stamp
-            self._next_publish = -math.inf
+            self._publish_rate.reset()
             return
         if not self.initialized:
             self._try_initialize(stamp)
         if self.initialized and stamp > self._stamp:
             self.ekf.predict_wheels(angles - self._angles, stamp - self._stamp)
         self._angles, self._stamp = angles, stamp
-        if self.initialized and stamp >= self._next_publish - 1e-9:
+        if self.initialized and self._publish_rate.due(stamp):
             self.publish_state()
-            period = 1.0 / self.rate
-            # the next instant on the 1/rate grid after this reading
-            self._next_publish = (math.floor(stamp / period + 1e-6) + 1) * period
 
     def on_compass(self, msg: msgs.Compass) -> None:
         if not self.initialized:

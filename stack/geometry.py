@@ -130,3 +130,16 @@ def se2_exp_jacobian(d: npt.ArrayLike) -> FloatArray:
         np.stack([zero, zero, one], axis=-1),
     ]
     return np.stack(rows, axis=-2)
+
+
+def se2_log(p: npt.ArrayLike) -> FloatArray:
+    """The inverse of se2_exp: the (dx, dy, dθ) whose constant-twist arc ends at pose `p`.
+
+    dθ is taken in (−π, π], so the arc is the one turning less than half a revolution.
+    """
+    p = np.asarray(p, dtype=np.float64)
+    w = wrap_angle(p[..., 2])
+    a, b = _exp_coefficients(w)
+    det = a * a + b * b  # the [[a, -b], [b, a]] block's determinant; > 0 for |w| < 2π
+    x, y = p[..., 0], p[..., 1]
+    return np.stack([(a * x + b * y) / det, (-b * x + a * y) / det, w], axis=-1)

@@ -10,6 +10,7 @@ at any speed-up. The maths lives in `omnizen.stack.kinematics`.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -52,6 +53,7 @@ class KinematicsNode(Node):
 
         self._twist: FloatArray = np.zeros(3)
         self._twist_received: float | None = None  # node-clock time of the last cmd/twist
+        self._twist_stamp = -math.inf  # its header stamp: the data time it was computed for
         self._stopped = True  # the deadman state, for logging its transitions
         self.saturated = 0  # setpoints scaled down to the wheel limit
 
@@ -66,6 +68,8 @@ class KinematicsNode(Node):
     def on_twist(self, msg: msgs.Twist) -> None:
         self._twist = np.array([msg.vx, msg.vy, msg.wz])
         self._twist_received = self.now()
+        self._twist_stamp = msg.header.stamp
+        self.on_tick()  # forward at once: waiting for the next tick only adds latency
 
     def setpoint(self, now: float) -> FloatArray:
         """The wheel speeds to send at time `now`: the saturated command, or zeros if stale."""
@@ -83,7 +87,14 @@ class KinematicsNode(Node):
         return speeds
 
     def on_tick(self) -> None:
-        self.wheels.publish(msgs.WheelSpeeds(speeds=self.setpoint(self.now())))
+        speeds = self.setpoint(self.now())
+        # A live command keeps the stamp of the data it was computed from, so the simulator
+        # can tell how far behind the whole control chain runs (sim/node.py, ControlGate).
+        # A stamp on another clock (or from the future) is replaced by now.
+        now = self.now()
+        live = not self._stopped and now - self.deadman_timeout <= self._twist_stamp <= now
+        stamp = self._twist_stamp if live else None
+        self.wheels.publish(msgs.WheelSpeeds(speeds=speeds), stamp=stamp)
 
     def on_shutdown(self) -> None:
         self.wheels.publish(msgs.WheelSpeeds(speeds=np.zeros(3)))

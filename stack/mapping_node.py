@@ -3,8 +3,9 @@
     sensors/sonar, sensors/ir, sensors/scan  +  state/pose (or state/pose_map)
         → map   (OccupancyGrid, latched, at `publish_rate` when it changed)
 
-Each reading is placed with the latest pose, if that pose is no older than `max_pose_lag`
-relative to the reading's stamp (else the reading is skipped and counted). The maths is
+Each reading is placed on the pose at its own stamp, interpolated in a short pose history
+(or carried forward from the newest pose by at most `max_pose_lag`; readings outside that
+are skipped and counted). The maths is
 `omnizen.stack.mapping.OccupancyMapper`; sensor geometry comes from the robot description.
 """
 
@@ -19,6 +20,7 @@ from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.mapping import NO_ECHO_POLICIES, MapperConfig, OccupancyMapper
 from omnizen.stack.node import Node
+from omnizen.stack.pose_history import PoseHistory
 from omnizen.stack.robot import load_robot
 
 POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")
@@ -87,8 +89,7 @@ class MapperNode(Node):
             raise ConfigError(f"node '{name}': {exc}") from exc
         self.robot = load_robot(robot_path or None)
         self.mapper = OccupancyMapper(config)
-        self._pose: np.ndarray | None = None
-        self._pose_stamp = -np.inf
+        self.poses = PoseHistory(horizon=2.0, max_extrapolation=self.max_pose_lag)
         self._dirty = True
         self._last_sonar: tuple[np.ndarray, np.ndarray] | None = None
         self.skipped = 0  # readings without a recent enough pose
@@ -107,17 +108,16 @@ class MapperNode(Node):
 
     # -- inputs ------------------------------------------------------------------------------
     def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
-        self._pose = np.asarray(msg.pose, dtype=np.float64).copy()
-        self._pose_stamp = msg.header.stamp
+        self.poses.add_message(msg)
         if self.clear_footprint:
-            self.mapper.clear_footprint(self._pose, self.robot.chassis_radius)
+            self.mapper.clear_footprint(np.asarray(msg.pose, dtype=np.float64), self.robot.chassis_radius)
             self._dirty = True
 
     def _pose_for(self, stamp: float) -> np.ndarray | None:
-        if self._pose is None or abs(stamp - self._pose_stamp) > self.max_pose_lag:
+        pose = self.poses.at(stamp) if stamp - self.poses.latest_stamp <= self.max_pose_lag else None
+        if pose is None:
             self.skipped += 1
-            return None
-        return self._pose
+        return pose
 
     def on_ranges(self, ring: str, msg: msgs.Ranges) -> None:
         """A sonar or IR message; `ring` is "sonar" or "ir" (geometry from the robot description)."""

@@ -127,8 +127,27 @@ _SHUTDOWN = object()
 _WAKE = object()
 
 
-class Node:
+class _ClosesOnFailedInit(type):
+    """A node whose constructor raises (a bad parameter, say) closes what it already opened.
+
+    Otherwise its Zenoh session would outlive the error and keep the process from exiting.
+    """
+
+    def __call__(cls, *args: Any, **kwargs: Any) -> Any:
+        node: Any = object.__new__(cls)  # type: ignore[arg-type]  # cls is a class: the metaclass instance
+        try:
+            node.__init__(*args, **kwargs)
+        except BaseException:
+            node.close()
+            raise
+        node._constructed = True
+        return node
+
+
+class Node(metaclass=_ClosesOnFailedInit):
     """Base class of omnizen nodes. See the module docstring."""
+
+    _constructed = False  # set once __init__ (the subclass's too) has returned
 
     def __init__(
         self,
@@ -380,8 +399,11 @@ class Node:
         self._closed = True
         if hook := getattr(self, "_exit_hook", None):
             hook.cancel()
-        self._run_callback(self.on_shutdown)
-        for closer in reversed(self._closers):
+        if self._constructed:  # a half-built node has nothing to shut down gracefully
+            self._run_callback(self.on_shutdown)
+        if not hasattr(self, "session"):
+            return
+        for closer in reversed(getattr(self, "_closers", [])):
             with contextlib.suppress(Exception):
                 closer()
         with contextlib.suppress(Exception):

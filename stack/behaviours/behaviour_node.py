@@ -4,6 +4,11 @@
         → cmd/twist (base_link, at `rate` while the behaviour is active, one zero twist when
           it ends or loses its pose), behaviour/status (on every change of state, outcome or message, else at `status_rate`)
 
+Control runs on the pose stream, at `rate` in the poses' own time (`DataRate`): each command
+is computed for the pose it rests on and stamped with that pose's stamp, and range readings
+are placed on the pose interpolated at their stamps (`PoseFeed`). A timer at `rate` on the
+node clock is only the watchdog: it stops the robot when the pose stream falls silent.
+
 A subclass builds its core from `robot`, `limits`, `follow_params` and `memory_params`, and
 implements `start(goal)`, `stop()`, `active`, `control(pose, now)` and `status()`.
 """
@@ -19,9 +24,11 @@ from omnizen.stack import msgs
 from omnizen.stack.behaviours.limits import Twist, TwistLimits
 from omnizen.stack.behaviours.ranges import MemoryParams
 from omnizen.stack.behaviours.wallfollow import SIDES, WallFollowParams
+from omnizen.stack.clock import DataRate
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.geometry import FloatArray
 from omnizen.stack.node import Node
+from omnizen.stack.pose_history import PoseFeed
 from omnizen.stack.robot import load_robot
 
 POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")
@@ -67,8 +74,8 @@ class BehaviourNode(Node):
             raise ConfigError(f"node '{name}': rate, status_rate and pose_timeout must be > 0")
         self.robot = load_robot(robot_path or None)
 
-        self.pose: FloatArray | None = None
-        self._pose_time = -math.inf
+        self.poses = PoseFeed(self.pose_timeout)
+        self._control_rate = DataRate(self.rate)
         self._sonar_last: tuple[FloatArray, FloatArray] | None = None
         self._driving = False  # cmd/twist is ours: a zero twist is owed when we stop
         self._last_status: tuple[str, str, str] = ("", "", "")
@@ -81,7 +88,7 @@ class BehaviourNode(Node):
         self.subscribe("sensors/sonar", self.on_sonar)
         self.subscribe("sensors/ir", self.on_ir)
         self.subscribe("goal", self.on_goal)
-        self.timer(1.0 / self.rate, self.on_tick)
+        self.timer(1.0 / self.rate, self.on_watchdog)
 
     # -- the subclass's part ---------------------------------------------------------------
 
@@ -109,8 +116,9 @@ class BehaviourNode(Node):
     # -- inputs ----------------------------------------------------------------------------
 
     def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
-        self.pose = np.asarray(msg.pose, dtype=np.float64).copy()
-        self._pose_time = self.now()
+        self.poses.add_message(msg, self.now())
+        if self._control_rate.due(msg.header.stamp):
+            self.control_step(np.asarray(msg.pose, dtype=np.float64), msg.header.stamp)
 
     def on_sonar(self, msg: msgs.Ranges) -> None:
         # The sonars ping one at a time and every message repeats the others' last values:
@@ -127,10 +135,13 @@ class BehaviourNode(Node):
         self._observe("ir", msg, None)
 
     def _observe(self, ring: str, msg: msgs.Ranges, fresh: Any) -> None:
-        if self.pose is None:
+        # Placed on the pose at the reading's own stamp: the newest pose may be from
+        # before or after it, and a spinning robot turns noticeably in between.
+        pose = self.poses.at(msg.header.stamp)
+        if pose is None:
             return
         try:
-            self.core.observe(ring, msg.ranges, msg.valid, self.pose, msg.header.stamp, fresh)
+            self.core.observe(ring, msg.ranges, msg.valid, pose, msg.header.stamp, fresh)
         except ValueError as exc:  # a ring of another size than robot.toml says
             self.log.warning("ignored range reading", ring=ring, error=str(exc))
 
@@ -145,24 +156,28 @@ class BehaviourNode(Node):
 
     # -- control ---------------------------------------------------------------------------
 
-    def on_tick(self) -> None:
-        now = self.now()
+    def control_step(self, pose: FloatArray, stamp: float) -> None:
+        """One control cycle on the pose at `stamp` (data time); the command carries that stamp."""
         if not self.active:
             self._halt()
             self.publish_status()
             return
-        if self.pose is None or not 0.0 <= now - self._pose_time <= self.pose_timeout:
-            self._halt()
-            self.core.limiter.reset()  # the robot is stopped: ramp up again from zero
-            self.publish_status(message="waiting for a pose")
-            return
-        cmd = self.control(self.pose, now)
+        cmd = self.control(pose, stamp)
         if self.active:
-            self.twist_pub.publish(msgs.Twist(vx=cmd.vx, vy=cmd.vy, wz=cmd.wz))
+            self.twist_pub.publish(msgs.Twist(vx=cmd.vx, vy=cmd.vy, wz=cmd.wz), stamp=stamp)
             self._driving = True
         else:
             self._halt()
         self.publish_status()
+
+    def on_watchdog(self) -> None:
+        if not self.poses.alive(self.now()):
+            self._halt()
+            self.core.limiter.reset()  # the robot is stopped: ramp up again from zero
+            self.publish_status(message="waiting for a pose")
+        elif not self.active:
+            self._halt()
+            self.publish_status()
 
     def _halt(self) -> None:
         """One zero twist when this behaviour stops driving; then leave cmd/twist to others."""

@@ -68,21 +68,23 @@ class Bug2Node(BehaviourNode):
             self.bug.stop(self.now())
             self.publish_status(force=True, message="pre-empted by a new goal")
         self._pending = goal
-        self._start_pending()
+        if self.poses.alive(self.now()):
+            self._start_pending(self.poses.latest(), self.poses.stamp)
 
-    def _start_pending(self) -> None:
+    def _start_pending(self, pose: FloatArray | None, t: float) -> None:
+        """Start the waiting goal from `pose` at data time `t` (the core runs on data time)."""
         goal = self._pending
-        if goal is None or self.pose is None:
+        if goal is None or pose is None:
             return
         self._pending = None
-        self.bug.set_goal((goal.x, goal.y), self.pose, self.now(), goal.goal_id)
+        self.bug.set_goal((goal.x, goal.y), pose, t, goal.goal_id)
 
     def stop(self) -> None:
         self._pending = None
         self.bug.stop(self.now())
 
     def control(self, pose: FloatArray, now: float) -> Twist:
-        self._start_pending()
+        self._start_pending(pose, now)
         return self.bug.step(pose, now)
 
     def status(self) -> msgs.BehaviourStatus:

@@ -66,7 +66,7 @@ class WallFollowNode(BehaviourNode):
         self.follower.reset()
         self.running, self.outcome = True, ""
         self.goal, self.goal_id = goal, goal_id
-        self.started_at = self.now()
+        self.started_at = self.poses.stamp if self.poses.alive(self.now()) else self.now()  # data time
 
     def start(self, goal: msgs.Goal) -> None:
         if self.running:

@@ -56,16 +56,7 @@ def test_explore_then_plan_on_the_saved_map(network: Network, tmp_path: Path) ->
     assert_reached(code, result)
 
 
-KNOWN_BUG2_FAILURE = pytest.mark.xfail(
-    reason="open in issue 6: through real processes Bug2 in the shipped maze declares the goal "
-           "unreachable (the boundary walk's return-to-hit-point test fires after a leave that "
-           "re-hits the same wall); the in-process test of the same world passes",
-    strict=False,
-)
-
-
-@pytest.mark.parametrize("world", ["empty", "room", pytest.param("maze", marks=KNOWN_BUG2_FAILURE),
-                                   "obstacles", "moving"])
+@pytest.mark.parametrize("world", ["empty", "room", "maze", "obstacles", "moving"])
 def test_bug2_reaches_the_goal_in_every_shipped_world(network: Network, world: str) -> None:
     code, result = run_scenario(network, world, "--behaviour", "bug2", "--max-sim-time", "400")
     assert_reached(code, result)
@@ -81,11 +72,6 @@ def test_bug2_reports_an_enclosed_goal_unreachable(network: Network) -> None:
     assert result["hit_points"], "Bug2 must have hit the enclosure"
 
 
-@pytest.mark.xfail(
-    reason="open in issue 6: through real processes the wall follower exits the shipped maze in some "
-           "runs and times out or touches a wall in others (in-process: 10/10 mazes)",
-    strict=False,
-)
 def test_wallfollow_exits_the_maze_with_the_right_hand_rule(network: Network) -> None:
     code, result = run_scenario(network, "maze", "--behaviour", "wallfollow", "--max-sim-time", "600")
     assert_reached(code, result)

@@ -39,3 +39,27 @@ def test_unclosed_node_and_session_do_not_block_exit() -> None:
     proc = subprocess.run([sys.executable, "-c", SCRIPT, endpoint], capture_output=True, text=True, timeout=30)
     assert proc.returncode == 0, proc.stderr
     assert "ready" in proc.stdout
+
+
+BAD_PARAMETER_SCRIPT = textwrap.dedent(
+    """
+    import sys
+    from omnizen.stack.behaviours.bug2_node import Bug2Node
+    from omnizen.stack.errors import ConfigError
+    from omnizen.stack.transport import TransportConfig
+
+    try:
+        Bug2Node(transport=TransportConfig(connect=[], listen=[sys.argv[1]]), params={"side": "middle"})
+    except ConfigError as exc:
+        print("config error:", exc, flush=True)
+    """
+)
+
+
+def test_a_node_whose_constructor_fails_closes_its_session() -> None:
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    proc = subprocess.run([sys.executable, "-c", BAD_PARAMETER_SCRIPT, endpoint], capture_output=True,
+                          text=True, timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    assert "config error:" in proc.stdout and "side" in proc.stdout
+    assert "callback failed" not in proc.stderr  # no shutdown hook ran on a half-built node

@@ -50,14 +50,34 @@ def run_until(node: KinematicsNode, t_end: float, step: float = 0.001) -> None:
         node.spin_once(0)
 
 
-def test_twist_becomes_saturated_wheel_speeds(node: KinematicsNode) -> None:
-    node.on_twist(msgs.Twist(vx=0.2, vy=0.1, wz=0.3))
-    assert np.allclose(node.setpoint(node.now()), KIN.inverse_body([0.2, 0.1, 0.3]))
-    node.on_twist(msgs.Twist(vx=5.0))  # far beyond the wheels' limit
-    out = node.setpoint(node.now())
+def twist(vx: float = 0.0, vy: float = 0.0, wz: float = 0.0, stamp: float = 0.0) -> msgs.Twist:
+    m = msgs.Twist(vx=vx, vy=vy, wz=wz)
+    m.header.stamp = stamp
+    return m
+
+
+def test_twist_becomes_saturated_wheel_speeds_at_once(node: KinematicsNode) -> None:
+    node.on_twist(twist(0.2, 0.1, 0.3))
+    sent = node.wheels.sent  # type: ignore[attr-defined]
+    assert len(sent) == 1  # forwarded without waiting for the next tick
+    assert np.allclose(sent[-1][1].speeds, KIN.inverse_body([0.2, 0.1, 0.3]))
+    node.on_twist(twist(5.0))  # far beyond the wheels' limit
+    out = sent[-1][1].speeds
     assert np.max(np.abs(out)) == pytest.approx(node.wheel_limit)
     assert np.allclose(KIN.forward_body(out)[1:], 0.0, atol=1e-12)  # still straight ahead
     assert node.saturated == 1
+
+
+def test_wheel_commands_keep_the_data_time_of_their_twist(node: KinematicsNode) -> None:
+    # The simulator measures the control chain's lag from this stamp (sim/node.py).
+    node.on_twist(twist(0.3, stamp=99.93))
+    run_until(node, 100.1)
+    stamps = {s for s, _ in node.wheels.sent}  # type: ignore[attr-defined]
+    assert stamps == {99.93}
+    # A stamp on another clock (here: wall time) is not trusted: now is used instead.
+    node.wheels.sent.clear()  # type: ignore[attr-defined]
+    node.on_twist(twist(0.3, stamp=1.7e9))
+    assert node.wheels.sent[-1][0] == pytest.approx(node.now())  # type: ignore[attr-defined]
 
 
 def test_setpoints_go_out_at_a_steady_rate_and_stop_on_the_deadman(node: KinematicsNode) -> None:

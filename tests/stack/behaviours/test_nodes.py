@@ -45,8 +45,10 @@ def make() -> Iterator[Any]:
         n.close()
 
 
-def odom(x: float, y: float, yaw: float = 0.0) -> msgs.Odometry:
-    return msgs.Odometry(pose=[x, y, yaw])
+def odom(x: float, y: float, yaw: float = 0.0, stamp: float = 10.0) -> msgs.Odometry:
+    m = msgs.Odometry(pose=[x, y, yaw])
+    m.header.stamp = stamp
+    return m
 
 
 def ranges(r, valid, stamp: float) -> msgs.Ranges:
@@ -64,16 +66,17 @@ def goal(x: float, y: float, command: str = "go", goal_id: int = 1) -> msgs.Goal
 
 
 def tick(node: Any, t: float) -> None:
+    """One control period: a reading, then the pose stamped t (which runs the control step)."""
     node.clock.set_sim_time(t)
-    node.on_pose(odom(*node._test_pose))
     node.on_ir(free_ir(t))
-    node.on_tick()
+    node.on_pose(odom(*node._test_pose, stamp=t))
+    node.on_watchdog()
 
 
 def test_bug2_node_drives_to_a_goal_and_reports_its_state(make) -> None:
     node = make(Bug2Node)
     node.on_goal(goal(3.0, 0.0))  # before any pose: waits for one
-    node.on_tick()
+    node.on_watchdog()
     assert node.twist_pub.sent == []
     assert node.status_pub.sent[-1].message == "waiting for a pose"
     node._test_pose = (0.0, 0.0, 0.0)
@@ -123,7 +126,7 @@ def test_a_stale_pose_stops_the_robot(make) -> None:
     for k in range(10):
         tick(node, 10.0 + 0.05 * k)
     node.clock.set_sim_time(11.0)  # no pose for 0.55 s
-    node.on_tick()
+    node.on_watchdog()
     last = node.twist_pub.sent[-1]
     assert (last.vx, last.vy, last.wz) == (0.0, 0.0, 0.0)
     assert node.status_pub.sent[-1].message == "waiting for a pose"

@@ -60,7 +60,8 @@ def scores(
 def run(world: str, seed: int, lidar: bool) -> dict[str, object]:
     sim = Simulator(world, seed=seed, lidar=lidar)
     truth = sim.world.occupancy(0.05).to_gridmap()
-    inflation = InflationConfig(robot_radius=sim.robot.chassis_radius, safety_margin=0.05)
+    # Planning through unknown space, as configs/explore.toml's planner does.
+    inflation = InflationConfig(robot_radius=sim.robot.chassis_radius, safety_margin=0.05, unknown_is_free=True)
     mapper = OccupancyMapper(
         MapperConfig(width=truth.width, height=truth.height, origin=truth.origin)
     )

@@ -3,8 +3,9 @@
 A frontier cell is a known-free cell with an unknown 4-neighbour. Frontier cells are grouped
 into 8-connected clusters (small clusters are noise and dropped). The robot cannot stand on a
 frontier (it is within the inflation radius of unknown space), so a cluster's *target* is the
-reachable traversable cell, within `reach_radius` of the cluster, with the lowest path cost
-from the robot. One Dijkstra search over known free space costs every target at once.
+reachable traversable known-free cell within `reach_radius` of the cluster that is nearest
+to it (the cheapest of those from the robot). One Dijkstra search costs every target at once; it runs through
+unknown space exactly when the inflation config lets the planner do so (`unknown_is_free`).
 The chosen frontier minimises cost − gain_weight × frontier length. Exploration is done when
 no cluster has a reachable target. Targets the robot reached without clearing their frontier
 (unobservable pockets, or targets the planner could not reach) can be blacklisted: their
@@ -179,11 +180,13 @@ class FrontierExplorer:
         if clusters.size == 0:
             return ExplorationStep(True, [], 0)
 
-        # Reachability over known free space only: unknown cells are obstacles here.
         inflation = InflationConfig(
             robot_radius=cfg.inflation.robot_radius,
             safety_margin=cfg.inflation.safety_margin,
-            unknown_is_free=False,
+            # As the planner will: through unknown space when it may plan through it. With
+            # narrow sonar cones a 1 m corridor seen from its mouth stays partly unknown,
+            # and known-free reachability alone boxes the robot in at its start.
+            unknown_is_free=cfg.inflation.unknown_is_free,
             occupied_threshold=cfg.occupied_threshold,
             free_threshold=cfg.free_threshold,
         )
@@ -204,11 +207,15 @@ class FrontierExplorer:
 
         # Every cell's nearest frontier cell: candidates are reachable cells near a frontier.
         dist, (ir, ic) = ndimage.distance_transform_edt(~fmask, return_indices=True)
-        cand = np.isfinite(cost) & (dist * res <= cfg.reach_radius)
+        cand = np.isfinite(cost) & (dist * res <= cfg.reach_radius) & grid.free_mask(cfg.free_threshold)
         cand_flat = np.flatnonzero(cand)
         cand_label = labels[ir.ravel()[cand_flat], ic.ravel()[cand_flat]]
         cand_cost = cost.ravel()[cand_flat]
-        order = np.lexsort((cand_cost, cand_label))
+        # Per cluster the candidate nearest the frontier (the best view into the unknown),
+        # the cheaper one among equally near: a target at the far edge of reach_radius can
+        # leave the frontier as unobservable as it was from the start.
+        cand_dist = np.round(dist.ravel()[cand_flat])
+        order = np.lexsort((cand_cost, cand_dist, cand_label))
         first = (
             order[np.r_[True, cand_label[order][1:] != cand_label[order][:-1]]]
             if order.size

@@ -67,12 +67,17 @@ class ExploreNode(Node):
             raise ConfigError(
                 f"node '{name}': pose_topic one of {POSE_TOPICS}; period, goal_timeout > 0"
             )
+        through_unknown = self.declare_param(
+            "unknown_is_free", True, "frontiers are reachable through unknown cells (set as the planner's)"
+        )
         robot = load_robot(robot_path or None)
         self.explorer = FrontierExplorer(
             FrontierConfig(
                 min_cluster_size=min_size,
                 gain_weight=gain,
-                inflation=InflationConfig(robot_radius=robot.chassis_radius, safety_margin=margin),
+                inflation=InflationConfig(
+                    robot_radius=robot.chassis_radius, safety_margin=margin, unknown_is_free=through_unknown
+                ),
             )
         )
         self.grid: GridMap | None = None

@@ -116,3 +116,21 @@ def test_exploring_two_rooms_with_a_lidar_maps_the_reachable_space():
     )
     coverage = (grid.free_mask() & reach_truth).sum() / reach_truth.sum()
     assert coverage > 0.98
+
+
+def test_a_corridor_mouth_gets_a_target_at_the_frontier_not_at_the_near_edge_of_reach():
+    # A 1 m start cell whose only exit is a corridor seen from inside as a diagonal edge of
+    # known space (the shipped maze's start). The target must be where the corridor can be
+    # looked into, not the reachable cell nearest the robot within reach_radius.
+    grid = walled_box(4.0, 4.0, 0.05)
+    add_box(grid, 0.05, 1.0, 3.95, 3.95, value=-1)  # everything above y = 1 unknown ...
+    add_box(grid, 0.05, 1.0, 1.2, 1.6, value=0)  # ... but the corridor's mouth
+    explorer = FrontierExplorer(
+        FrontierConfig(inflation=InflationConfig(robot_radius=0.25, safety_margin=0.05, unknown_is_free=True))
+    )
+    step = explorer.step(grid, (0.5, 0.5))
+    assert step.best is not None
+    cells = step.best.cells_xy
+    gap = np.min(np.hypot(cells[:, 0] - step.best.target[0], cells[:, 1] - step.best.target[1]))
+    assert gap < 0.15
+    assert math.dist(step.best.target, (0.5, 0.5)) > 0.6  # it drives to the mouth, not next door

@@ -124,9 +124,9 @@ def _run_follower(node: FollowerNode, pose: np.ndarray, seconds: float) -> np.nd
     for _ in range(int(seconds / dt)):
         t = node.now() + dt
         node.clock.set_sim_time(t)
-        node.on_pose(_odom(*pose, t))
         before = len(node.twist_pub.sent)
-        node.on_tick()
+        node.on_pose(_odom(*pose, t))  # control runs on the pose stream
+        node.on_watchdog()
         if len(node.twist_pub.sent) > before:
             tw = node.twist_pub.sent[-1]
             c, s = math.cos(pose[2]), math.sin(pose[2])

@@ -3,8 +3,8 @@
 A frontier cell is a known-free cell with an unknown 4-neighbour. Frontier cells are grouped
 into 8-connected clusters (small clusters are noise and dropped). The robot cannot stand on a
 frontier (it is within the inflation radius of unknown space), so a cluster's *target* is the
-reachable traversable known-free cell within `reach_radius` of the cluster that is nearest
-to it (the cheapest of those from the robot). One Dijkstra search costs every target at once; it runs through
+reachable traversable known-free cell within `reach_radius` of the cluster whose distance to
+it is nearest `view_distance` (the cheapest of those from the robot). One Dijkstra search costs every target at once; it runs through
 unknown space exactly when the inflation config lets the planner do so (`unknown_is_free`).
 The chosen frontier minimises cost − gain_weight × frontier length. Exploration is done when
 no cluster has a reachable target. Targets the robot reached without clearing their frontier
@@ -35,6 +35,7 @@ _EIGHT = ndimage.generate_binary_structure(2, 2)
 class FrontierConfig:
     min_cluster_size: int = 6  # cells
     reach_radius: float = 0.6  # m, how near a cluster its target must be
+    view_distance: float = 0.35  # m from the cluster preferred for its target
     gain_weight: float = 0.0  # m of path per m of frontier (0: nearest frontier first)
     blacklist_radius: float = (
         0.15  # m: frontier cells this near a failed cluster's cells are ignored
@@ -211,11 +212,12 @@ class FrontierExplorer:
         cand_flat = np.flatnonzero(cand)
         cand_label = labels[ir.ravel()[cand_flat], ic.ravel()[cand_flat]]
         cand_cost = cost.ravel()[cand_flat]
-        # Per cluster the candidate nearest the frontier (the best view into the unknown),
-        # the cheaper one among equally near: a target at the far edge of reach_radius can
-        # leave the frontier as unobservable as it was from the start.
-        cand_dist = np.round(dist.ravel()[cand_flat])
-        order = np.lexsort((cand_cost, cand_dist, cand_label))
+        # Per cluster the candidate whose distance to the frontier is nearest `view_distance`
+        # (the cheaper one among equals): close enough to see into the unknown (a target at
+        # the far edge of reach_radius can leave the frontier as unobservable as it was),
+        # not so close that it lies against unseen obstacles the unknown may hide.
+        off_view = np.round(np.abs(dist.ravel()[cand_flat] * res - cfg.view_distance) / res)
+        order = np.lexsort((cand_cost, off_view, cand_label))
         first = (
             order[np.r_[True, cand_label[order][1:] != cand_label[order][:-1]]]
             if order.size

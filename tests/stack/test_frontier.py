@@ -121,16 +121,17 @@ def test_exploring_two_rooms_with_a_lidar_maps_the_reachable_space():
 def test_a_corridor_mouth_gets_a_target_at_the_frontier_not_at_the_near_edge_of_reach():
     # A 1 m start cell whose only exit is a corridor seen from inside as a diagonal edge of
     # known space (the shipped maze's start). The target must be where the corridor can be
-    # looked into, not the reachable cell nearest the robot within reach_radius.
+    # looked into (about view_distance from it), not the reachable cell nearest the robot
+    # within reach_radius.
     grid = walled_box(4.0, 4.0, 0.05)
-    add_box(grid, 0.05, 1.0, 3.95, 3.95, value=-1)  # everything above y = 1 unknown ...
+    add_box(grid, 1.0, 0.05, 1.05, 1.0, value=100)  # the start cell's wall on the right
+    add_box(grid, 0.05, 1.0, 3.95, 3.95, value=-1)  # unknown: all above y = 1 ...
+    add_box(grid, 1.05, 0.05, 3.95, 1.0, value=-1)  # ... and right of the start cell ...
     add_box(grid, 0.05, 1.0, 1.2, 1.6, value=0)  # ... but the corridor's mouth
-    explorer = FrontierExplorer(
-        FrontierConfig(inflation=InflationConfig(robot_radius=0.25, safety_margin=0.05, unknown_is_free=True))
-    )
-    step = explorer.step(grid, (0.5, 0.5))
+    cfg = FrontierConfig(inflation=InflationConfig(robot_radius=0.25, safety_margin=0.05, unknown_is_free=True))
+    step = FrontierExplorer(cfg).step(grid, (0.5, 0.5))
     assert step.best is not None
     cells = step.best.cells_xy
     gap = np.min(np.hypot(cells[:, 0] - step.best.target[0], cells[:, 1] - step.best.target[1]))
-    assert gap < 0.15
-    assert math.dist(step.best.target, (0.5, 0.5)) > 0.6  # it drives to the mouth, not next door
+    assert abs(gap - cfg.view_distance) < 0.1
+    assert step.best.target[1] > 1.0  # in the corridor's mouth, not next to the start

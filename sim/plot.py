@@ -51,11 +51,13 @@ def new_figure(world: World, size: float = 7.0) -> tuple[Figure, Axes]:
 
 
 def plot_world(world: World, ax: Axes, *, occupancy: OccupancyGrid | None = None, movers_at: float | None = 0.0,
-               title: bool = True) -> Axes:
+               title: bool = True, goal: Sequence[float] | None | str = "world") -> Axes:
     """Arena, static obstacles, movers (at time `movers_at`, with their paths), start and goal.
 
     With `occupancy`, its occupied cells are drawn underneath (e.g. to check the raster).
+    `goal` is the world's own by default; pass another point, or None for no goal.
     """
+    shown_goal = world.goal if isinstance(goal, str) else goal
     if occupancy is not None:
         ny, nx = occupancy.shape
         x0, y0 = occupancy.origin
@@ -76,8 +78,8 @@ def plot_world(world: World, ax: Axes, *, occupancy: OccupancyGrid | None = None
             else:
                 ax.add_patch(Rectangle((x - m.size[0] / 2, y - m.size[1] / 2), *m.size, fc=MOVER, alpha=0.8))
     plot_robot(ax, world.start, radius=0.25, color=START, label="start")
-    if world.goal is not None:
-        ax.plot(*world.goal, marker="*", ms=16, color=GOAL, ls="none", label="goal")
+    if shown_goal is not None:
+        ax.plot(*shown_goal, marker="*", ms=16, color=GOAL, ls="none", label="goal")
     xmin, ymin, xmax, ymax = world.bounds()
     ax.set_xlim(xmin - 0.1, xmax + 0.1)
     ax.set_ylim(ymin - 0.1, ymax + 0.1)

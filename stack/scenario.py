@@ -58,6 +58,7 @@ class ScenarioOptions:
     wall_timeout: float = 600.0
     save_map: str | None = None  # write the last `map` as map_server files NAME.yaml/.pgm
     lidar: bool = False
+    laps: int = 0  # wallfollow: end after this many laps round the first boundary (no goal)
     group_file: str | None = None  # default configs/<behaviour>.toml
     extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
@@ -303,6 +304,11 @@ class ScenarioRunner:
         self.world_path = resolve_world(opts.world)
         self.world = load_world(self.world_path)
         self.main_node, self.status_name, self.sends_goal = MAIN_STATUS[opts.behaviour]
+        if opts.laps:
+            if opts.behaviour != "wallfollow" or opts.goal is not None or opts.laps < 0:
+                raise ConfigError("--laps N (N > 0) goes with --behaviour wallfollow and no --goal")
+            self.sends_goal = False  # it starts by itself and ends after the laps
+            opts.extra_params.setdefault("wallfollow", {}).update({"autostart": True, "laps": opts.laps})
         goal = (opts.goal or self.world.goal) if self.sends_goal else None
         if goal is None and opts.behaviour in ("bug2", "plan"):
             raise ConfigError(f"{self.world_path}: the world has no [goal]; pass --goal X,Y")
@@ -459,7 +465,7 @@ class ScenarioRunner:
         from omnizen.sim import plot
 
         fig, ax = plot.new_figure(self.world)
-        plot.plot_world(self.world, ax)
+        plot.plot_world(self.world, ax, goal=self.goal)
         if self.goal and self.opts.behaviour == "bug2":
             plot.plot_mline(ax, self.world.start, self.goal)
         if self.planned_path is not None and len(self.planned_path):

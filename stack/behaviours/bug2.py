@@ -34,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.stack.behaviours.limits import STOP, Twist, TwistLimiter, TwistLimits
+from omnizen.stack.behaviours.loop_closure import LoopClosure
 from omnizen.stack.behaviours.ranges import (
     RINGS,
     FloatArray,
@@ -122,6 +123,8 @@ class Bug2:
         self.params = params or Bug2Params()
         self.memory = memory if memory is not None else ObstacleMemory(robot)
         self.follower = WallFollower(robot, follow, limits, self.memory, kinematics)
+        p = self.params
+        self.loop = LoopClosure(p.anchor_after, p.return_radius, p.loop_angle)
         self.limiter = TwistLimiter(limits or TwistLimits(), kinematics or OmniKinematics.from_robot(robot))
         self.radius = robot.chassis_radius
         self.status = Bug2Status()
@@ -280,10 +283,7 @@ class Bug2:
         self.hit_xy = pose[:2].copy()
         self.hit_distance = d_goal
         self.hit_t = t
-        self.left_hit = False
-        self.walked = 0.0
-        self._last_xy = pose[:2].copy()
-        self.anchor: tuple[FloatArray, float] | None = None
+        self.loop.start(pose[:2])
         self._cross_prev = None
         st.hit_points.append((float(pose[0]), float(pose[1])))
         st.state = BOUNDARY_FOLLOWING
@@ -297,21 +297,9 @@ class Bug2:
         p, st = self.params, self.status
         xy = pose[:2]
         from_hit = float(np.hypot(*(xy - self.hit_xy)))
-        self.walked += float(np.hypot(*(xy - self._last_xy)))
-        self._last_xy = xy.copy()
-        travel = self.follower.travel
-        if self.anchor is None:
-            if self.walked >= p.anchor_after and travel is not None:
-                # H itself is off the followed path (the hit happens hit_gap out), so the
-                # loop is closed on a point of the walk and the way it went there.
-                self.anchor = (xy.copy(), travel)
-        else:
-            from_anchor = float(np.hypot(*(xy - self.anchor[0])))
-            if from_anchor > 2.0 * p.return_radius:
-                self.left_hit = True
-            elif self.left_hit and from_anchor < p.return_radius and self._same_way(travel):
-                self._finish(UNREACHABLE, t, "the boundary walk came back to where it began")
-                return STOP
+        if self.loop.update(xy, self.follower.travel):
+            self._finish(UNREACHABLE, t, "the boundary walk came back to where it began")
+            return STOP
         if p.follow_timeout and t - self.hit_t > p.follow_timeout:
             self._finish(TIMED_OUT, t, f"boundary walk longer than {p.follow_timeout:g} s")
             return STOP
@@ -333,16 +321,9 @@ class Bug2:
                 return self._motion_to_goal(pose, d_goal, t)
         return self.follower.command(pose, dt)
 
-    def _same_way(self, travel: float | None) -> bool:
-        """Whether the walk passes its anchor the way it first did: on the way back out of a
-        dead-end corridor, or across a corner, it passes close by in another direction."""
-        if travel is None or self.anchor is None:
-            return True
-        return abs(wrap_angle(travel - self.anchor[1])) < self.params.loop_angle
-
     def _moved_off_hit(self, from_hit: float) -> bool:
         """A leave needs the robot to have moved off the hit point first."""
-        return self.left_hit or from_hit > self.params.return_radius
+        return self.loop.left_anchor or from_hit > self.params.return_radius
 
     def _finish(self, outcome: str, t: float, message: str) -> None:
         st = self.status

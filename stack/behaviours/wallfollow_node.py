@@ -6,7 +6,8 @@
     cmd/twist, behaviour/status (behaviour "wallfollow": state seek | follow | lost | blind,
     distance to goal, outcome reached | timed_out | aborted)
 
-With `autostart` it starts at once without a goal. Inputs and outputs: `behaviour_node`; the
+With `autostart` it starts at once without a goal; with `laps` = N the run ends (reached) after
+N laps round the boundary it first follows (Bug2's loop-closure test), e.g. one lap of a room. Inputs and outputs: `behaviour_node`; the
 maths: `omnizen.stack.behaviours.wallfollow`.
 """
 
@@ -19,8 +20,9 @@ import numpy as np
 
 from omnizen.stack import msgs
 from omnizen.stack.behaviours.behaviour_node import BehaviourNode
-from omnizen.stack.behaviours.bug2 import ABORTED, REACHED, TIMED_OUT
+from omnizen.stack.behaviours.bug2 import ABORTED, REACHED, TIMED_OUT, Bug2Params
 from omnizen.stack.behaviours.limits import Twist
+from omnizen.stack.behaviours.loop_closure import LoopClosure
 from omnizen.stack.behaviours.ranges import ObstacleMemory
 from omnizen.stack.behaviours.wallfollow import WallFollower
 from omnizen.stack.errors import ConfigError
@@ -38,8 +40,13 @@ class WallFollowNode(BehaviourNode):
         self.autostart = self.declare_param("autostart", False, "follow from the start, no goal needed")
         self.goal_tolerance = self.declare_param("goal_tolerance", 0.3, "m, reaching the goal ends the run")
         self.timeout = self.declare_param("timeout", 0.0, "s per run; 0: none")
-        if not (self.goal_tolerance > 0 and self.timeout >= 0):
-            raise ConfigError(f"node '{name}': goal_tolerance must be > 0 and timeout >= 0")
+        self.laps = self.declare_param("laps", 0, "laps round the followed boundary that end the run (reached); 0: no limit")
+        if not (self.goal_tolerance > 0 and self.timeout >= 0 and self.laps >= 0):
+            raise ConfigError(f"node '{name}': goal_tolerance must be > 0, timeout and laps >= 0")
+        loop = Bug2Params()  # the same loop-closure test as Bug2's boundary walk
+        self.loop = LoopClosure(loop.anchor_after, loop.return_radius, loop.loop_angle)
+        self.laps_done = 0
+        self._walking = False  # the loop closure has its start (the first wall contact)
         memory = ObstacleMemory(self.robot, self.memory_params)
         self.follower = WallFollower(self.robot, self.follow_params, self.limits, memory,
                                      OmniKinematics.from_robot(self.robot))
@@ -65,6 +72,7 @@ class WallFollowNode(BehaviourNode):
     def _begin(self, goal: FloatArray | None, goal_id: int) -> None:
         self.follower.reset()
         self.running, self.outcome = True, ""
+        self.laps_done, self._walking = 0, False
         self.goal, self.goal_id = goal, goal_id
         self.started_at = self.poses.stamp if self.poses.alive(self.now()) else self.now()  # data time
 
@@ -87,7 +95,24 @@ class WallFollowNode(BehaviourNode):
         if self.timeout and now - self.started_at > self.timeout:
             self.running, self.outcome = False, TIMED_OUT
             return Twist()
-        return self.follower.step(pose, now)
+        cmd = self.follower.step(pose, now)
+        if self.laps and self._count_laps(pose):
+            self.running, self.outcome = False, REACHED
+            return Twist()
+        return cmd
+
+    def _count_laps(self, pose: FloatArray) -> bool:
+        """Track laps round the boundary first touched; True once `laps` are complete."""
+        if not self._walking:
+            if self.follower.state == "follow":
+                self.loop.start(pose[:2])
+                self._walking = True
+            return False
+        if self.loop.update(pose[:2], self.follower.travel):
+            self.laps_done += 1
+            self.log.info("lap completed", lap=self.laps_done, of=self.laps)
+            self.loop.start(pose[:2])
+        return self.laps_done >= self.laps
 
     def status(self) -> msgs.BehaviourStatus:
         wall = self.follower.wall
@@ -99,7 +124,12 @@ class WallFollowNode(BehaviourNode):
             goal_id=self.goal_id,
             goal=self.goal if self.goal is not None else np.full(2, np.nan),
             distance_to_goal=self.distance_to_goal if self.goal is not None else math.nan,
-            message=f"following a {'straight wall' if wall.mode == 'line' else 'corner'}"
-            if self.running and wall.mode != "none"
-            else "",
+            message=self._message(wall.mode),
         )
+
+    def _message(self, wall_mode: str) -> str:
+        laps = f"{self.laps_done} of {self.laps} laps" if self.laps else ""
+        if not self.running:
+            return f"completed {laps}" if self.laps and self.outcome == REACHED else ""
+        following = f"following a {'straight wall' if wall_mode == 'line' else 'corner'}" if wall_mode != "none" else ""
+        return "; ".join(m for m in (following, laps) if m)

@@ -44,6 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--map", dest="map_file", help="a map_server YAML for --behaviour plan")
     p.add_argument("--lidar", action="store_true", help="simulate the optional lidar")
+    p.add_argument("--laps", type=int, default=0,
+                   help="wallfollow: follow the first wall round N times instead of seeking a goal")
     p.add_argument("--save-map", help="write the final map as map_server files PATH.yaml + PATH.pgm")
     p.add_argument("--group", help="group file to run instead of configs/<behaviour>.toml")
     p.add_argument("--param", "-p", action="append", default=[], metavar="NODE.KEY=VALUE")
@@ -65,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     opts = ScenarioOptions(
         world=args.world, behaviour=args.behaviour, goal=args.goal, speed=args.speed,
         max_sim_time=args.max_sim_time, seed=args.seed, map_file=args.map_file,
-        wall_timeout=args.wall_timeout, lidar=args.lidar, save_map=args.save_map, group_file=args.group, extra_params=extra,
+        wall_timeout=args.wall_timeout, lidar=args.lidar, laps=args.laps, save_map=args.save_map, group_file=args.group,
+        extra_params=extra,
     )
     log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run
     runner = ScenarioRunner(opts, namespace=args.ns or os.environ.get("OMNIZEN_NS"), progress=sys.stderr, log=log)

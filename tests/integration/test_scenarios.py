@@ -24,7 +24,8 @@ def assert_reached(code: int, result: dict) -> None:
     assert result["outcome"] == "reached", json.dumps(result)
     assert code == 0
     assert result["reached"] is True
-    assert math.dist(result["final_pose"][:2], result["goal"]) < 0.5
+    if result["goal"] is not None:  # (a wall-follow lap has none)
+        assert math.dist(result["final_pose"][:2], result["goal"]) < 0.5
     assert result["collisions"] == 0
     assert result["min_clearance_m"] > 0.0
 
@@ -75,3 +76,11 @@ def test_bug2_reports_an_enclosed_goal_unreachable(network: Network) -> None:
 def test_wallfollow_exits_the_maze_with_the_right_hand_rule(network: Network) -> None:
     code, result = run_scenario(network, "maze", "--behaviour", "wallfollow", "--max-sim-time", "600")
     assert_reached(code, result)
+
+
+def test_wallfollow_goes_once_round_the_room(network: Network) -> None:
+    code, result = run_scenario(network, "room", "--behaviour", "wallfollow", "--laps", "1", "--max-sim-time", "300")
+    assert_reached(code, result)  # the loop closed: back where the walk began, the same way
+    assert result["message"] == "completed 1 of 1 laps"
+    # Along the room's walls (7 m x 5 m, furniture adds a little): about the perimeter.
+    assert 16.0 < result["path_length_m"] < 2 * (7.0 + 5.0) + 6.0

@@ -1,0 +1,51 @@
+"""Has a walk along a boundary come back round to where it began?
+
+Bug2 uses it to tell that a boundary encloses the goal (unreachable); the wall follower to
+count laps. The walk is anchored `anchor_after` metres after its start (the start itself may
+lie off the followed path: Bug2's hit point is hit_gap out from the wall). The loop closes
+when the walk, having gone more than twice `return_radius` away from the anchor, comes back
+within `return_radius` of it going the same way (within `loop_angle`): on the way back out of
+a dead-end corridor, or across a corner, it passes close by in another direction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from omnizen.stack.geometry import FloatArray, wrap_angle
+
+
+class LoopClosure:
+    """Tracks one walk: `update(xy, travel)` each step; True once the loop has closed."""
+
+    def __init__(self, anchor_after: float, return_radius: float, loop_angle: float) -> None:
+        self.anchor_after, self.return_radius, self.loop_angle = anchor_after, return_radius, loop_angle
+        self.start(np.zeros(2))
+
+    def start(self, xy: npt.ArrayLike) -> None:
+        """Begin a new walk at `xy`."""
+        self.walked = 0.0  # m along the walk
+        self.left_anchor = False  # been more than 2 return_radius away from the anchor
+        self.anchor: tuple[FloatArray, float] | None = None  # (point, direction of travel)
+        self._last = np.asarray(xy, dtype=np.float64)[:2].copy()
+
+    def update(self, xy: npt.ArrayLike, travel: float | None) -> bool:
+        """Advance the walk to `xy`, moving in direction `travel` (rad, None if unknown)."""
+        xy = np.asarray(xy, dtype=np.float64)[:2]
+        self.walked += float(np.hypot(*(xy - self._last)))
+        self._last = xy.copy()
+        if self.anchor is None:
+            if self.walked >= self.anchor_after and travel is not None:
+                self.anchor = (xy.copy(), travel)
+            return False
+        from_anchor = float(np.hypot(*(xy - self.anchor[0])))
+        if from_anchor > 2.0 * self.return_radius:
+            self.left_anchor = True
+            return False
+        return self.left_anchor and from_anchor < self.return_radius and self._same_way(travel)
+
+    def _same_way(self, travel: float | None) -> bool:
+        if travel is None or self.anchor is None:
+            return True
+        return abs(wrap_angle(travel - self.anchor[1])) < self.loop_angle

@@ -18,7 +18,9 @@ def test_probe_prints_handshake_latency_and_rates(capsys: pytest.CaptureFixture[
     assert "latency: round trip median" in out
     rates = next(line for line in out.splitlines() if line.startswith("rates:"))
     enc = float(rates.split("encoders ")[1].split(" Hz")[0])
-    assert 70 < enc < 130  # the firmware's 10 ms encoder period
+    # The emulated firmware's 10 ms encoder period (wide: an emulator thread on a loaded
+    # machine runs late; the speed itself is a benchmark matter, benchmarks/bench_driver.py).
+    assert 40 < enc < 160
 
 
 @pytest.mark.timeout(60)

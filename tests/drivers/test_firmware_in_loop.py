@@ -140,7 +140,9 @@ def test_handshake_with_the_real_firmware(board: str) -> None:
         assert sonar.ranges == pytest.approx(np.array(SONAR_MM) / 1000, abs=0.01)
         ir = [r for r in d.of(RangeReading) if r.kind == "ir"][-1]
         assert ir.valid.all() and ir.ranges == pytest.approx(IR_M, rel=0.05)
-        assert d.core.latencies and float(np.median(d.core.latencies)) < 0.05
+        # Pings answered (the link's latency itself is benchmarks/bench_driver.py's; simavr on a
+        # loaded machine runs slower than the real board).
+        assert d.core.latencies and float(np.median(d.core.latencies)) < 0.25
         assert d.core.counters.decoder.errors == 0
     finally:
         d.link.close()

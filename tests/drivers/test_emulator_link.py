@@ -100,9 +100,15 @@ def test_setpoints_move_the_encoders(rig: Harness) -> None:
     streaming(rig)
     w = [4.0, -2.0, 1.0]
     rig.run(1.0, command=lambda left: w)
-    last = rig.of(EncoderReading)[-1]
+    readings = rig.of(EncoderReading)
+    last = readings[-1]
     assert last.speeds == pytest.approx(w, abs=0.3)
-    assert last.angles == pytest.approx(np.array(w) * 1.0, abs=0.4)  # ~1 s at speed, minus spin-up
+    # The angles advance at the commanded speeds over the firmware's own clock (the last
+    # half second, past the spin-up; the emulator's pace on a loaded machine is not the test).
+    mid = next(r for r in readings if r.fw_time_us >= last.fw_time_us - 500_000)
+    elapsed = (last.fw_time_us - mid.fw_time_us) * 1e-6
+    assert elapsed > 0.2
+    assert last.angles - mid.angles == pytest.approx(np.array(w) * elapsed, abs=0.1 + 0.1 * elapsed)
     assert rig.emu.received["setpoint"] >= 15  # refreshed well within the 250 ms watchdog
 
 

@@ -15,6 +15,7 @@ finiteness where NaN/inf make no sense, and per-message invariants. Every failur
 from __future__ import annotations
 
 import math
+import threading
 import zlib
 from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
@@ -186,10 +187,7 @@ class Message:
     @classmethod
     def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
         """Parse and validate bytes as this message type; raises DecodeError."""
-        msg = decode(payload)
-        if not isinstance(msg, cls):
-            raise DecodeError(f"expected a {cls.TYPE} message, got {msg.TYPE}")
-        return msg
+        return _decoders(cls)(payload)  # type: ignore[no-any-return]
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-friendly view (arrays as nested lists), for the CLI and logs."""
@@ -570,8 +568,8 @@ def _check_value(value: Any, kind: type, finite: bool, name: str) -> Any:
     raise TypeError(f"field '{name}': unsupported schema type {kind}")  # a schema bug, not input
 
 
-def encode(msg: Message) -> bytes:
-    """Serialise a message; raises ValueError if it breaks its own schema (a caller bug)."""
+def _encode_checked(msg: Message) -> bytes:
+    """The reference encoder: converts and checks every field, then packs (any message)."""
     cls = type(msg)
     arrays = _arrays(cls)
     _check_scalars(msg)
@@ -587,18 +585,37 @@ def encode(msg: Message) -> bytes:
     for name, spec in arrays.items():
         arr = spec.coerce(getattr(msg, name), name)
         body[name] = spec.pack(arr)
-    return msgpack.packb(body, use_bin_type=True)
+    return _packer().pack(body)
+
+
+def encode(msg: Message) -> bytes:
+    """Serialise a message; raises ValueError if it breaks its own schema (a caller bug)."""
+    return _codec(type(msg)).encode(msg)
+
+
+def encoder(cls: type[Message]) -> Callable[[Message], bytes]:
+    """`encode`, with the per-class lookup done once: the fastest for messages of `cls`."""
+    return _codec(cls).encode
 
 
 _HEADER_KEYS = frozenset({"stamp", "seq", "frame"})
+_unpackb = msgpack.unpackb
 
 
-def decode(payload: bytes | bytearray | memoryview) -> Message:
-    """Parse and validate any omnizen message; every failure is a DecodeError."""
+def _unpack(payload: bytes | bytearray | memoryview) -> Any:
     try:
-        body = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True, use_list=True)
+        return _unpackb(payload if type(payload) is bytes else bytes(payload), raw=False,
+                        strict_map_key=True, use_list=True)
     except Exception as exc:  # msgpack raises many types on garbage: fold them into one
-        raise DecodeError(f"not a msgpack message: {exc.__class__.__name__}: {exc}") from None
+        raise _not_msgpack(exc) from None
+
+
+def _not_msgpack(exc: Exception) -> DecodeError:
+    return DecodeError(f"not a msgpack message: {exc.__class__.__name__}: {exc}")
+
+
+def _decode_checked(body: Any) -> Message:
+    """The reference decoder of an unpacked body: every check, with a precise message."""
     if not isinstance(body, dict):
         raise DecodeError(f"expected a msgpack map, got {type(body).__name__}")
     type_name = body.get("type")
@@ -635,6 +652,251 @@ def decode(payload: bytes | bytearray | memoryview) -> Message:
     except (TypeError, AttributeError, IndexError) as exc:
         raise DecodeError(f"{cls.TYPE}: invalid value: {exc}") from exc
     return msg
+
+
+def _decode_body(body: Any) -> Message:
+    if type(body) is dict:
+        type_name = body.get("type")
+        cls = MESSAGE_TYPES.get(type_name) if type(type_name) is str else None
+        if cls is not None:
+            return _codec(cls).decode_body(body)
+    return _decode_checked(body)
+
+
+def decode(payload: bytes | bytearray | memoryview) -> Message:
+    """Parse and validate any omnizen message; every failure is a DecodeError."""
+    return _decode_body(_unpack(payload))
+
+
+def decoder(cls: type[M]) -> Callable[[bytes | bytearray | memoryview], M]:
+    """`cls.decode` with the per-class lookups done once (what subscribers call)."""
+    if MESSAGE_TYPES.get(cls.TYPE) is cls:
+        return _codec(cls).decode  # type: ignore[return-value]
+    return lambda payload: _typed(cls, decode(payload))
+
+
+_decoders = _per_class(decoder)
+
+
+def _typed(cls: type[M], msg: Message) -> M:
+    if not isinstance(msg, cls):
+        raise DecodeError(f"expected a {cls.TYPE} message, got {msg.TYPE}")
+    return msg
+
+
+# --------------------------------------------------------------------------- fast paths
+# The reference codec above reflects over the schema for each message. The fast paths
+# below are compiled once per class into straight-line code (as dataclasses compile their
+# __init__) and handle the common case themselves: every value of exactly its declared
+# type, finite where it must be, arrays of the declared dtype and shape. For anything else,
+# valid or not, they hand the message or body to the reference path, which converts it or
+# raises its precise error: what is accepted and refused is the reference's, unchanged.
+# tests/stack/test_msgs_fast_path.py checks that both agree.
+
+_tls = threading.local()  # one msgpack Packer per thread (a Packer is not thread-safe)
+
+
+def _packer() -> msgpack.Packer:
+    try:
+        packer: msgpack.Packer = _tls.packer
+    except AttributeError:
+        packer = _tls.packer = msgpack.Packer(use_bin_type=True)
+    return packer
+
+
+_SMALL = 16  # float arrays up to this many values are summed in Python (no numpy call)
+_SUM_FORMATS: dict[tuple[str, int], str] = {("f", 8): "d", ("f", 4): "f"}  # memoryview formats
+
+
+def _fast_array_unpacker(spec: ArraySpec, name: str) -> Callable[[Any], np.ndarray]:
+    """Unpack `{s, b}` quickly when it is plainly right; else the checked `spec.unpack`."""
+    slow = spec.unpack
+    dims = spec.shape
+    ndim = len(dims)
+    native = spec.native
+    itemsize = native.itemsize
+    check_finite = spec.finite and native.kind == "f"
+    fmt: Any = _SUM_FORMATS.get((native.kind, itemsize))
+    if spec.wire != native or ndim not in (1, 2) or (check_finite and not fmt):
+        return lambda obj: slow(obj, name)
+    d0, d1 = dims[0], dims[-1]
+    frombuffer, isfinite, np_isfinite = np.frombuffer, math.isfinite, np.isfinite
+
+    def unpack(obj: Any) -> np.ndarray:
+        if type(obj) is dict and len(obj) == 2:
+            shape, raw = obj.get("s"), obj.get("b")
+            if type(raw) is bytes and type(shape) is list and len(shape) == ndim:
+                n = shape[0]
+                m = shape[1] if ndim == 2 else 1
+                if (type(n) is int and type(m) is int and n >= 0 and m >= 0
+                        and (d0 is None or n == d0) and (ndim == 1 or d1 is None or m == d1)
+                        and len(raw) == n * m * itemsize and len(raw) <= MAX_ARRAY_BYTES):
+                    flat = frombuffer(raw, native)  # native == wire here (little-endian host)
+                    arr = (flat.reshape(shape) if ndim == 2 else flat).copy()
+                    # A finite sum means finite values; a sum can also overflow, so not
+                    # finite means: check each value.
+                    if check_finite and not (n * m <= _SMALL and isfinite(sum(memoryview(raw).cast(fmt)))) \
+                            and not np_isfinite(arr).all():
+                        raise DecodeError(f"field '{name}': NaN or inf not allowed")
+                    return arr
+        return slow(obj, name)
+
+    return unpack
+
+
+def _fast_array_packer(spec: ArraySpec) -> Callable[[Any], dict[str, Any] | None]:
+    """Pack an ndarray of exactly the declared dtype and shape; None for anything else."""
+    dims = spec.shape
+    ndim = len(dims)
+    native = spec.native
+    check_finite = spec.finite and native.kind == "f"
+    fmt: Any = _SUM_FORMATS.get((native.kind, native.itemsize))
+    if spec.compress or native != spec.wire or ndim not in (1, 2) or (check_finite and not fmt):
+        return lambda value: None
+    known = tuple(d for d in dims if d is not None)
+    fixed = known if len(known) == ndim else None
+    fixed_list = list(dims)
+    count = math.prod(fixed) if fixed else 0
+    d1 = dims[-1]
+    isfinite, np_isfinite, ndarray = math.isfinite, np.isfinite, np.ndarray
+
+    def pack(value: Any) -> dict[str, Any] | None:
+        if type(value) is not ndarray or (value.dtype is not native and value.dtype != native):
+            return None
+        sh = value.shape
+        if fixed is not None:
+            if sh != fixed:
+                return None
+            raw = value.tobytes()
+            if check_finite and not (count <= _SMALL and isfinite(sum(memoryview(raw).cast(fmt)))) \
+                    and not np_isfinite(value).all():
+                return None
+            return {"s": fixed_list, "b": raw}
+        if len(sh) != ndim or (ndim == 2 and d1 is not None and sh[1] != d1) or dims[0] is not None:
+            return None
+        if check_finite and not np_isfinite(value).all():
+            return None
+        return {"s": list(sh), "b": value.tobytes()}
+
+    return pack
+
+
+@dataclass(frozen=True)
+class _Codec:
+    """A class's codec, fast paths first. `encode` takes any message (others go to their
+    own class's codec); `decode_body` a body whose type is this class's; `decode` bytes,
+    refusing other types."""
+
+    encode: Callable[[Message], bytes]
+    decode_body: Callable[[dict[str, Any]], Message]
+    decode: Callable[[bytes | bytearray | memoryview], Message]
+
+
+_SCALAR_TYPE_NAMES = {float: "float", int: "int", str: "str", bool: "bool", dict: "dict"}
+
+
+@_per_class
+def _codec(cls: type[Message]) -> _Codec:
+    scalars = _scalars(cls)
+    arrays = _arrays(cls)
+
+    def decode_other(body: Any) -> Message:  # not a body of this type: the reference decides
+        return _typed(cls, _decode_checked(body))
+
+    if any(kind not in _SCALAR_TYPE_NAMES for kind, _ in scalars.values()):
+        return _Codec(_encode_checked, _decode_checked, lambda payload: decode_other(_unpack(payload)))
+    env: dict[str, Any] = {
+        "cls": cls, "Header": Header, "new": object.__new__, "isfinite": math.isfinite,
+        "DecodeError": DecodeError, "tls": _tls, "new_packer": _packer, "unpackb": _unpackb,
+        "not_msgpack": _not_msgpack, "checked_encode": _encode_checked, "encode": encode,
+        "checked_decode": _decode_checked, "decode_other": decode_other,
+    }
+    for name, spec in arrays.items():
+        env[f"unpack_{name}"] = _fast_array_unpacker(spec, name)
+        env[f"pack_{name}"] = _fast_array_packer(spec)
+    names = [*scalars, *arrays]  # wire order: type, v, header, scalars, arrays
+    types = [f"type(f_{n}) is {_SCALAR_TYPE_NAMES[k]}" for n, (k, _) in scalars.items()]
+    finite = ["_stamp", *(f"f_{n}" for n, (k, fin) in scalars.items() if k is float and fin)]
+    # A sum of finite floats is finite unless it overflows (then the reference path decides).
+    scalar_test = " and ".join(["type(_stamp) is float", "type(_seq) is int", "type(_frame) is str",
+                                *types, f"isfinite({' + '.join(finite)})"])
+    validates = cls.validate is not Message.validate
+    core = [  # body checks and construction, shared by decode_body and decode
+        "    try:",
+        "        _v = _body['v']",
+        "        _hd = _body['header']",
+        *(f"        f_{n} = _body[{n!r}]" for n in names),
+        "    except KeyError:",
+        "        return checked_decode(_body)",
+        f"    if len(_body) != {3 + len(names)} or type(_v) is not int or _v != {cls.VERSION}"
+        " or type(_hd) is not dict or len(_hd) != 3:",
+        "        return checked_decode(_body)",
+        "    try:",
+        "        _stamp = _hd['stamp']",
+        "        _seq = _hd['seq']",
+        "        _frame = _hd['frame']",
+        "    except KeyError:",
+        "        return checked_decode(_body)",
+        f"    if not ({scalar_test}):",
+        "        return checked_decode(_body)",
+        *(f"    f_{n} = unpack_{n}(f_{n})" for n in arrays),
+        "    _h = new(Header)",
+        "    _h.stamp = _stamp",
+        "    _h.seq = _seq",
+        "    _h.frame = _frame",
+        "    _m = new(cls)",
+        "    _m.header = _h",
+        *(f"    _m.{n} = f_{n}" for n in (f.name for f in fields(cls) if f.name != "header")),
+    ]
+    if validates:
+        core += [
+            "    try:",
+            "        _m.validate()",
+            "    except ValueError as exc:",
+            f"        raise DecodeError(f'{cls.TYPE}: {{exc}}') from exc",
+            "    except (TypeError, AttributeError, IndexError) as exc:",
+            f"        raise DecodeError(f'{cls.TYPE}: invalid value: {{exc}}') from exc",
+        ]
+    core.append("    return _m")
+    packed = ["'header': {'stamp': _stamp, 'seq': _seq, 'frame': _frame}",
+              *(f"{n!r}: f_{n}" for n in scalars), *(f"{n!r}: p_{n}" for n in arrays)]
+    source = [
+        "def decode_body(_body):",
+        *core,
+        "",
+        "def decode(_payload):",
+        "    try:",
+        "        _body = unpackb(_payload if type(_payload) is bytes else bytes(_payload), raw=False,"
+        " strict_map_key=True, use_list=True)",
+        "    except Exception as exc:",
+        "        raise not_msgpack(exc) from None",
+        f"    if type(_body) is not dict or _body.get('type') != {cls.TYPE!r}:",
+        "        return decode_other(_body)",
+        *core,
+        "",
+        "def encode_message(_m):",
+        "    if type(_m) is not cls:",
+        "        return encode(_m)",
+        "    _h = _m.header",
+        "    if type(_h) is not Header:",
+        "        return checked_encode(_m)",
+        "    _stamp = _h.stamp",
+        "    _seq = _h.seq",
+        "    _frame = _h.frame",
+        *(f"    f_{n} = _m.{n}" for n in scalars),
+        f"    if not ({scalar_test}):",
+        "        return checked_encode(_m)",
+        *(line for n in arrays for line in (f"    p_{n} = pack_{n}(_m.{n})", f"    if p_{n} is None:",
+                                              "        return checked_encode(_m)")),
+        *(["    _m.validate()"] if validates else []),
+        "    try:",
+        "        _pk = tls.packer",
+        "    except AttributeError:",
+        "        _pk = new_packer()",
+        f"    return _pk.pack({{'type': {cls.TYPE!r}, 'v': {cls.VERSION}, {', '.join(packed)}}})",
+    ]
+    exec(compile("\n".join(source) + "\n", f"<omnizen codec {cls.TYPE}>", "exec"), env)
+    return _Codec(env["encode_message"], env["decode_body"], env["decode"])
 
 
 def default_fields(cls: type[Message]) -> dict[str, Any]:

@@ -94,6 +94,8 @@ class TypedPublisher(Generic[M]):
         self.frame = frame
         self.key = topic_key(node.ns, topic)
         self._seq = 0
+        self._encode = msgs.encoder(msg_type)
+        self._now = node.now
         self._pub: Any
         if latched:
             self._pub = zext.declare_advanced_publisher(
@@ -107,14 +109,15 @@ class TypedPublisher(Generic[M]):
 
     def publish(self, msg: M, stamp: float | None = None) -> None:
         """Send `msg`; its header gets the node's time (or `stamp`), the next seq and the frame."""
-        if not isinstance(msg, self.msg_type):
+        if type(msg) is not self.msg_type and not isinstance(msg, self.msg_type):
             raise TypeError(f"{self.topic} carries {self.msg_type.TYPE}, got {type(msg).__name__}")
-        self._seq += 1
-        msg.header.stamp = self.node.now() if stamp is None else stamp
-        msg.header.seq = self._seq
-        if not msg.header.frame:
-            msg.header.frame = self.frame
-        self._pub.put(msg.encode())
+        self._seq = seq = self._seq + 1
+        header = msg.header
+        header.stamp = self._now() if stamp is None else stamp
+        header.seq = seq
+        if not header.frame:
+            header.frame = self.frame
+        self._pub.put(self._encode(msg))
         self.node.stats.published += 1
 
     def close(self) -> None:
@@ -216,15 +219,17 @@ class Node(metaclass=_ClosesOnFailedInit):
         """
         kind: Any = msg_type or msgs.topic_type(topic)
         key = topic_key(self.ns, topic)
+        decode = msgs.decoder(kind)
+        dispatch = self._dispatch
 
         def on_sample(sample: zenoh.Sample) -> None:
             try:
-                msg = kind.decode(sample.payload.to_bytes())
+                msg = decode(sample.payload.to_bytes())
             except DecodeError as exc:
                 self._count_decode_error(topic, exc)
                 return
             self.stats.received += 1
-            self._dispatch(callback, msg)
+            dispatch(callback, msg)
 
         if topic in LATCHED_TOPICS if latched is None else latched:
             sub: Any = zext.declare_advanced_subscriber(
@@ -295,26 +300,30 @@ class Node(metaclass=_ClosesOnFailedInit):
         try:
             fn(*args)
         except Exception as exc:  # a node's bug in one callback must not kill the process
-            self.stats.callback_errors += 1
-            if self._callback_log.ready():
-                self.log.error(
-                    "callback failed", callback=getattr(fn, "__qualname__", repr(fn)),
-                    error=f"{exc.__class__.__name__}: {exc}", total=self.stats.callback_errors,
-                )
+            self._callback_failed(fn, exc)
+
+    def _callback_failed(self, fn: Callable[..., None], exc: Exception) -> None:
+        self.stats.callback_errors += 1
+        if self._callback_log.ready():
+            self.log.error(
+                "callback failed", callback=getattr(fn, "__qualname__", repr(fn)),
+                error=f"{exc.__class__.__name__}: {exc}", total=self.stats.callback_errors,
+            )
 
     # ------------------------------------------------------------------ executor
     def _dispatch(self, callback: Callable[[Any], None], msg: Any) -> None:
         """From a Zenoh thread: run now if the executor is idle and nothing is queued, else queue."""
         with self._backlog_lock:
-            inline = self._backlog == 0 and self._exec_lock.acquire(blocking=False)
-            if not inline:
+            if self._backlog or not self._exec_lock.acquire(False):
                 self._backlog += 1
                 self._queue.put((callback, msg))
-        if inline:
-            try:
-                self._run_callback(callback, msg)
-            finally:
-                self._exec_lock.release()
+                return
+        try:
+            callback(msg)
+        except Exception as exc:  # as in _run_callback, without its extra call per message
+            self._callback_failed(callback, exc)
+        finally:
+            self._exec_lock.release()
 
     def _next_item(self, timeout: float) -> Any:
         """The next queued item; blocks up to `timeout` with the executor lock released."""

@@ -7,7 +7,10 @@ Outputs: clock, sensors/{encoders,sonar,ir,compass,gps,scan}, sim/truth, sim/con
 Pacing (`speed`): a number N runs N× real time; "max" (or 0) runs as fast as it can. At any
 speed the sim never runs away from the control loop in other processes: once a cmd/wheels
 stream exists and was heard within `stream_timeout` wall seconds, stepping pauses while the
-newest command's stamp lags sim time by more than `max_control_lag` (0.1 s). Controllers
+newest command's stamp lags sim time by more than `max_control_lag` (0.1 s). With
+`start_on` (a topic, e.g. "goal") sim time stays at 0 until that topic's first message, so a
+run starts at a known instant: movers are where the world file puts them, whatever the time
+the other processes took to start (the scenario runner uses it). Controllers
 stamp a command with the data time it was computed for (the pose's stamp, kept through the
 kinematics node), so the lag is the whole chain's: sensors → fusion → behaviour → wheels,
 and "max" means as fast as the slowest link keeps up. A sim with no
@@ -122,6 +125,8 @@ class SimNode(Node):
         wheel_model = self.declare_param("wheel_model", "capsule", "capsule | rollers")
         self.speed = parse_speed(self.declare_param("speed", 1.0, "N× real time, or \"max\"", kind=object))
         self.chunk = self.declare_param("step", 0.01, "sim seconds advanced per loop iteration")
+        self.start_on = self.declare_param(
+            "start_on", "", "topic whose first message starts sim time (e.g. goal); '' = at once")
         self.gate = ControlGate(
             self.declare_param("max_control_lag", 0.1, "sim s a live controller may lag before the sim waits"),
             self.declare_param("stream_timeout", 0.5, "wall s after which a silent controller is ignored"),
@@ -132,8 +137,19 @@ class SimNode(Node):
         self.pubs = {name: self.publisher(topic, frame=frame) for name, (topic, frame) in TOPICS.items()
                      if name in self.sim.suite.by_name}
         self.subscribe("cmd/wheels", self.on_wheels)
+        self.running = not self.start_on
+        if self.start_on:
+            try:
+                self.subscribe(self.start_on, self.on_start_signal)
+            except (KeyError, ValueError) as exc:
+                raise ConfigError(f"sim: start_on = {self.start_on!r}: {exc}") from exc
         self.stalled = 0.0  # wall seconds spent waiting for the controller
         self.log.info("simulator ready", world=self.sim.world.name, speed=self.speed, lidar=self.sim.lidar)
+
+    def on_start_signal(self, msg: msgs.Message) -> None:
+        if not self.running:
+            self.running = True
+            self.log.info("sim time starts", on=self.start_on)
 
     def on_wheels(self, msg: msgs.WheelSpeeds) -> None:
         self.gate.command(msg.header.stamp, self.sim.time, time.monotonic())
@@ -165,7 +181,15 @@ class SimNode(Node):
         self.publish_readings(list(self.sim.sensors().items()))
         self.publish_clock()
         wall0, sim0 = time.monotonic(), self.sim.time
+        last_clock = wall0
         while not self.shutting_down and not (until and until()):
+            if not self.running:  # held at the start: a run begins at a known instant
+                self.spin_once(0.05)
+                if time.monotonic() - last_clock > 0.5:  # for nodes that join late
+                    self.publish_clock()
+                    last_clock = time.monotonic()
+                wall0, sim0 = time.monotonic(), self.sim.time
+                continue
             self.spin_once(0.0)
             now = time.monotonic()
             if self.gate.must_wait(self.sim.time, now):

@@ -251,7 +251,10 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
     if not group_file.exists():
         raise ConfigError(f"no group file for behaviour '{opts.behaviour}' ({group_file})")
     overrides: dict[str, dict[str, Any]] = {
-        "sim": {"world": str(world_path), "speed": opts.speed, "seed": opts.seed, "lidar": opts.lidar},
+        "sim": {"world": str(world_path), "speed": opts.speed, "seed": opts.seed, "lidar": opts.lidar,
+                # Sim time starts with the goal: the same seed gives the same run (where the
+                # world's movers are when the robot sets off), however long start-up took.
+                "start_on": "goal" if MAIN_STATUS[opts.behaviour][2] and not opts.laps else ""},
     }
     group = load_group(group_file)
     if "map_server" in group.nodes:

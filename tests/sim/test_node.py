@@ -100,7 +100,8 @@ def test_max_speed_sim_waits_for_a_slow_controller_and_runs_on_when_it_dies() ->
             time.sleep(0.02)
         # while it runs, sim time advances at most ~(lag + step) per command
         advance = np.diff(lags[5:])
-        assert advance.max() < 0.05 + 0.05 and advance.sum() < 45 * 0.1
+        lag, step = node.gate.max_control_lag, node.chunk
+        assert advance.max() <= lag + 2 * step + 1e-9 and advance.sum() < 45 * (lag + step)
         stalled_at = latest["t"]
         time.sleep(1.0)  # controller died: after stream_timeout the sim runs again
         assert latest["t"] > stalled_at + 1.0
@@ -180,3 +181,33 @@ def test_sim_and_kinematics_nodes_close_the_loop_at_max_speed() -> None:
             t.join(5)
         kin_node.close()
         sim_node.close()
+
+
+@pytest.mark.timeout(60)
+def test_sim_time_can_wait_for_the_first_goal() -> None:
+    # A run that starts at a known instant: movers where the world file puts them.
+    port = free_tcp_port()
+    ns = f"simstart{port}"
+    node = SimNode(ns=ns, params={"world": "moving", "speed": "max", "start_on": "goal"},
+                   transport=TransportConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]))
+    spinner = threading.Thread(target=node.spin, daemon=True)
+    session = open_session(TransportConfig(connect=[f"tcp/127.0.0.1:{port}"], listen=[]).zenoh_config())
+    try:
+        spinner.start()
+        time.sleep(0.5)
+        assert node.sim.time == 0.0  # held
+        session.put(topic_key(ns, "goal"), msgs.Goal(x=7.0, y=2.5).encode())
+        deadline = time.monotonic() + 10.0
+        while node.sim.time < 1.0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert node.sim.time >= 1.0  # running at max speed once the goal came
+    finally:
+        node.request_shutdown()
+        spinner.join(5)
+        session.close()
+        node.close()
+
+
+def test_an_unknown_start_topic_is_a_config_error() -> None:
+    with pytest.raises(ConfigError, match="start_on"):
+        SimNode(params={"world": "empty", "start_on": "no/such/topic"}, transport=isolated_transport())

@@ -79,12 +79,13 @@ class Bug2Params:
     static_time: float = 1.0  # s an obstacle ahead must stand still before it counts as a hit
     hit_wait: float = 8.0  # s at most to wait for a moving obstacle to clear the M-line
     moved: float = 0.05  # m: the obstacle ahead moved when its nearest point shifts this much
+    fresh_age: float = 0.3  # s: only echoes this recent tell whether the obstacle ahead moves
     k_cross: float = 1.5  # 1/s, pulls the robot back onto the M-line
     max_cross_speed: float = 0.15  # m/s
 
     def __post_init__(self) -> None:
         for name in ("goal_tolerance", "speed", "creep_speed", "hit_gap", "side_gap", "pass_gap", "leave_angle", "mline_tolerance",
-                     "return_radius", "anchor_after", "loop_angle", "k_cross", "max_cross_speed", "moved"):
+                     "return_radius", "anchor_after", "loop_angle", "k_cross", "max_cross_speed", "moved", "fresh_age"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"bug2: {name} = {value!r}: expected a positive number")
@@ -129,7 +130,7 @@ class Bug2:
         self.radius = robot.chassis_radius
         self.status = Bug2Status()
         self._last_t: float | None = None
-        self._block: tuple[float, FloatArray, float] | None = None
+        self._block: tuple[float, FloatArray | None, float] | None = None
 
     # -- inputs --------------------------------------------------------------------------
 
@@ -226,7 +227,7 @@ class Bug2:
         if free >= d_goal - p.goal_tolerance:
             free = math.inf  # whatever is there lies beyond the goal
         if free < p.hit_gap:
-            point = self.memory.points[self._ir_index(blocker)]
+            point = self._fresh_blocker(pts, ahead_b, t)
             if self._blocked_by_static(point, t):
                 return self._hit(pose, d_goal, t, point)
             return Twist(0.0, 0.0, wz)
@@ -254,11 +255,28 @@ class Bug2:
         close = np.flatnonzero(ahead & (gap < self.params.side_gap))
         return int(close[np.argmin(gap[close])]) if close.size else -1
 
+    def _fresh_blocker(self, pts: FloatArray, ahead_b: float, t: float) -> FloatArray | None:
+        """The nearest point in the way seen within `fresh_age` (odom), or None.
+
+        Whether the obstacle stands still is judged on fresh echoes only: a patrolling
+        obstacle leaves points behind where no later ray happens to clear them, and such a
+        point "stands still" while the obstacle itself moves on.
+        """
+        p = self.params
+        ir = np.flatnonzero(self.memory.source == RINGS.index("ir"))
+        fresh = self.memory.stamps[ir] >= t - p.fresh_age
+        if not fresh.any():
+            return None
+        _, k = first_contact(pts[fresh], ahead_b, self.radius + p.pass_gap)
+        if k < 0:
+            k = self._grazing(pts[fresh], ahead_b)
+        return None if k < 0 else self.memory.points[ir[np.flatnonzero(fresh)[k]]]
+
     def _ir_index(self, i: int) -> int:
         """Index in memory.points of the i-th IR point."""
         return int(np.flatnonzero(self.memory.source == RINGS.index("ir"))[i])
 
-    def _blocked_by_static(self, blocker: FloatArray, t: float) -> bool:
+    def _blocked_by_static(self, blocker: FloatArray | None, t: float) -> bool:
         """Whether the obstacle ahead (its nearest point, in odom) is a static one.
 
         Moving obstacles (the `moving` world's patrols) would turn Bug2 into a chase along
@@ -268,12 +286,14 @@ class Bug2:
         """
         p = self.params
         if self._block is None:
-            self._block = (t, blocker.copy(), t)
+            self._block = (t, None if blocker is None else blocker.copy(), t)
             self.status.message = "obstacle ahead: waiting to see whether it moves"
-            return p.static_time == 0.0
+            return p.static_time == 0.0 and blocker is not None
         since, ref, ref_t = self._block
-        if float(np.hypot(*(blocker - ref))) > p.moved:
-            self._block = (since, blocker.copy(), t)
+        # No fresh echo in the way (only points left behind) counts as moved: static
+        # needs the obstacle confirmed where it was for the whole of static_time.
+        if blocker is None or ref is None or float(np.hypot(*(blocker - ref))) > p.moved:
+            self._block = (since, None if blocker is None else blocker.copy(), t)
             ref_t = t
         return t - ref_t >= p.static_time or t - since >= p.hit_wait
 

@@ -82,3 +82,35 @@ def test_the_right_hand_rule_finds_the_far_corner_of_the_shipped_maze() -> None:
                           stop_when=lambda t, p: bool(np.hypot(*(p[:2] - goal)) < 0.3))
     assert np.hypot(*(res.truth[-1, :2] - goal)) < 0.3, "never reached the exit cell"
     assert res.collisions == 0
+
+
+class StartsLater:
+    """Holds the robot still for `t0` s of sim time, then gives Bug2 the world's goal."""
+
+    def __init__(self, bug: Bug2, goal, t0: float) -> None:
+        self.bug, self.goal, self.t0, self.started = bug, goal, t0, False
+
+    def observe(self, *args, **kwargs) -> None:
+        self.bug.observe(*args, **kwargs)
+
+    def step(self, pose, t):
+        if t < self.t0:
+            return (0.0, 0.0, 0.0)
+        if not self.started:
+            self.bug.set_goal(tuple(self.goal), pose, t)
+            self.started = True
+        return self.bug.step(pose, t)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("t0", [0.0, 12.0, 24.0])
+def test_bug2_waits_out_the_patrol_whatever_its_phase(t0: float) -> None:
+    # At t0 = 24 s the patrol crosses the M-line just as the robot arrives; points it leaves
+    # behind used to "stand still" while it moved on, Bug2 took them for a wall and chased the
+    # patrol round its boundary. The static test now looks at fresh echoes only.
+    sim = Simulator(world="moving", seed=0)
+    bug = Bug2(ROBOT)
+    driver = StartsLater(bug, sim.world.goal, t0)
+    res = run_closed_loop(sim, driver, max_time=t0 + 120.0, stop_when=lambda t, p: driver.started and not bug.active)
+    assert bug.status.outcome == REACHED, bug.status.message
+    assert res.collisions == 0

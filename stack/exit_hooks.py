@@ -37,11 +37,12 @@ def _install() -> None:
     _installed = True
     register = getattr(threading, "_register_atexit", None)
     try:
-        if register is None:
-            raise RuntimeError
-        register(_run_pending)
-    except RuntimeError:  # no pre-join hook, or the interpreter is already shutting down
-        atexit.register(_run_pending)
+        if register is not None:
+            register(_run_pending)
+            return
+    except RuntimeError:  # the interpreter is already shutting down
+        pass
+    atexit.register(_run_pending)
 
 
 class ExitHook:

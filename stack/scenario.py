@@ -246,6 +246,11 @@ def load_world_bounds(world_path: Path) -> tuple[float, float, float, float]:
     return load_world(world_path).bounds()
 
 
+def sends_goal(opts: ScenarioOptions) -> bool:
+    """Whether the runner gives the behaviour a goal (a wall-follow lap run starts by itself)."""
+    return MAIN_STATUS[opts.behaviour][2] and not opts.laps
+
+
 def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, float, float]) -> GroupConfig:
     group_file = Path(opts.group_file) if opts.group_file else config_path(f"{opts.behaviour}.toml")
     if not group_file.exists():
@@ -254,8 +259,10 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
         "sim": {"world": str(world_path), "speed": opts.speed, "seed": opts.seed, "lidar": opts.lidar,
                 # Sim time starts with the goal: the same seed gives the same run (where the
                 # world's movers are when the robot sets off), however long start-up took.
-                "start_on": "goal" if MAIN_STATUS[opts.behaviour][2] and not opts.laps else ""},
+                "start_on": "goal" if sends_goal(opts) else ""},
     }
+    if opts.laps:
+        overrides["wallfollow"] = {"autostart": True, "laps": opts.laps}
     group = load_group(group_file)
     if "map_server" in group.nodes:
         overrides["map_server"] = {"file": opts.map_file, "world": ""} if opts.map_file else {"world": str(world_path)}
@@ -306,12 +313,10 @@ class ScenarioRunner:
         self.opts = opts
         self.world_path = resolve_world(opts.world)
         self.world = load_world(self.world_path)
-        self.main_node, self.status_name, self.sends_goal = MAIN_STATUS[opts.behaviour]
-        if opts.laps:
-            if opts.behaviour != "wallfollow" or opts.goal is not None or opts.laps < 0:
-                raise ConfigError("--laps N (N > 0) goes with --behaviour wallfollow and no --goal")
-            self.sends_goal = False  # it starts by itself and ends after the laps
-            opts.extra_params.setdefault("wallfollow", {}).update({"autostart": True, "laps": opts.laps})
+        self.main_node, self.status_name, _ = MAIN_STATUS[opts.behaviour]
+        if opts.laps and (opts.behaviour != "wallfollow" or opts.goal is not None or opts.laps < 0):
+            raise ConfigError("--laps N (N > 0) goes with --behaviour wallfollow and no --goal")
+        self.sends_goal = sends_goal(opts)
         goal = (opts.goal or self.world.goal) if self.sends_goal else None
         if goal is None and opts.behaviour in ("bug2", "plan"):
             raise ConfigError(f"{self.world_path}: the world has no [goal]; pass --goal X,Y")

@@ -272,10 +272,6 @@ class Bug2:
             k = self._grazing(pts[fresh], ahead_b)
         return None if k < 0 else self.memory.points[ir[np.flatnonzero(fresh)[k]]]
 
-    def _ir_index(self, i: int) -> int:
-        """Index in memory.points of the i-th IR point."""
-        return int(np.flatnonzero(self.memory.source == RINGS.index("ir"))[i])
-
     def _blocked_by_static(self, blocker: FloatArray | None, t: float) -> bool:
         """Whether the obstacle ahead (its nearest point, in odom) is a static one.
 

@@ -104,8 +104,8 @@ def make_cases() -> list[Case]:
     return [
         Case("twist", "3-float command (Twist)", twist),
         Case("scan", "360-float scan (LaserScan)", scan),
-        Case("grid", "200x200 grid, map-like cells (compresses)", grid),
-        Case("grid_random", "200x200 grid, random cells (incompressible)", rgrid),
+        Case("grid", "200x200 grid, map-like cells", grid),
+        Case("grid_random", "200x200 grid, random cells", rgrid),
     ]
 
 
@@ -778,8 +778,10 @@ def write_results(res: dict[str, Any], path_md: Path, path_json: Path) -> str:
         "  multicast scouting; `**/flood` keys with blocking congestion control).",
         "- Cyclone DDS Python: IDL structs with fixed arrays (`array[float32, 360]` for the scan, the",
         "  grid's int8 cells as `array[uint8, 40000]` = Python `bytes`, since `bytes` members fail and",
-        "  `int8` arrays are Python lists); reliable, KEEP_ALL; peers 127.0.0.1, no multicast. DDS does",
-        "  not compress, so both grid rows carry 40 KB for DDS.",
+        "  `int8` arrays are Python lists); reliable, KEEP_ALL; peers 127.0.0.1, no multicast.",
+        "- Both systems carry 40 KB per grid here. omnizen's sessions compress network links (Zenoh's",
+        "  LZ4, negotiated per link), which on one machine carry only payloads under 3 KB: larger ones",
+        "  go through shared memory.",
         f"- Versions: {', '.join(f'{k} {v}' for k, v in meta['versions'].items())}.",
         "",
         "Written by `benchmarks/bench_transport.py`.",

@@ -5,18 +5,17 @@ Each message is a dataclass. On the wire it is a msgpack map::
     {"type": "Twist", "v": 1, "header": {"stamp": 12.5, "seq": 7, "frame": "base_link"},
      "vx": 0.1, "vy": 0.0, "wz": 0.0}
 
-numpy arrays travel as packed little-endian binary (`bin`), never as lists of floats; large
-arrays can be zlib-compressed (the occupancy grid). Decoding validates everything: the type
-name and schema version, unknown and missing fields, value types, array sizes and shapes,
-finiteness where NaN/inf make no sense, and per-message invariants. Every failure raises
-`DecodeError`, and nothing else, whatever the bytes.
+numpy arrays travel as packed little-endian binary (`bin`), never as lists of floats, and
+uncompressed (Zenoh compresses network links: see omnizen.stack.transport). Decoding
+validates everything: the type name and schema version, unknown and missing fields, value
+types, array sizes and shapes, finiteness where NaN/inf make no sense, and per-message
+invariants. Every failure raises `DecodeError`, and nothing else, whatever the bytes.
 """
 
 from __future__ import annotations
 
 import math
 import threading
-import zlib
 from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar, TypeVar, get_type_hints
@@ -54,7 +53,6 @@ class ArraySpec:
     dtype: str
     shape: tuple[int | None, ...]
     finite: bool = True
-    compress: bool = False
     # numpy dtype objects, built once: constructing them costs ~1 µs per use on hot paths.
     native: np.dtype = field(init=False, repr=False, compare=False)
     wire: np.dtype = field(init=False, repr=False, compare=False)  # little-endian
@@ -86,16 +84,10 @@ class ArraySpec:
     def pack(self, arr: np.ndarray) -> dict[str, Any]:
         data = np.ascontiguousarray(arr, dtype=self.wire)
         raw: bytes | memoryview = memoryview(data).cast("B") if data.size else b""  # type: ignore[arg-type]
-        compress = self.compress and _has_runs(data)
-        if compress:
-            raw = zlib.compress(raw, 1)
-        packed: dict[str, Any] = {"s": list(arr.shape), "b": raw}
-        if compress:
-            packed["z"] = True
-        return packed
+        return {"s": list(arr.shape), "b": raw}
 
     def unpack(self, obj: Any, name: str) -> np.ndarray:
-        if not isinstance(obj, dict) or set(obj) - {"s", "b", "z"} or "s" not in obj or "b" not in obj:
+        if not isinstance(obj, dict) or set(obj) != {"s", "b"}:
             raise DecodeError(f"field '{name}': expected a packed array {{s, b}}")
         shape, raw = obj["s"], obj["b"]
         if not isinstance(shape, list) or not all(isinstance(d, int) and d >= 0 for d in shape):
@@ -107,14 +99,6 @@ class ArraySpec:
         expected = count * dtype.itemsize
         if expected > MAX_ARRAY_BYTES:
             raise DecodeError(f"field '{name}': shape {tuple(shape)} exceeds {MAX_ARRAY_BYTES} bytes")
-        if obj.get("z"):
-            # Inflate no further than the declared shape needs: a small hostile payload must
-            # not expand into gigabytes before the size check.
-            inflater = zlib.decompressobj()
-            try:
-                raw = inflater.decompress(raw, expected + 1)
-            except zlib.error as exc:
-                raise DecodeError(f"field '{name}': corrupt compressed array: {exc}") from exc
         if len(raw) != expected:
             raise DecodeError(
                 f"field '{name}': shape {tuple(shape)} needs {count * dtype.itemsize} bytes, got {len(raw)}"
@@ -127,19 +111,9 @@ class ArraySpec:
         return arr
 
 
-def _has_runs(data: np.ndarray) -> bool:
-    """True if values repeat in runs (mean length >= 4), as in maps' unknown and free areas.
-
-    Deflate gains little elsewhere: on noise-like 40 KB grids it costs ~0.6 ms to encode and
-    ~0.2 ms to decode for ~15 % fewer bytes. Counting runs costs a few µs.
-    """
-    flat = data.reshape(-1)
-    return flat.size > 1 and 4 * (int(np.count_nonzero(flat[1:] != flat[:-1])) + 1) <= flat.size
-
-
-def array(dtype: str, *shape: int | None, finite: bool = True, compress: bool = False) -> Any:
+def array(dtype: str, *shape: int | None, finite: bool = True) -> Any:
     """Declare a numpy field: `ranges: np.ndarray = array("f8", 3)`."""
-    spec = ArraySpec(dtype, tuple(shape), finite, compress)
+    spec = ArraySpec(dtype, tuple(shape), finite)
     empty_shape = tuple(0 if d is None else d for d in shape)
     return field(
         default_factory=lambda: np.zeros(empty_shape, dtype=np.dtype(dtype)),
@@ -357,7 +331,7 @@ class OccupancyGrid(Message):
     TYPE: ClassVar[str] = "OccupancyGrid"
     resolution: float = 0.05
     origin: np.ndarray = array("f8", 3)
-    data: np.ndarray = array("i1", None, None, compress=True)
+    data: np.ndarray = array("i1", None, None)
 
     def validate(self) -> None:
         if self.resolution <= 0:
@@ -751,7 +725,7 @@ def _fast_array_packer(spec: ArraySpec) -> Callable[[Any], dict[str, Any] | None
     native = spec.native
     check_finite = spec.finite and native.kind == "f"
     fmt: Any = _SUM_FORMATS.get((native.kind, native.itemsize))
-    if spec.compress or native != spec.wire or ndim not in (1, 2) or (check_finite and not fmt):
+    if native != spec.wire or ndim not in (1, 2) or (check_finite and not fmt):
         return lambda value: None
     known = tuple(d for d in dims if d is not None)
     fixed = known if len(known) == ndim else None

@@ -6,6 +6,13 @@ rmw_zenoh uses, so a running ROS 2 `rmw_zenohd` serves as well as omnizen's own 
 Environment variables let a whole process group move to other endpoints (tests use them):
 OMNIZEN_CONNECT, OMNIZEN_LISTEN (comma-separated endpoints), OMNIZEN_ZENOH_CONFIG (a JSON5
 file applied first).
+
+Links between machines are compressed by Zenoh itself (LZ4, negotiated per link: a peer
+without compression, such as a ROS 2 router, gets plain bytes). That is where compression
+pays: a 40 KB map of free rooms and unknown space shrinks to a few hundred bytes on a Wi-Fi
+link, while between processes on one machine Zenoh moves payloads above 3 KB through shared
+memory, where compressing would only add latency. A Zenoh config file, when given, decides
+this for itself.
 """
 
 from __future__ import annotations
@@ -77,6 +84,7 @@ class TransportConfig:
                 raise ConfigError(f"{self.config_file}: invalid Zenoh config: {exc}") from exc
         else:
             cfg = zenoh.Config()
+            cfg.insert_json5("transport/unicast/compression/enabled", "true")
         try:
             cfg.insert_json5("mode", json.dumps(self.mode))
             cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))

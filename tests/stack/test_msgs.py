@@ -117,11 +117,6 @@ def test_arrays_travel_as_packed_binary_not_lists() -> None:
     assert len(body["ranges"]["b"]) == 360 * 4
 
 
-def test_occupancy_grid_is_compressed() -> None:
-    grid = msgs.OccupancyGrid(data=np.zeros((200, 200), np.int8))
-    assert len(grid.encode()) < 2000  # 40 000 cells of the same value
-
-
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=200))
 def test_random_bytes_raise_only_decode_error(payload: bytes) -> None:
@@ -227,14 +222,13 @@ def test_every_topic_in_the_design_has_a_type() -> None:
         msgs.topic_type("no/such")
 
 
-def test_a_compression_bomb_is_refused_without_inflating_it() -> None:
-    import zlib
-
+def test_oversized_and_mislabelled_arrays_are_refused() -> None:
     grid = msgs.OccupancyGrid(data=np.zeros((10, 10), np.int8))
     body = msgpack.unpackb(grid.encode())
-    body["data"] = {"s": [10, 10], "b": zlib.compress(bytes(50_000_000)), "z": True}
-    with pytest.raises(DecodeError, match="needs 100 bytes"):
-        msgs.decode(msgpack.packb(body))
-    body["data"] = {"s": [100_000, 100_000], "b": b"", "z": True}
+    body["data"] = {"s": [100_000, 100_000], "b": b""}
     with pytest.raises(DecodeError, match="exceeds"):
         msgs.decode(msgpack.packb(body))
+    body["data"] = {"s": [10, 10], "b": bytes(100), "z": True}  # no packed array has other keys
+    with pytest.raises(DecodeError, match="expected a packed array"):
+        msgs.decode(msgpack.packb(body))
+

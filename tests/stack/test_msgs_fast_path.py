@@ -238,8 +238,6 @@ def test_ordinary_messages_take_the_fast_paths(msg: msgs.Message, monkeypatch: p
     for fn in (codec.encode, codec.decode, codec.decode_body):
         for name in ("checked_encode", "checked_decode"):
             monkeypatch.setitem(fn.__globals__, name, refuse)
-    if isinstance(msg, msgs.OccupancyGrid):  # compressed arrays always go the checked way
-        return
     payload = msgs.encoder(type(msg))(msg)
     assert_same(msgs.decoder(type(msg))(payload), msgs._decode_checked(msgpack.unpackb(payload)))
     assert isinstance(msgs.decode(payload), type(msg))

@@ -281,7 +281,8 @@ class Gps(Message):
 
 @dataclass
 class LaserScan(Message):
-    """A planar scan, REP-117: +inf means no return within range_max."""
+    """A planar scan, REP-117: +inf is no return within range_max, -inf an object too close to
+    measure, NaN an invalid reading (ignored by the mapper and the localizer)."""
 
     TYPE: ClassVar[str] = "LaserScan"
     angle_min: float = 0.0
@@ -289,10 +290,6 @@ class LaserScan(Message):
     range_min: float = 0.0
     range_max: float = 0.0
     ranges: np.ndarray = array("f4", None, finite=False)
-
-    def validate(self) -> None:
-        if np.isnan(self.ranges).any():
-            raise ValueError("ranges must not be NaN (use +inf for no return)")
 
 
 @dataclass

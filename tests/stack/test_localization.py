@@ -153,6 +153,10 @@ def test_beams_from_ring_and_scan_classify_readings() -> None:
     s = Beams.from_scan(-1.0, 0.5, [1.0, np.inf, 0.05, 2.0], 0.1, 8.0, BeamModel(), max_beams=2)
     assert np.allclose(s.yaw, [-1.0, 0.0]) and s.hit.tolist() == [True, False]
     assert s.no_echo.tolist() == [False, False]  # 0.05 < range_min is junk, not "no echo"
+    # REP-117: NaN (invalid) and -inf (too close) are neither hits nor "no echo"
+    s = Beams.from_scan(0.0, 0.5, [np.nan, -np.inf, np.inf, 1.0], 0.1, 8.0, BeamModel())
+    assert s.hit.tolist() == [False, False, False, True]
+    assert s.no_echo.tolist() == [False, False, True, False]
     with pytest.raises(ConfigError):
         BeamModel(sigma=0.0)
     with pytest.raises(ConfigError):

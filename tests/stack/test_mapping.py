@@ -146,3 +146,18 @@ def test_logodds_are_clamped_so_the_map_can_change():
     for _ in range(15):
         mapper.update_scan(pose, angles, r2, 0.12, 8.0)
     assert mapper.to_gridmap().value_at(3.52, 3.0) <= 25
+
+
+def test_invalid_scan_readings_leave_the_map_alone():
+    """REP-117: NaN is an invalid reading and -inf an object too close to measure; neither
+    says anything about the cells along the beam, unlike +inf (no return: free)."""
+    angles = np.array([0.0, 0.5, 1.0])
+    pose = (4.0, 3.0, 0.0)
+    untouched = _mapper().to_gridmap().data
+    mapper = _mapper()
+    mapper.update_scan(pose, angles, np.array([np.nan, -np.inf, np.nan]), 0.12, 8.0)
+    assert np.array_equal(mapper.to_gridmap().data, untouched)
+    mapper.update_scan(pose, angles, np.array([1.0, np.nan, np.inf]), 0.12, 8.0)
+    reference = _mapper()
+    reference.update_scan(pose, angles[[0, 2]], np.array([1.0, np.inf]), 0.12, 8.0)
+    assert np.array_equal(mapper.to_gridmap().data, reference.to_gridmap().data)

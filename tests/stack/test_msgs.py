@@ -110,6 +110,12 @@ def test_round_trip_every_type(cls: type[msgs.Message], data: st.DataObject) -> 
     assert_same(msg, back)
 
 
+def test_scans_carry_rep117_special_ranges() -> None:
+    ranges = np.array([1.5, np.inf, -np.inf, np.nan], np.float32)  # no return, too close, invalid
+    back = msgs.LaserScan.decode(msgs.LaserScan(ranges=ranges).encode())
+    assert np.array_equal(back.ranges, ranges, equal_nan=True)
+
+
 def test_arrays_travel_as_packed_binary_not_lists() -> None:
     scan = msgs.LaserScan(ranges=np.linspace(0.1, 8, 360, dtype=np.float32))
     body = msgpack.unpackb(scan.encode())

@@ -216,7 +216,7 @@ def test_typed_decoder_refuses_other_types_with_the_same_error() -> None:
         (msgs.Path(), "poses", [[1e308, 1e308, 0.0]] * 20),
         (msgs.Path(), "poses", [[0.0, 0.0, 0.0]] * 19 + [[0.0, -math.inf, 0.0]]),
         (msgs.BehaviourStatus(), "goal", [math.nan, math.inf]),  # allowed here
-        (msgs.LaserScan(), "ranges", [1.0, math.nan]),  # refused by LaserScan.validate
+        (msgs.LaserScan(), "ranges", [1.0, math.nan, -math.inf]),  # REP-117: all allowed
     ],
 )
 def test_array_contents_decode_as_the_reference_does(msg: msgs.Message, field: str, values: Any) -> None:

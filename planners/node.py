@@ -29,9 +29,9 @@ from omnizen.stack.errors import ConfigError
 from omnizen.stack.frontier import despeckle
 from omnizen.stack.gridmap import GridMap
 from omnizen.stack.node import Node
+from omnizen.stack.pose_source import declare_pose_topic, subscribe_pose
 from omnizen.stack.robot import load_robot
 
-POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")  # odom/wheel: no fusion running
 FOLLOWER_BEHAVIOUR = "follow_path"
 
 
@@ -48,19 +48,13 @@ class PlannerNode(Node):
             "despeckle_width", 0, "cells; unknown specks narrower than this count as free (0: off)"
         )
         budget = self.declare_param("time_budget", 1.0, "s per planning query")
-        self.pose_topic = self.declare_param(
-            "pose_topic", "state/pose", f"robot pose, one of {POSE_TOPICS}"
-        )
+        self.pose_topic = declare_pose_topic(self)
         self.replan_period = self.declare_param(
             "replan_period", 2.0, "s between re-plans while blocked"
         )
         if algorithm not in ALGORITHMS:
             raise ConfigError(
                 f"node '{name}': algorithm {algorithm!r}: expected one of {ALGORITHMS}"
-            )
-        if self.pose_topic not in POSE_TOPICS:
-            raise ConfigError(
-                f"node '{name}': pose_topic {self.pose_topic!r}: expected one of {POSE_TOPICS}"
             )
         if margin < 0 or not budget > 0 or not self.replan_period > 0:
             raise ConfigError(
@@ -91,8 +85,7 @@ class PlannerNode(Node):
         self.status_pub = self.publisher(f"status/{name}", msgs.Status)
         self.subscribe("goal", self.on_goal)
         self.subscribe("map", self.on_map)
-        pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
-        self.subscribe(self.pose_topic, self.on_pose, pose_type)
+        subscribe_pose(self, self.pose_topic, self.on_pose)
         self.subscribe("behaviour/status", self.on_status)
 
     # -- inputs ------------------------------------------------------------------------------

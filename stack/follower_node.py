@@ -3,12 +3,11 @@
     plan/path, state/pose (or state/pose_map), sensors/sonar, sensors/ir, goal → cmd/twist,
     behaviour/status (behaviour "follow_path")
 
-Control runs on the pose stream at `rate` in the poses' own time, each twist stamped with
-the stamp of the pose it rests on (as the behaviour nodes; a node-clock timer is only the
-watchdog that stops the robot when poses stop). Twists are sent while a path is followed (zeros while blocked), plus one zero twist
-when the path ends, so other behaviours can drive when this one is idle. An empty path means
-"no path" from the planner: the robot stops and the status outcome is no_path. A goal with
-command "stop" stops it too. The maths is `omnizen.stack.follower.PathFollower`.
+Control runs on the pose stream (`PoseDrivenNode`, as the behaviour nodes). Twists are sent
+while a path is followed (zeros while blocked), plus one zero twist when the path ends, so
+other behaviours can drive when this one is idle. An empty path means "no path" from the
+planner: the robot stops and the status outcome is no_path. A goal with command "stop"
+stops it too. The maths is `omnizen.stack.follower.PathFollower`.
 """
 
 from __future__ import annotations
@@ -18,7 +17,6 @@ from typing import Any
 import numpy as np
 
 from omnizen.stack import msgs
-from omnizen.stack.clock import DataRate
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.follower import (
     BLOCKED,
@@ -29,26 +27,16 @@ from omnizen.stack.follower import (
     FollowerConfig,
     PathFollower,
 )
-from omnizen.stack.node import Node
-from omnizen.stack.pose_history import PoseFeed
-from omnizen.stack.robot import load_robot
+from omnizen.stack.pose_driven_node import PoseDrivenNode
 
-POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")  # odom/wheel: no fusion running
 BEHAVIOUR = "follow_path"
 
 
-class FollowerNode(Node):
+class FollowerNode(PoseDrivenNode):
     """Drives the robot along the planned path (holonomic path following)."""
 
     def __init__(self, name: str = "follower", **kw: Any) -> None:
         super().__init__(name, **kw)
-        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
-        self.rate = self.declare_param("rate", 20.0, "Hz, control rate")
-        self.pose_topic = self.declare_param(
-            "pose_topic", "state/pose", f"robot pose, one of {POSE_TOPICS}"
-        )
-        self.pose_timeout = self.declare_param("pose_timeout", 0.5, "s; older poses stop the robot")
-        self.robot = load_robot(robot_path or None)
         defaults = FollowerConfig()
         try:
             config = FollowerConfig(
@@ -73,28 +61,17 @@ class FollowerNode(Node):
             )
         except ValueError as exc:
             raise ConfigError(f"node '{name}': {exc}") from exc
-        if self.pose_topic not in POSE_TOPICS or not self.rate > 0 or not self.pose_timeout > 0:
-            raise ConfigError(
-                f"node '{name}': pose_topic must be one of {POSE_TOPICS}; rate, pose_timeout > 0"
-            )
         self.follower = PathFollower(config)
-        self.poses = PoseFeed(self.pose_timeout)
-        self._control_rate = DataRate(self.rate)
         self.goal_id = 0
         self.outcome = ""
         self._last_state = ""
         self._last_status = -np.inf
         self._remaining = float("nan")
 
-        self.twist_pub = self.publisher("cmd/twist", frame="base_link")
-        self.status_pub = self.publisher("behaviour/status")
         self.subscribe("plan/path", self.on_path)
-        pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
-        self.subscribe(self.pose_topic, self.on_pose, pose_type)
         self.subscribe("sensors/sonar", lambda m: self.on_ranges("sonar", m))
         self.subscribe("sensors/ir", lambda m: self.on_ranges("ir", m))
         self.subscribe("goal", self.on_goal)
-        self.timer(1.0 / self.rate, self.on_watchdog)
 
     # -- inputs ------------------------------------------------------------------------------
     def on_path(self, msg: msgs.Path) -> None:
@@ -106,11 +83,6 @@ class FollowerNode(Node):
             self.follower.set_path(msg.poses)
             self.outcome = ""
         self.publish_status(force=True)
-
-    def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
-        self.poses.add_message(msg, self.now())
-        if self._control_rate.due(msg.header.stamp):
-            self.control_step(np.asarray(msg.pose, dtype=np.float64), msg.header.stamp)
 
     def on_ranges(self, ring: str, msg: msgs.Ranges) -> None:
         spec = self.robot.sonar if ring == "sonar" else self.robot.ir

@@ -21,9 +21,8 @@ from omnizen.stack.errors import ConfigError
 from omnizen.stack.mapping import NO_ECHO_POLICIES, MapperConfig, OccupancyMapper
 from omnizen.stack.node import Node
 from omnizen.stack.pose_history import PoseHistory
+from omnizen.stack.pose_source import declare_pose_topic, subscribe_pose
 from omnizen.stack.robot import load_robot
-
-POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")
 
 
 class MapperNode(Node):
@@ -49,9 +48,7 @@ class MapperNode(Node):
         margin = self.declare_param(
             "no_echo_margin", 0.5, "m below max range a no-echo reading clears"
         )
-        self.pose_topic = self.declare_param(
-            "pose_topic", "state/pose", f"pose source, one of {POSE_TOPICS}"
-        )
+        self.pose_topic = declare_pose_topic(self)
         self.publish_rate = self.declare_param(
             "publish_rate", 1.0, "Hz, map publishing when changed"
         )
@@ -68,10 +65,6 @@ class MapperNode(Node):
             "map only sonar beams whose reading changed (pings are sequenced)",
         )
         self.frame = self.declare_param("frame", "map", "frame id of the published map")
-        if self.pose_topic not in POSE_TOPICS:
-            raise ConfigError(
-                f"node '{name}': pose_topic {self.pose_topic!r}: expected one of {POSE_TOPICS}"
-            )
         if not self.publish_rate > 0 or not self.max_pose_lag > 0:
             raise ConfigError(f"node '{name}': publish_rate and max_pose_lag must be > 0")
         try:
@@ -96,8 +89,7 @@ class MapperNode(Node):
         self.mismatched = 0  # range messages whose sensor count differs from the robot description
 
         self.map_pub = self.publisher("map", frame=self.frame)
-        pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
-        self.subscribe(self.pose_topic, self.on_pose, pose_type)
+        subscribe_pose(self, self.pose_topic, self.on_pose)
         if self.use_sonar:
             self.subscribe("sensors/sonar", lambda m: self.on_ranges("sonar", m))
         if self.use_ir:

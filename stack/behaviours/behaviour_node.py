@@ -2,12 +2,11 @@
 
     state/pose (or state/pose_map, odom/wheel), sensors/sonar, sensors/ir, goal
         → cmd/twist (base_link, at `rate` while the behaviour is active, one zero twist when
-          it ends or loses its pose), behaviour/status (on every change of state, outcome or message, else at `status_rate`)
+          it ends or loses its pose), behaviour/status (on every change of state, outcome or
+          message, else at `status_rate`)
 
-Control runs on the pose stream, at `rate` in the poses' own time (`DataRate`): each command
-is computed for the pose it rests on and stamped with that pose's stamp, and range readings
-are placed on the pose interpolated at their stamps (`PoseFeed`). A timer at `rate` on the
-node clock is only the watchdog: it stops the robot when the pose stream falls silent.
+Control runs on the pose stream (`PoseDrivenNode`), and range readings are placed on the
+pose interpolated at their stamps.
 
 A subclass builds its core from `robot`, `limits`, `follow_params` and `memory_params`, and
 implements `start(goal)`, `stop()`, `active`, `control(pose, now)` and `status()`.
@@ -24,26 +23,17 @@ from omnizen.stack import msgs
 from omnizen.stack.behaviours.limits import Twist, TwistLimits
 from omnizen.stack.behaviours.ranges import MemoryParams
 from omnizen.stack.behaviours.wallfollow import SIDES, WallFollowParams
-from omnizen.stack.clock import DataRate
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.geometry import FloatArray
-from omnizen.stack.node import Node
-from omnizen.stack.pose_history import PoseFeed
-from omnizen.stack.robot import load_robot
-
-POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")
+from omnizen.stack.pose_driven_node import PoseDrivenNode
 
 
-class BehaviourNode(Node):
+class BehaviourNode(PoseDrivenNode):
     """Base of the behaviour nodes; see the module docstring."""
 
     def __init__(self, name: str, **kw: Any) -> None:
         super().__init__(name, **kw)
-        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
-        self.rate = self.declare_param("rate", 20.0, "Hz, control rate")
         self.status_rate = self.declare_param("status_rate", 2.0, "Hz, behaviour/status heartbeat")
-        self.pose_topic = self.declare_param("pose_topic", "state/pose", f"one of {POSE_TOPICS}")
-        self.pose_timeout = self.declare_param("pose_timeout", 0.5, "s; an older pose stops the robot")
         lim, wf, mem = TwistLimits(), WallFollowParams(), MemoryParams()
         try:
             self.limits = TwistLimits(
@@ -68,27 +58,17 @@ class BehaviourNode(Node):
             )
         except ConfigError as exc:
             raise ConfigError(f"node '{name}': {exc}") from exc
-        if self.pose_topic not in POSE_TOPICS:
-            raise ConfigError(f"node '{name}': pose_topic must be one of {POSE_TOPICS}")
-        if not (self.rate > 0 and self.status_rate > 0 and self.pose_timeout > 0):
-            raise ConfigError(f"node '{name}': rate, status_rate and pose_timeout must be > 0")
-        self.robot = load_robot(robot_path or None)
+        if not self.status_rate > 0:
+            raise ConfigError(f"node '{name}': status_rate must be > 0")
 
-        self.poses = PoseFeed(self.pose_timeout)
-        self._control_rate = DataRate(self.rate)
         self._sonar_last: tuple[FloatArray, FloatArray] | None = None
         self._driving = False  # cmd/twist is ours: a zero twist is owed when we stop
         self._last_status: tuple[str, str, str] = ("", "", "")
         self._last_status_time = -math.inf
 
-        self.twist_pub = self.publisher("cmd/twist", frame="base_link")
-        self.status_pub = self.publisher("behaviour/status")
-        pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
-        self.subscribe(self.pose_topic, self.on_pose, pose_type)
         self.subscribe("sensors/sonar", self.on_sonar)
         self.subscribe("sensors/ir", self.on_ir)
         self.subscribe("goal", self.on_goal)
-        self.timer(1.0 / self.rate, self.on_watchdog)
 
     # -- the subclass's part ---------------------------------------------------------------
 
@@ -114,11 +94,6 @@ class BehaviourNode(Node):
         raise NotImplementedError
 
     # -- inputs ----------------------------------------------------------------------------
-
-    def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
-        self.poses.add_message(msg, self.now())
-        if self._control_rate.due(msg.header.stamp):
-            self.control_step(np.asarray(msg.pose, dtype=np.float64), msg.header.stamp)
 
     def on_sonar(self, msg: msgs.Ranges) -> None:
         # The sonars ping one at a time and every message repeats the others' last values:

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from omnizen.stack.behaviours import loop_closure
 from omnizen.stack.behaviours.limits import STOP, Twist, TwistLimiter, TwistLimits
 from omnizen.stack.behaviours.loop_closure import LoopClosure
 from omnizen.stack.behaviours.ranges import (
@@ -73,9 +74,10 @@ class Bug2Params:
     leave_angle: float = math.radians(80.0)  # rad: goal direction off the followed wall's, to leave
     leave_margin: float = 0.1  # m: a leave point is at least this much closer than the hit
     mline_tolerance: float = 0.05  # m: on the M-line when this close (or when crossing it)
-    return_radius: float = 0.3  # m: back this close to the walk's start means a closed loop
-    anchor_after: float = 0.5  # m walked from H to the point where the loop is closed
-    loop_angle: float = math.radians(45.0)  # rad: ...when passing it within this of the first way
+    # The boundary walk's loop-closure test (omnizen.stack.behaviours.loop_closure).
+    return_radius: float = loop_closure.RETURN_RADIUS
+    anchor_after: float = loop_closure.ANCHOR_AFTER
+    loop_angle: float = loop_closure.LOOP_ANGLE
     static_time: float = 1.0  # s an obstacle ahead must stand still before it counts as a hit
     hit_wait: float = 8.0  # s at most to wait for a moving obstacle to clear the M-line
     moved: float = 0.05  # m: the obstacle ahead moved when its nearest point shifts this much

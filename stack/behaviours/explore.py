@@ -30,9 +30,9 @@ from omnizen.stack.errors import ConfigError
 from omnizen.stack.frontier import Frontier, FrontierConfig, FrontierExplorer
 from omnizen.stack.gridmap import GridMap
 from omnizen.stack.node import Node
+from omnizen.stack.pose_source import declare_pose_topic, subscribe_pose
 from omnizen.stack.robot import load_robot
 
-POSE_TOPICS = ("state/pose", "state/pose_map", "odom/wheel")  # odom/wheel: no fusion running
 BEHAVIOUR = "explore"
 FOLLOWER_BEHAVIOUR = "follow_path"
 
@@ -50,9 +50,7 @@ class ExploreNode(Node):
         margin = self.declare_param("safety_margin", 0.05, "m of clearance beyond the robot radius")
         min_size = self.declare_param("min_frontier_size", 6, "cells in the smallest frontier kept")
         gain = self.declare_param("gain_weight", 0.0, "m of path traded per m of frontier length")
-        self.pose_topic = self.declare_param(
-            "pose_topic", "state/pose", f"robot pose, one of {POSE_TOPICS}"
-        )
+        self.pose_topic = declare_pose_topic(self)
         self.goal_id_base = self.declare_param("goal_id_base", 1000, "first goal_id this node uses")
         self.look_rate = self.declare_param("look_rate", 0.8, "rad/s of the look-around turns")
         self.max_look_arounds = self.declare_param(
@@ -63,10 +61,8 @@ class ExploreNode(Node):
         self.arrival_blacklist = self.declare_param(
             "arrival_blacklist", 1.0, "m of a frontier given up when reaching it did not clear it"
         )
-        if self.pose_topic not in POSE_TOPICS or not self.period > 0 or not self.goal_timeout > 0:
-            raise ConfigError(
-                f"node '{name}': pose_topic one of {POSE_TOPICS}; period, goal_timeout > 0"
-            )
+        if not self.period > 0 or not self.goal_timeout > 0:
+            raise ConfigError(f"node '{name}': period and goal_timeout must be > 0")
         through_unknown = self.declare_param(
             "unknown_is_free", True, "frontiers are reachable through unknown cells (set as the planner's)"
         )
@@ -98,8 +94,7 @@ class ExploreNode(Node):
         self.twist_pub = self.publisher("cmd/twist", frame="base_link")
         self.status_pub = self.publisher("behaviour/status")
         self.subscribe("map", self.on_map)
-        pose_type = msgs.PoseEstimate if self.pose_topic == "state/pose_map" else msgs.Odometry
-        self.subscribe(self.pose_topic, self.on_pose, pose_type)
+        subscribe_pose(self, self.pose_topic, self.on_pose)
         self.subscribe("behaviour/status", self.on_status)
         self.timer(self.period, self.on_tick)
         self.timer(0.1, self.on_look)

@@ -10,16 +10,25 @@ a dead-end corridor, or across a corner, it passes close by in another direction
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
 from omnizen.stack.geometry import FloatArray, wrap_angle
 
+ANCHOR_AFTER = 0.5  # m walked from the start to the point where the loop is closed
+RETURN_RADIUS = 0.3  # m: back this close to the anchor means a closed loop...
+LOOP_ANGLE = math.radians(45.0)  # rad: ...when passing it within this of the first way
+
 
 class LoopClosure:
     """Tracks one walk: `update(xy, travel)` each step; True once the loop has closed."""
 
-    def __init__(self, anchor_after: float, return_radius: float, loop_angle: float) -> None:
+    def __init__(
+        self, anchor_after: float = ANCHOR_AFTER, return_radius: float = RETURN_RADIUS,
+        loop_angle: float = LOOP_ANGLE,
+    ) -> None:
         self.anchor_after, self.return_radius, self.loop_angle = anchor_after, return_radius, loop_angle
         self.start(np.zeros(2))
 

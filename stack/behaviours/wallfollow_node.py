@@ -20,7 +20,7 @@ import numpy as np
 
 from omnizen.stack import msgs
 from omnizen.stack.behaviours.behaviour_node import BehaviourNode
-from omnizen.stack.behaviours.bug2 import ABORTED, REACHED, TIMED_OUT, Bug2Params
+from omnizen.stack.behaviours.bug2 import ABORTED, REACHED, TIMED_OUT
 from omnizen.stack.behaviours.limits import Twist
 from omnizen.stack.behaviours.loop_closure import LoopClosure
 from omnizen.stack.behaviours.ranges import ObstacleMemory
@@ -43,8 +43,7 @@ class WallFollowNode(BehaviourNode):
         self.laps = self.declare_param("laps", 0, "laps round the followed boundary that end the run (reached); 0: no limit")
         if not (self.goal_tolerance > 0 and self.timeout >= 0 and self.laps >= 0):
             raise ConfigError(f"node '{name}': goal_tolerance must be > 0, timeout and laps >= 0")
-        loop = Bug2Params()  # the same loop-closure test as Bug2's boundary walk
-        self.loop = LoopClosure(loop.anchor_after, loop.return_radius, loop.loop_angle)
+        self.loop = LoopClosure()  # the same loop-closure test as Bug2's boundary walk
         self.laps_done = 0
         self._walking = False  # the loop closure has its start (the first wall contact)
         memory = ObstacleMemory(self.robot, self.memory_params)

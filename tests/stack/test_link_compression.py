@@ -79,13 +79,16 @@ def remote_config(tc: TransportConfig, compression: bool | None) -> zenoh.Config
 
 
 @contextlib.contextmanager
-def link(compression: bool | None) -> Iterator[tuple[zenoh.Session, zenoh.Session, CountingProxy]]:
-    """Two sessions joined through a counting proxy; `None` keeps omnizen's default setting."""
+def link(compression: bool | None, far_compression: bool | None = None) -> Iterator[tuple[zenoh.Session, zenoh.Session, CountingProxy]]:
+    """Two sessions joined through a counting proxy; `None` keeps omnizen's default setting.
+
+    The far (connecting) side uses `far_compression`, or the same setting when not given."""
     port = free_tcp_port()
     proxy = CountingProxy(port)
     near = open_session(remote_config(TransportConfig(connect=[], listen=[f"tcp/127.0.0.1:{port}"]), compression))
     far = open_session(remote_config(
-        TransportConfig(connect=[f"tcp/127.0.0.1:{proxy.port}"], listen=["tcp/127.0.0.1:0"]), compression))
+        TransportConfig(connect=[f"tcp/127.0.0.1:{proxy.port}"], listen=["tcp/127.0.0.1:0"]),
+        compression if far_compression is None else far_compression))
     try:
         yield near, far, proxy
     finally:
@@ -94,12 +97,12 @@ def link(compression: bool | None) -> Iterator[tuple[zenoh.Session, zenoh.Sessio
         proxy.close()
 
 
-def bytes_per_map(compression: bool | None) -> float:
+def bytes_per_map(compression: bool | None, far_compression: bool | None = None) -> float:
     """Link bytes per map sent from the listening side to the connected one."""
     payload = msgs.OccupancyGrid(data=map_like_cells()).encode()
     received: list[msgs.OccupancyGrid] = []
     count = 20
-    with link(compression) as (near, far, proxy):
+    with link(compression, far_compression) as (near, far, proxy):
         sub = far.declare_subscriber("test/map", lambda s: received.append(msgs.OccupancyGrid.decode(s.payload.to_bytes())))
         pub = near.declare_publisher("test/map")
         deadline = time.monotonic() + 10
@@ -126,3 +129,10 @@ def bytes_per_map(compression: bool | None) -> float:
 def test_maps_cross_a_network_link_compressed_by_default() -> None:
     assert bytes_per_map(compression=False) > 40_000  # the proxy sees every byte
     assert bytes_per_map(compression=None) < 4_000
+
+
+@pytest.mark.timeout(60)
+def test_a_peer_without_compression_still_gets_plain_maps() -> None:
+    """Compression is negotiated per link: a peer that does not offer it (a ROS 2 router, the
+    zenoh CLI) is sent plain bytes, not refused."""
+    assert bytes_per_map(compression=None, far_compression=False) > 40_000

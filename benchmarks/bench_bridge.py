@@ -32,6 +32,7 @@ from omnizen.bridge import convert
 from omnizen.bridge.rmw_zenoh import topic_keyexpr
 from omnizen.stack import msgs
 from omnizen.stack.node import Node, topic_key
+from omnizen.stack.supervisor import dies_with_this_process
 from omnizen.stack.testing import private_network
 from omnizen.stack.transport import TransportConfig, open_session
 
@@ -111,6 +112,7 @@ def run(samples: int, period: float, warmup: int) -> dict[str, object]:
     bridge = subprocess.Popen(
         [sys.executable, "-m", "omnizen.stack.noderun", "omnizen.bridge.node:BridgeNode", "--ns", ns],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        preexec_fn=dies_with_this_process(),
     )
     node = Node("bench", ns=ns, transport=transport)
     results: dict[str, object] = {}

@@ -57,6 +57,7 @@ import zenoh
 
 from omnizen.stack import msgs
 from omnizen.stack.node import Node
+from omnizen.stack.supervisor import dies_with_this_process
 from omnizen.stack.transport import TransportConfig, free_tcp_port, open_session, tcp_endpoint_open
 
 try:
@@ -467,6 +468,7 @@ class Echo:
         self.proc = subprocess.Popen(
             [sys.executable, __file__, "--echo", system, "--ns", ns, "--domain", str(domain)],
             env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+            preexec_fn=dies_with_this_process(),
         )
 
     def reply(self, timeout: float = 30.0) -> dict[str, Any]:
@@ -516,7 +518,7 @@ def network(systems: list[str]) -> Iterator[tuple[str, int, dict[str, Echo]]]:
         env = {**os.environ, **transport.to_env(), "CYCLONEDDS_URI": dds_config(domain)}
         os.environ.update(env)  # this process's sessions join the same way
         router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.router", "--listen", endpoint],
-                                  env=env, stderr=subprocess.DEVNULL)
+                                  env=env, stderr=subprocess.DEVNULL, preexec_fn=dies_with_this_process())
         echoes: dict[str, Echo] = {}
         try:
             deadline = time.monotonic() + 20

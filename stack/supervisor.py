@@ -40,6 +40,13 @@ PR_SET_PDEATHSIG = 1
 ROUTER_NAME = "router"
 
 
+def dies_with_this_process() -> Callable[[], None]:
+    """A `preexec_fn` for `subprocess.Popen`: the child is sent SIGTERM when this process (the
+    thread that starts it, in fact) dies, even by SIGKILL. For benchmarks and tests that start
+    processes of their own, as the supervisor does."""
+    return functools.partial(_die_with_parent, os.getpid())
+
+
 def _die_with_parent(parent_pid: int) -> None:
     """Runs in the child before exec: get SIGTERM when the supervisor dies, however it dies."""
     with contextlib.suppress(Exception):
@@ -129,7 +136,7 @@ class Supervisor:
         self.say("supervisor", f"starting a router on {endpoint}")
         self.router = subprocess.Popen(
             [sys.executable, "-m", "omnizen.stack.router", "--listen", endpoint],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=functools.partial(_die_with_parent, os.getpid()),
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=dies_with_this_process(),
             process_group=0,
         )
         assert self.router.stdout is not None
@@ -193,7 +200,7 @@ class Supervisor:
             log = path.open("ab")
         child.proc = subprocess.Popen(
             self._command(cfg), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-            preexec_fn=functools.partial(_die_with_parent, os.getpid()), process_group=0,
+            preexec_fn=dies_with_this_process(), process_group=0,
         )
         assert child.proc.stdout is not None
         t = threading.Thread(target=self._pump, args=(cfg.name, child.proc.stdout, child.colour, log),

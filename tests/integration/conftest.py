@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from omnizen.stack.supervisor import dies_with_this_process
 from omnizen.stack.testing import private_network
 from omnizen.stack.transport import TransportConfig
 
@@ -95,6 +96,7 @@ def launch(network: Network, tmp_path: Path) -> Iterator[Callable[..., Launched]
         proc = subprocess.Popen(
             [sys.executable, "-m", "omnizen.stack.cli.main", "launch", str(cfg), "--grace", "2", *extra],
             env=network.env, cwd=REPO, stdout=log.open("w"), stderr=subprocess.STDOUT, text=True,
+            preexec_fn=dies_with_this_process(),
         )
         launched = Launched(proc, log)
         started.append(launched)

@@ -63,3 +63,44 @@ def test_a_node_whose_constructor_fails_closes_its_session() -> None:
     assert proc.returncode == 0, proc.stderr
     assert "config error:" in proc.stdout and "side" in proc.stdout
     assert "callback failed" not in proc.stderr  # no shutdown hook ran on a half-built node
+
+
+PARENT = textwrap.dedent(
+    """
+    import subprocess, sys, time
+    from omnizen.stack.supervisor import dies_with_this_process
+
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"],
+                             preexec_fn=dies_with_this_process())
+    print(child.pid, flush=True)
+    time.sleep(60)
+    """
+)
+
+
+def test_a_child_started_with_dies_with_this_process_goes_when_its_parent_is_killed() -> None:
+    import os
+    import signal
+    import time
+
+    parent = subprocess.Popen([sys.executable, "-c", PARENT], stdout=subprocess.PIPE, text=True)
+    try:
+        assert parent.stdout is not None
+        child_pid = int(parent.stdout.readline())
+        os.kill(parent.pid, signal.SIGKILL)  # no finally, no atexit: only the kernel can tell
+        parent.wait(10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                os.kill(child_pid, 0)
+                with open(f"/proc/{child_pid}/stat") as stat:
+                    if stat.read().split(") ")[1].startswith("Z"):  # dead, waiting for init to reap
+                        return
+            except (ProcessLookupError, FileNotFoundError):
+                return
+            time.sleep(0.05)
+        os.kill(child_pid, signal.SIGKILL)
+        raise AssertionError("the child outlived its SIGKILLed parent")
+    finally:
+        if parent.poll() is None:
+            parent.kill()

@@ -62,6 +62,11 @@ def _liveliness_keys(session: zenoh.Session, selector: str, timeout: float) -> l
         time.sleep(0.2)
 
 
+def token_alive(session: zenoh.Session, key: str, timeout: float = 1.0) -> bool:
+    """Whether someone holds the liveliness token `key` (asked until `timeout`)."""
+    return bool(_liveliness_keys(session, key, timeout))
+
+
 def list_nodes(session: zenoh.Session, ns: str, timeout: float = 1.0) -> list[str]:
     """Names of the nodes holding a liveliness token under `ns`."""
     prefix = f"{ns}/@node/"

@@ -28,8 +28,8 @@ import zenoh.ext as zext
 from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError, DecodeError
 from omnizen.stack.group import GroupConfig, load_group
-from omnizen.stack.introspect import open_session
-from omnizen.stack.node import topic_key
+from omnizen.stack.introspect import open_session, token_alive
+from omnizen.stack.node import endpoint_token_key, topic_key
 from omnizen.stack.robot import config_path
 from omnizen.stack.supervisor import Supervisor
 from omnizen.stack.transport import TransportConfig
@@ -44,6 +44,9 @@ MAIN_STATUS: dict[str, tuple[str, str, bool]] = {
     "plan": ("follower", "follow_path", True),
     "explore": ("explore", "explore", False),
 }
+# the nodes that act on the runner's goal, whose subscriptions the first goal must find
+GOAL_TAKERS: dict[str, tuple[str, ...]] = {"bug2": ("bug2",), "wallfollow": ("wallfollow",),
+                                           "plan": ("planner", "follower")}
 
 
 @dataclass
@@ -84,6 +87,9 @@ class ScenarioResult:
     seed: int
     message: str = ""
     map_agreement: dict[str, float] | None = None  # explore: built map vs world (map_agreement)
+    # sim time that ran before the goal the behaviour took was sent: 0 when the first goal
+    # reached it, as the simulator's start_on intends
+    sim_time_before_goal_s: float = 0.0
 
     @property
     def success(self) -> bool:
@@ -343,6 +349,18 @@ class ScenarioRunner:
             raise ConfigError(f"namespace '{self.group.namespace}' already has live nodes ({', '.join(alive)}); "
                               "stop that group or pass --ns NAME")
 
+    def _takes_goals(self, session: zenoh.Session) -> bool:
+        """Whether the nodes that act on the goal have announced their `goal` subscriptions.
+
+        A node is alive before its constructor has subscribed; a first goal sent then would
+        start sim time (the simulator's `start_on`) and reach only the simulator, and the
+        run would begin with the robot idle while the resent goal is on its way."""
+        if not self.sends_goal:
+            return True
+        return all(
+            token_alive(session, endpoint_token_key(self.group.namespace, "sub", name, msgs.Goal.TYPE, "goal"), 0.5)
+            for name in GOAL_TAKERS.get(self.opts.behaviour, ()))
+
     def _send_goal(self, session: zenoh.Session, goal_id: int) -> None:
         if self.goal is None:
             return
@@ -376,7 +394,7 @@ class ScenarioRunner:
             with open_session(sup.transport) as session:
                 rec = Recorder(session, self.group.namespace, self.status_name)
                 deadline = time.monotonic() + 60.0
-                while not sup.wait_alive([self.main_node], 0.5):
+                while not (sup.wait_alive([self.main_node], 0.5) and self._takes_goals(session)):
                     if sup.exit_code or time.monotonic() > deadline:
                         raise RuntimeError(f"the {self.main_node} node never came up; the group's last "
                                            f"log lines:\n{logs.tail()}")
@@ -463,6 +481,7 @@ class ScenarioRunner:
             leave_points=st.leave_points.tolist() if st is not None else [],
             seed=self.opts.seed,
             message=st.message if st is not None else "",
+            sim_time_before_goal_s=self.sim_start,
             map_agreement=None if scores is None else {k: round(v, 4) for k, v in scores.items()},
         )
 

@@ -104,7 +104,8 @@ def bytes_per_map(compression: bool | None, far_compression: bool | None = None)
     count = 20
     with link(compression, far_compression) as (near, far, proxy):
         sub = far.declare_subscriber("test/map", lambda s: received.append(msgs.OccupancyGrid.decode(s.payload.to_bytes())))
-        pub = near.declare_publisher("test/map")
+        # Blocking, not Zenoh's default dropping: 20 plain maps at once fill the link's queue.
+        pub = near.declare_publisher("test/map", congestion_control=zenoh.CongestionControl.BLOCK)
         deadline = time.monotonic() + 10
         while not received and time.monotonic() < deadline:  # until the subscription is known
             pub.put(payload)

@@ -55,7 +55,10 @@ class ScenarioOptions:
     behaviour: str = "bug2"
     goal: tuple[float, float] | None = None
     speed: float | str = "max"
-    max_sim_time: float = 300.0
+    # Bug2 through the maze takes one of two routes, set by which wall it latches onto at its
+    # last hit: ~35 m (~150 s sim) or ~98 m (~360 s), the latter in 4 of 10 runs through
+    # processes. The limit must let the long one finish.
+    max_sim_time: float = 600.0
     seed: int = 0
     map_file: str | None = None
     wall_timeout: float = 600.0

@@ -60,7 +60,8 @@ def test_explore_then_plan_on_the_saved_map(network: Network, tmp_path: Path) ->
 
 @pytest.mark.parametrize("world", ["empty", "room", "maze", "obstacles", "moving"])
 def test_bug2_reaches_the_goal_in_every_shipped_world(network: Network, world: str) -> None:
-    code, result = run_scenario(network, world, "--behaviour", "bug2", "--max-sim-time", "400")
+    # the default limit (600 s): the maze's long route takes ~360 s
+    code, result = run_scenario(network, world, "--behaviour", "bug2")
     assert_reached(code, result)
     assert result["pose_rmse_m"] < 0.2  # it navigated on the fused pose, which stayed honest
     assert result["sim_time_before_goal_s"] == 0.0  # the first goal reached the behaviour

@@ -90,8 +90,8 @@ class ScenarioResult:
     seed: int
     message: str = ""
     map_agreement: dict[str, float] | None = None  # explore: built map vs world (map_agreement)
-    # sim time that ran before the goal the behaviour took was sent: 0 when the first goal
-    # reached it, as the simulator's start_on intends
+    # sim time at which the runner last sent the goal before the behaviour acknowledged it
+    # (the run's t = 0; sim time starts with the first send)
     sim_time_before_goal_s: float = 0.0
 
     @property

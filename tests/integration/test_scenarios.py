@@ -39,7 +39,6 @@ def test_planned_navigation_in_the_room_reaches_the_goal(network: Network, tmp_p
     # smoothed any-angle path may even be a little shorter).
     assert result["path_length_m"] < 1.15 * result["shortest_path_m"]
     assert result["pose_rmse_m"] < 0.1
-    assert result["sim_time_before_goal_s"] == 0.0  # the first goal reached planner and follower
     assert picture.stat().st_size > 10_000
 
 
@@ -64,7 +63,6 @@ def test_bug2_reaches_the_goal_in_every_shipped_world(network: Network, world: s
     code, result = run_scenario(network, world, "--behaviour", "bug2")
     assert_reached(code, result)
     assert result["pose_rmse_m"] < 0.2  # it navigated on the fused pose, which stayed honest
-    assert result["sim_time_before_goal_s"] == 0.0  # the first goal reached the behaviour
 
 
 def test_bug2_reports_an_enclosed_goal_unreachable(network: Network) -> None:

@@ -37,16 +37,14 @@ from omnizen.stack.transport import TransportConfig
 BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore")
 SUCCESS = {"reached"}
 # behaviour -> (the node that must be alive before the run starts, the `behaviour` field of
-# the status that ends the run, whether the runner sends the goal)
-MAIN_STATUS: dict[str, tuple[str, str, bool]] = {
-    "bug2": ("bug2", "bug2", True),
-    "wallfollow": ("wallfollow", "wallfollow", True),
-    "plan": ("follower", "follow_path", True),
-    "explore": ("explore", "explore", False),
+# the status that ends the run, the nodes that act on the runner's goal, whose subscriptions
+# the first goal must find: none when the runner sends no goal)
+MAIN_STATUS: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "bug2": ("bug2", "bug2", ("bug2",)),
+    "wallfollow": ("wallfollow", "wallfollow", ("wallfollow",)),
+    "plan": ("follower", "follow_path", ("planner", "follower")),
+    "explore": ("explore", "explore", ()),
 }
-# the nodes that act on the runner's goal, whose subscriptions the first goal must find
-GOAL_TAKERS: dict[str, tuple[str, ...]] = {"bug2": ("bug2",), "wallfollow": ("wallfollow",),
-                                           "plan": ("planner", "follower")}
 
 
 @dataclass
@@ -257,7 +255,7 @@ def load_world_bounds(world_path: Path) -> tuple[float, float, float, float]:
 
 def sends_goal(opts: ScenarioOptions) -> bool:
     """Whether the runner gives the behaviour a goal (a wall-follow lap run starts by itself)."""
-    return MAIN_STATUS[opts.behaviour][2] and not opts.laps
+    return bool(MAIN_STATUS[opts.behaviour][2]) and not opts.laps
 
 
 def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, float, float]) -> GroupConfig:
@@ -322,7 +320,7 @@ class ScenarioRunner:
         self.opts = opts
         self.world_path = resolve_world(opts.world)
         self.world = load_world(self.world_path)
-        self.main_node, self.status_name, _ = MAIN_STATUS[opts.behaviour]
+        self.main_node, self.status_name, self.goal_takers = MAIN_STATUS[opts.behaviour]
         if opts.laps and (opts.behaviour != "wallfollow" or opts.goal is not None or opts.laps < 0):
             raise ConfigError("--laps N (N > 0) goes with --behaviour wallfollow and no --goal")
         self.sends_goal = sends_goal(opts)
@@ -362,7 +360,7 @@ class ScenarioRunner:
             return True
         return all(
             token_alive(session, endpoint_token_key(self.group.namespace, "sub", name, msgs.Goal.TYPE, "goal"), 0.5)
-            for name in GOAL_TAKERS.get(self.opts.behaviour, ()))
+            for name in self.goal_takers)
 
     def _send_goal(self, session: zenoh.Session, goal_id: int) -> None:
         if self.goal is None:

@@ -6,9 +6,9 @@
     cmd/twist, behaviour/status (behaviour "wallfollow": state seek | follow | lost | blind,
     distance to goal, outcome reached | timed_out | aborted)
 
-With `autostart` it starts at once without a goal; with `laps` = N the run ends (reached) after
-N laps round the boundary it first follows (Bug2's loop-closure test), e.g. one lap of a room. Inputs and outputs: `behaviour_node`; the
-maths: `omnizen.stack.behaviours.wallfollow`.
+With `autostart` it starts at once without a goal; with `laps` = N the run ends (reached)
+after N laps round the boundary it first follows (Bug2's loop-closure test), e.g. one lap of
+a room. Inputs and outputs: `behaviour_node`; the maths: `omnizen.stack.behaviours.wallfollow`.
 """
 
 from __future__ import annotations

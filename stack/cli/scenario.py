@@ -41,7 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_speed, default="max", help="N x real time, or max (default)")
     p.add_argument("--max-sim-time", type=float, default=ScenarioOptions.max_sim_time,
                    help="give up after S sim seconds (default %(default)g)")
-    p.add_argument("--wall-timeout", type=float, default=600.0, help="give up after S wall seconds")
+    p.add_argument("--wall-timeout", type=float, default=ScenarioOptions.wall_timeout,
+                   help="give up after S wall seconds (default %(default)g)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--map", dest="map_file", help="a map_server YAML for --behaviour plan")
     p.add_argument("--lidar", action="store_true", help="simulate the optional lidar")

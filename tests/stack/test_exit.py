@@ -7,9 +7,12 @@ suite, once, in CI).
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -79,10 +82,6 @@ PARENT = textwrap.dedent(
 
 
 def test_a_child_started_with_dies_with_this_process_goes_when_its_parent_is_killed() -> None:
-    import os
-    import signal
-    import time
-
     parent = subprocess.Popen([sys.executable, "-c", PARENT], stdout=subprocess.PIPE, text=True)
     try:
         assert parent.stdout is not None

@@ -20,6 +20,7 @@ The map border counts as an obstacle. Unknown cells are obstacles unless `unknow
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass
 
@@ -38,7 +39,10 @@ class InflationConfig:
     """How the map is turned into free space for the robot's centre."""
 
     robot_radius: float = 0.25
-    safety_margin: float = 0.05
+    safety_margin: float = 0.05  # m beyond the robot radius that every path keeps
+    # m beyond the robot radius that paths keep where the map leaves room (Planner); at or
+    # below safety_margin: off, paths hug the safety margin (the shortest ones)
+    preferred_margin: float = 0.0
     unknown_is_free: bool = False
     occupied_threshold: int = OCCUPIED_THRESHOLD
     free_threshold: int = FREE_THRESHOLD
@@ -46,6 +50,13 @@ class InflationConfig:
     @property
     def inflation_radius(self) -> float:
         return self.robot_radius + self.safety_margin
+
+    @property
+    def preferred_radius(self) -> float | None:
+        """Inflation radius of the preferred clearance, None when it is off."""
+        if self.preferred_margin <= self.safety_margin:
+            return None
+        return self.robot_radius + self.preferred_margin
 
 
 class ClearanceMap:
@@ -69,6 +80,13 @@ class ClearanceMap:
         self._shrink = self.resolution / math.sqrt(2.0)
         self.cell_clearance: FloatArray = self._dist_padded[1:-1, 1:-1] - self._shrink
         self.traversable: BoolArray = self.cell_clearance >= self.inflation
+
+    def with_inflation(self, radius: float) -> ClearanceMap:
+        """The same distance field with another inflation radius (m): no transform again."""
+        other = copy.copy(self)
+        other.inflation = radius
+        other.traversable = self.cell_clearance >= radius
+        return other
 
     # --- point queries -------------------------------------------------------------------
     def clearance(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:

@@ -43,6 +43,9 @@ class PlannerNode(Node):
         robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
         algorithm = self.declare_param("algorithm", "rrtstar", f"one of {ALGORITHMS}")
         margin = self.declare_param("safety_margin", 0.05, "m of clearance beyond the robot radius")
+        preferred = self.declare_param(
+            "preferred_margin", 0.15, "m of clearance kept where the map leaves room (<= safety_margin: off)"
+        )
         unknown_is_free = self.declare_param("unknown_is_free", False, "plan through unknown cells")
         self.despeckle_width = self.declare_param(
             "despeckle_width", 0, "cells; unknown specks narrower than this count as free (0: off)"
@@ -68,6 +71,7 @@ class PlannerNode(Node):
                 inflation=InflationConfig(
                     robot_radius=robot.chassis_radius,
                     safety_margin=margin,
+                    preferred_margin=preferred,
                     unknown_is_free=unknown_is_free,
                 ),
                 rrtstar=RRTStarConfig(time_budget=budget),
@@ -155,6 +159,7 @@ class PlannerNode(Node):
                 why=why,
                 by=res.algorithm,
                 length=round(res.length, 3),
+                margin=res.details.get("margin"),
                 time=round(res.elapsed, 3),
             )
             self.path_pub.publish(msgs.Path(poses=res.poses, goal_id=goal.goal_id))

@@ -10,6 +10,13 @@ and RRT* is not tried. RRT* then searches with an early stop at (1 + tol) × the
 at most what is left of `time_budget` after A* and a smoothing reserve, and A* answers if RRT*
 finds nothing in that time. Both raw paths are smoothed the same way; with `keep_shorter`, the
 shorter one is returned (`details` records RRT*'s own smoothed length either way).
+
+With a preferred margin (`InflationConfig.preferred_margin` above the safety margin) a query
+is first planned on the map inflated by that larger margin, so that paths keep their distance
+from obstacles where the map leaves room: a path that grazes the safety margin leaves no room
+for a map a cell off or a tracking error of a few cm. When that finds no path, or only one more
+than `detour_limit` × the length of A* at the safety margin (a long way round a gap the robot
+fits through), the query is planned again at the safety margin. `details["margin"]` says which.
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ class PlannerConfig:
     tighten_rounds: int = 4
     start_snap: float = 0.3  # m: a start inside the inflation zone moves to free space this near
     goal_snap: float = 0.2  # m: likewise for the goal
+    detour_limit: float = 1.2  # a path at the preferred margin may be this much longer, no more
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHMS:
@@ -85,29 +93,33 @@ class Planner:
 
     def __init__(self, config: PlannerConfig | None = None) -> None:
         self.config = config or PlannerConfig()
-        self.cmap: ClearanceMap | None = None
+        self.cmap: ClearanceMap | None = None  # inflated by the safety margin
+        self.preferred_cmap: ClearanceMap | None = None  # by the preferred margin, when on
 
     def set_map(self, grid: GridMap) -> ClearanceMap:
         self.cmap = ClearanceMap(grid, self.config.inflation)
+        radius = self.config.inflation.preferred_radius
+        self.preferred_cmap = self.cmap.with_inflation(radius) if radius is not None else None
         return self.cmap
 
-    def _endpoint(self, xy: FloatArray, snap: float) -> FloatArray | None:
-        assert self.cmap is not None
-        if self.cmap.on_traversable_cell(xy):
+    def _endpoint(self, cmap: ClearanceMap, xy: FloatArray, snap: float) -> FloatArray | None:
+        if cmap.on_traversable_cell(xy):
             return xy
         # A valid point whose cell centre is a little too close to an obstacle: one of the four
         # centres around it is traversable (the field is bilinear), so snap there even with
         # snapping off. Otherwise snap only as far as allowed.
-        reach = max(snap, 1.5 * self.cmap.resolution) if self.cmap.is_valid_xy(xy) else snap
-        return self.cmap.nearest_traversable(xy, reach) if reach > 0 else None
+        reach = max(snap, 1.5 * cmap.resolution) if cmap.is_valid_xy(xy) else snap
+        return cmap.nearest_traversable(xy, reach) if reach > 0 else None
 
-    def astar(self, start: FloatArray, goal: FloatArray) -> FloatArray | None:
-        """Raw A* polyline (turn cells only) between two valid points, endpoints exact."""
-        assert self.cmap is not None
-        grid = self.cmap.grid
+    def astar(self, start: FloatArray, goal: FloatArray, cmap: ClearanceMap | None = None) -> FloatArray | None:
+        """Raw A* polyline (turn cells only) between two valid points, endpoints exact, on
+        `cmap` (default: the map at the safety margin)."""
+        cmap = cmap or self.cmap
+        assert cmap is not None
+        grid = cmap.grid
         s_rc = tuple(int(v) for v in grid.world_to_cell(start[0], start[1]))
         g_rc = tuple(int(v) for v in grid.world_to_cell(goal[0], goal[1]))
-        cells = astar_grid(self.cmap.traversable, (s_rc[0], s_rc[1]), (g_rc[0], g_rc[1]))
+        cells = astar_grid(cmap.traversable, (s_rc[0], s_rc[1]), (g_rc[0], g_rc[1]))
         if cells is None:
             return None
         turns = compress_collinear(cells)
@@ -115,7 +127,7 @@ class Planner:
         pts = np.column_stack([cx, cy])
         # Replace the first/last cell centres by the exact endpoints when that stays valid.
         pts[0], pts[-1] = start, goal
-        if not self.cmap.path_valid(pts):
+        if not cmap.path_valid(pts):
             full = np.column_stack(
                 grid.cell_to_world(np.asarray(cells)[:, 0], np.asarray(cells)[:, 1])
             )
@@ -130,20 +142,43 @@ class Planner:
     ) -> PlanResult:
         """Plan from start (x, y[, yaw]) to goal (x, y[, yaw]; yaw NaN or absent: any heading)."""
         t0 = time.perf_counter()
-        cfg = self.config
-        algo = algorithm or cfg.algorithm
+        algo = algorithm or self.config.algorithm
         if algo not in ALGORITHMS:
             raise ValueError(f"planner algorithm {algo!r}: expected one of {ALGORITHMS}")
         if self.cmap is None:
             return _fail("no map", t0)
         s_in = np.asarray(start, dtype=np.float64)
         g_in = np.asarray(goal, dtype=np.float64)
+        margin = self.config.inflation.safety_margin
+        if self.preferred_cmap is not None:
+            roomy = self._plan_on(self.preferred_cmap, s_in, g_in, algo, t0)
+            if roomy.ok and self._no_detour(roomy):
+                roomy.details["margin"] = self.config.inflation.preferred_margin
+                return roomy
+        result = self._plan_on(self.cmap, s_in, g_in, algo, t0)
+        result.details["margin"] = margin
+        return result
+
+    def _no_detour(self, result: PlanResult) -> bool:
+        """Whether a path at the preferred margin is at most detour_limit × the length of A*
+        at the safety margin (whose raw grid path is no shorter than a smoothed one)."""
+        assert self.cmap is not None
+        start = self._endpoint(self.cmap, result.xy[0], self.config.start_snap)
+        goal = self._endpoint(self.cmap, result.xy[-1], self.config.goal_snap)
+        tight = self.astar(start, goal) if start is not None and goal is not None else None
+        return tight is None or result.length <= self.config.detour_limit * path_length(tight)
+
+    def _plan_on(
+        self, cmap: ClearanceMap, s_in: FloatArray, g_in: FloatArray, algo: str, t0: float
+    ) -> PlanResult:
+        """One query on one inflation of the map, within what is left of the time budget."""
+        cfg = self.config
         goal_yaw = float(g_in[2]) if len(g_in) > 2 and math.isfinite(g_in[2]) else None
         start_yaw = float(s_in[2]) if len(s_in) > 2 else None
-        s_xy = self._endpoint(s_in[:2], cfg.start_snap)
+        s_xy = self._endpoint(cmap, s_in[:2], cfg.start_snap)
         if s_xy is None:
             return _fail("no path: start is in collision", t0)
-        g_xy = self._endpoint(g_in[:2], cfg.goal_snap)
+        g_xy = self._endpoint(cmap, g_in[:2], cfg.goal_snap)
         if g_xy is None:
             return _fail("no path: goal is in collision or off the map", t0)
 
@@ -154,7 +189,7 @@ class Planner:
         astar_len = math.inf
         if algo == "astar" or cfg.astar_reference:
             ta = time.perf_counter()
-            astar_path = self.astar(s_xy, g_xy)
+            astar_path = self.astar(s_xy, g_xy, cmap)
             details["astar_time"] = time.perf_counter() - ta
             if astar_path is None:
                 return _fail("no path: goal unreachable", t0, **details)
@@ -165,7 +200,7 @@ class Planner:
                 cfg.rrtstar, time_budget=max(min(cfg.rrtstar.time_budget, left), 0.05)
             )
             res = plan_rrtstar(
-                self.cmap,
+                cmap,
                 s_xy,
                 g_xy,
                 rrt_cfg,
@@ -178,7 +213,7 @@ class Planner:
                 raw, used = res.path, "rrtstar"
             elif cfg.fallback_to_astar:
                 if astar_path is None:
-                    astar_path = self.astar(s_xy, g_xy)
+                    astar_path = self.astar(s_xy, g_xy, cmap)
                     astar_len = path_length(astar_path) if astar_path is not None else math.inf
                 raw, used = astar_path, "astar (fallback)"
         else:
@@ -187,13 +222,13 @@ class Planner:
             return _fail("no path: planner found none", t0, **details)
 
         raw_len = path_length(raw)
-        xy = smooth_path(raw, self.cmap, cfg.tighten_rounds) if cfg.smooth else raw
+        xy = smooth_path(raw, cmap, cfg.tighten_rounds) if cfg.smooth else raw
         if used == "rrtstar" and astar_path is not None and cfg.keep_shorter:
             # RRT* may settle in a longer corridor than A* (a different way round an obstacle)
             # when its time runs out: keep whichever smoothed path is shorter.
             details["rrt_length"] = path_length(xy)
             alt = (
-                smooth_path(astar_path, self.cmap, cfg.tighten_rounds) if cfg.smooth else astar_path
+                smooth_path(astar_path, cmap, cfg.tighten_rounds) if cfg.smooth else astar_path
             )
             details["astar_smoothed_length"] = path_length(alt)
             if path_length(alt) < path_length(xy):

@@ -39,6 +39,7 @@ POINT_STYLES: dict[str, dict[str, Any]] = {
     "hit": {"marker": "x", "color": "#d62728", "s": 60, "label": "hit points"},
     "leave": {"marker": "o", "facecolors": "none", "edgecolors": "#9467bd", "s": 60, "label": "leave points"},
     "waypoint": {"marker": ".", "color": "#444444", "s": 30, "label": "waypoints"},
+    "collision": {"marker": "*", "color": "#000000", "s": 120, "label": "collisions"},
 }
 
 
@@ -121,7 +122,7 @@ def plot_mline(ax: Axes, start: Sequence[float], goal: Sequence[float], label: s
 
 
 def plot_points(ax: Axes, xy: npt.ArrayLike, kind: str = "hit", **style: Any) -> Any:
-    """Marked points: kind 'hit', 'leave' or 'waypoint' (see POINT_STYLES); style overrides."""
+    """Marked points: kind 'hit', 'leave', 'waypoint' or 'collision' (see POINT_STYLES); style overrides."""
     p = np.asarray(xy, dtype=float).reshape(-1, 2)
     return ax.scatter(p[:, 0], p[:, 1], zorder=5, **{**POINT_STYLES[kind], **style})
 

@@ -4,7 +4,8 @@ A frontier cell is a known-free cell with an unknown 4-neighbour. Frontier cells
 into 8-connected clusters (small clusters are noise and dropped). The robot cannot stand on a
 frontier (it is within the inflation radius of unknown space), so a cluster's *target* is the
 reachable traversable known-free cell within `reach_radius` of the cluster whose distance to
-it is nearest `view_distance` (the cheapest of those from the robot). One Dijkstra search costs every target at once; it runs through
+it is nearest `view_distance` (the cheapest of those from the robot), preferring cells that
+keep the inflation's preferred margin from obstacles. One Dijkstra search costs every target at once; it runs through
 unknown space exactly when the inflation config lets the planner do so (`unknown_is_free`).
 The chosen frontier minimises cost − gain_weight × frontier length. Exploration is done when
 no cluster has a reachable target. Targets the robot reached without clearing their frontier
@@ -184,6 +185,7 @@ class FrontierExplorer:
         inflation = InflationConfig(
             robot_radius=cfg.inflation.robot_radius,
             safety_margin=cfg.inflation.safety_margin,
+            preferred_margin=cfg.inflation.preferred_margin,
             # As the planner will: through unknown space when it may plan through it. With
             # narrow sonar cones a 1 m corridor seen from its mouth stays partly unknown,
             # and known-free reachability alone boxes the robot in at its start.
@@ -217,7 +219,12 @@ class FrontierExplorer:
         # the far edge of reach_radius can leave the frontier as unobservable as it was),
         # not so close that it lies against unseen obstacles the unknown may hide.
         off_view = np.round(np.abs(dist.ravel()[cand_flat] * res - cfg.view_distance) / res)
-        order = np.lexsort((cand_cost, off_view, cand_label))
+        # Before that, a target the preferred margin fits at: the planner keeps that margin
+        # on the way, and a target at the bare safety margin would undo it at the end.
+        roomy_radius = cfg.inflation.preferred_radius
+        cramped = (cmap.cell_clearance.ravel()[cand_flat] < roomy_radius if roomy_radius is not None
+                   else np.zeros(cand_flat.size, dtype=bool))
+        order = np.lexsort((cand_cost, off_view, cramped, cand_label))
         first = (
             order[np.r_[True, cand_label[order][1:] != cand_label[order][:-1]]]
             if order.size

@@ -91,6 +91,9 @@ class ScenarioResult:
     # sim time at which the runner last sent the goal before the behaviour acknowledged it
     # (the run's t = 0; sim time starts with the first send)
     sim_time_before_goal_s: float = 0.0
+    # where each collision began: the world contact point (x, y), or the robot's if none came
+    collision_points: list[list[float]] = field(default_factory=list)
+    min_clearance_at: list[float] | None = None  # the robot's (x, y) at its closest approach
 
     @property
     def success(self) -> bool:
@@ -120,6 +123,8 @@ class Recorder:
         self.estimate: list[tuple[float, float, float]] = []  # t, x, y
         self.status: msgs.BehaviourStatus | None = None
         self.contacts: msgs.Contacts | None = None
+        self.collision_points: list[list[float]] = []  # where each contact event began
+        self.min_clearance_at: list[float] | None = None  # the robot's (x, y) then
         self.min_clearance = math.inf
         self.sim_time = 0.0
         self.path: np.ndarray | None = None
@@ -165,8 +170,15 @@ class Recorder:
         self.map = m
 
     def _on_contacts(self, m: msgs.Contacts) -> None:
+        events_before = self.contacts.events if self.contacts is not None else 0
+        if m.events > events_before:
+            where = m.points[0] if len(m.points) else self.truth[-1][1:3] if self.truth else (math.nan, math.nan)
+            self.collision_points.append([round(float(v), 3) for v in where])
         self.contacts = m
-        self.min_clearance = min(self.min_clearance, m.clearance)
+        if m.clearance < self.min_clearance:
+            self.min_clearance = m.clearance
+            if self.truth:
+                self.min_clearance_at = [round(v, 3) for v in self.truth[-1][1:3]]
 
     def _on_clock(self, m: msgs.Clock) -> None:
         self.sim_time = max(self.sim_time, m.time)
@@ -483,6 +495,8 @@ class ScenarioRunner:
             seed=self.opts.seed,
             message=st.message if st is not None else "",
             sim_time_before_goal_s=self.sim_start,
+            collision_points=list(rec.collision_points),
+            min_clearance_at=rec.min_clearance_at,
             map_agreement=None if scores is None else {k: round(v, 4) for k, v in scores.items()},
         )
 
@@ -505,6 +519,8 @@ class ScenarioRunner:
             plot.plot_points(ax, result.hit_points, "hit")
         if result.leave_points:
             plot.plot_points(ax, result.leave_points, "leave")
+        if result.collision_points:
+            plot.plot_points(ax, result.collision_points, "collision")
         plot.plot_robot(ax, result.final_pose)
         ax.set_title(f"{result.behaviour} in {result.world}: {result.outcome}, "
                      f"{result.path_length_m:.1f} m, {result.sim_time_s:.0f} s sim")

@@ -172,6 +172,8 @@ class BehaviourNode(PoseDrivenNode):
         if not force and key == self._last_status and now - self._last_status_time < 1.0 / self.status_rate:
             return
         if key[:2] != self._last_status[:2]:
-            self.log.info("state", state=msg.state, outcome=msg.outcome, message=msg.message)
+            pose = self.poses.latest()
+            where = {} if pose is None else {"x": round(float(pose[0]), 3), "y": round(float(pose[1]), 3)}
+            self.log.info("state", state=msg.state, outcome=msg.outcome, message=msg.message, **where)
         self._last_status, self._last_status_time = key, now
         self.status_pub.publish(msg)

@@ -48,6 +48,9 @@ class ExploreNode(Node):
             "goal_timeout", 60.0, "s before a target is given up"
         )
         margin = self.declare_param("safety_margin", 0.05, "m of clearance beyond the robot radius")
+        preferred = self.declare_param(
+            "preferred_margin", 0.15, "m of clearance targets keep where there is room (as the planner's)"
+        )
         min_size = self.declare_param("min_frontier_size", 6, "cells in the smallest frontier kept")
         gain = self.declare_param("gain_weight", 0.0, "m of path traded per m of frontier length")
         self.pose_topic = declare_pose_topic(self)
@@ -72,7 +75,8 @@ class ExploreNode(Node):
                 min_cluster_size=min_size,
                 gain_weight=gain,
                 inflation=InflationConfig(
-                    robot_radius=robot.chassis_radius, safety_margin=margin, unknown_is_free=through_unknown
+                    robot_radius=robot.chassis_radius, safety_margin=margin, preferred_margin=preferred,
+                    unknown_is_free=through_unknown,
                 ),
             )
         )

@@ -58,3 +58,44 @@ class LoopClosure:
         if travel is None or self.anchor is None:
             return True
         return abs(wrap_angle(travel - self.anchor[1])) < self.loop_angle
+
+
+class LapCounter:
+    """Counts a wall follower's laps round the boundary it follows.
+
+    The walk starts at the first contact with a wall (state "follow") and a lap is a closed
+    loop of it (`LoopClosure`). Losing the wall (state "lost" or "seek") ends the walk: the
+    follower then drives an arc, and a full arc comes back onto itself the same way without
+    having gone round anything. The next contact starts a new walk. While "blind" the robot
+    stands still and the walk just waits.
+    """
+
+    def __init__(self, loop: LoopClosure | None = None) -> None:
+        self.loop = loop or LoopClosure()
+        self.laps = 0
+        self.walking = False  # a walk has started at a wall contact and is still in contact
+        self.restarts = 0  # walks ended because the wall was lost
+
+    def reset(self) -> None:
+        """Forget the laps and the walk."""
+        self.laps, self.walking, self.restarts = 0, False, 0
+
+    def update(self, xy: npt.ArrayLike, state: str, travel: float | None) -> bool:
+        """Advance with the follower at `xy` in `state`, travelling along `travel` (rad);
+        True when this step completed a lap."""
+        if state in ("lost", "seek"):
+            if self.walking:
+                self.walking = False
+                self.restarts += 1
+            return False
+        if state != "follow":
+            return False
+        if not self.walking:
+            self.loop.start(xy)
+            self.walking = True
+            return False
+        if not self.loop.update(xy, travel):
+            return False
+        self.laps += 1
+        self.loop.start(xy)
+        return True

@@ -7,8 +7,8 @@
     distance to goal, outcome reached | timed_out | aborted)
 
 With `autostart` it starts at once without a goal; with `laps` = N the run ends (reached)
-after N laps round the boundary it first follows (Bug2's loop-closure test), e.g. one lap of
-a room. Inputs and outputs: `behaviour_node`; the maths: `omnizen.stack.behaviours.wallfollow`.
+after N laps round the boundary it follows (Bug2's loop-closure test, `LapCounter`), e.g. one
+lap of a room; losing the wall starts the lap again at the next wall. Inputs and outputs: `behaviour_node`; the maths: `omnizen.stack.behaviours.wallfollow`.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from omnizen.stack import msgs
 from omnizen.stack.behaviours.behaviour_node import BehaviourNode
 from omnizen.stack.behaviours.bug2 import ABORTED, REACHED, TIMED_OUT
 from omnizen.stack.behaviours.limits import Twist
-from omnizen.stack.behaviours.loop_closure import LoopClosure
+from omnizen.stack.behaviours.loop_closure import LapCounter
 from omnizen.stack.behaviours.ranges import ObstacleMemory
 from omnizen.stack.behaviours.wallfollow import WallFollower
 from omnizen.stack.errors import ConfigError
@@ -43,9 +43,7 @@ class WallFollowNode(BehaviourNode):
         self.laps = self.declare_param("laps", 0, "laps round the followed boundary that end the run (reached); 0: no limit")
         if not (self.goal_tolerance > 0 and self.timeout >= 0 and self.laps >= 0):
             raise ConfigError(f"node '{name}': goal_tolerance must be > 0, timeout and laps >= 0")
-        self.loop = LoopClosure()  # the same loop-closure test as Bug2's boundary walk
-        self.laps_done = 0
-        self._walking = False  # the loop closure has its start (the first wall contact)
+        self.lap_counter = LapCounter()  # the same loop-closure test as Bug2's boundary walk
         memory = ObstacleMemory(self.robot, self.memory_params)
         self.follower = WallFollower(self.robot, self.follow_params, self.limits, memory,
                                      OmniKinematics.from_robot(self.robot))
@@ -71,7 +69,7 @@ class WallFollowNode(BehaviourNode):
     def _begin(self, goal: FloatArray | None, goal_id: int) -> None:
         self.follower.reset()
         self.running, self.outcome = True, ""
-        self.laps_done, self._walking = 0, False
+        self.lap_counter.reset()
         self.goal, self.goal_id = goal, goal_id
         self.started_at = self.poses.stamp if self.poses.alive(self.now()) else self.now()  # data time
 
@@ -101,17 +99,14 @@ class WallFollowNode(BehaviourNode):
         return cmd
 
     def _count_laps(self, pose: FloatArray) -> bool:
-        """Track laps round the boundary first touched; True once `laps` are complete."""
-        if not self._walking:
-            if self.follower.state == "follow":
-                self.loop.start(pose[:2])
-                self._walking = True
-            return False
-        if self.loop.update(pose[:2], self.follower.travel):
-            self.laps_done += 1
-            self.log.info("lap completed", lap=self.laps_done, of=self.laps)
-            self.loop.start(pose[:2])
-        return self.laps_done >= self.laps
+        """Track laps round the boundary followed; True once `laps` are complete."""
+        counter = self.lap_counter
+        was_walking, walked = counter.walking, counter.loop.walked
+        if counter.update(pose[:2], self.follower.state, self.follower.travel):
+            self.log.info("lap completed", lap=counter.laps, of=self.laps, walked=round(walked, 2))
+        elif was_walking and not counter.walking:
+            self.log.info("wall lost: the lap starts again at the next wall", walked=round(walked, 2))
+        return counter.laps >= self.laps
 
     def status(self) -> msgs.BehaviourStatus:
         wall = self.follower.wall
@@ -127,7 +122,7 @@ class WallFollowNode(BehaviourNode):
         )
 
     def _message(self, wall_mode: str) -> str:
-        laps = f"{self.laps_done} of {self.laps} laps" if self.laps else ""
+        laps = f"{self.lap_counter.laps} of {self.laps} laps" if self.laps else ""
         if not self.running:
             return f"completed {laps}" if self.laps and self.outcome == REACHED else ""
         following = f"following a {'straight wall' if wall_mode == 'line' else 'corner'}" if wall_mode != "none" else ""

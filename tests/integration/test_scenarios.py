@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -13,11 +14,30 @@ from .conftest import Network
 pytestmark = pytest.mark.timeout(300)
 
 
-def run_scenario(network: Network, *args: str, timeout: float = 280) -> tuple[int, dict]:
-    r = network.cli("scenario", *args, "--json", timeout=timeout)
-    lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
-    assert lines, f"no JSON result; stderr:\n{r.stderr[-3000:]}"
-    return r.returncode, json.loads(lines[-1])
+Scenario = Callable[..., tuple[int, dict]]
+
+
+@pytest.fixture
+def run_scenario(network: Network, tmp_path: Path) -> Scenario:
+    """`run_scenario(*args)` runs `omnizen scenario ARGS --json`: (exit code, result).
+
+    It prints the result and the nodes' log lines (state changes, warnings), which pytest
+    shows only when the test fails: that is all a CI log keeps of a failed run.
+    """
+    runs = iter(range(1000))
+
+    def run(*args: str, timeout: float = 280) -> tuple[int, dict]:
+        log = tmp_path / f"nodes{next(runs)}.log"
+        r = network.cli("scenario", *args, "--json", "--log", str(log), timeout=timeout)
+        lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
+        print(f"$ omnizen scenario {' '.join(args)}")
+        if log.exists():
+            print("".join(ln for ln in log.read_text().splitlines(keepends=True)[-300:]))
+        print(lines[-1] if lines else r.stdout[-2000:])
+        assert lines, f"no JSON result; stderr:\n{r.stderr[-3000:]}"
+        return r.returncode, json.loads(lines[-1])
+
+    return run
 
 
 def assert_reached(code: int, result: dict) -> None:
@@ -30,9 +50,9 @@ def assert_reached(code: int, result: dict) -> None:
     assert result["min_clearance_m"] > 0.0
 
 
-def test_planned_navigation_in_the_room_reaches_the_goal(network: Network, tmp_path: Path) -> None:
+def test_planned_navigation_in_the_room_reaches_the_goal(run_scenario: Scenario, tmp_path: Path) -> None:
     picture = tmp_path / "plan.png"
-    code, result = run_scenario(network, "room", "--behaviour", "plan", "--plot", str(picture),
+    code, result = run_scenario("room", "--behaviour", "plan", "--plot", str(picture),
                                 "--max-sim-time", "120")
     assert_reached(code, result)
     # A planned path is nearly the shortest one (the grid reference is 8-connected, so a
@@ -42,9 +62,9 @@ def test_planned_navigation_in_the_room_reaches_the_goal(network: Network, tmp_p
     assert picture.stat().st_size > 10_000
 
 
-def test_explore_then_plan_on_the_saved_map(network: Network, tmp_path: Path) -> None:
+def test_explore_then_plan_on_the_saved_map(run_scenario: Scenario, tmp_path: Path) -> None:
     saved = tmp_path / "room_map"
-    code, result = run_scenario(network, "room", "--behaviour", "explore", "--max-sim-time", "600",
+    code, result = run_scenario("room", "--behaviour", "explore", "--max-sim-time", "600",
                                 "--save-map", str(saved))
     assert result["outcome"] == "reached" and code == 0, result  # no reachable frontier left
     assert result["collisions"] == 0
@@ -52,21 +72,21 @@ def test_explore_then_plan_on_the_saved_map(network: Network, tmp_path: Path) ->
     assert result["map_agreement"]["walls"] > 0.70
     assert (tmp_path / "room_map.yaml").exists() and (tmp_path / "room_map.pgm").exists()
 
-    code, result = run_scenario(network, "room", "--behaviour", "plan", "--map", str(tmp_path / "room_map.yaml"),
+    code, result = run_scenario("room", "--behaviour", "plan", "--map", str(tmp_path / "room_map.yaml"),
                                 "--goal", "6.2,4.2", "--max-sim-time", "120")
     assert_reached(code, result)
 
 
 @pytest.mark.parametrize("world", ["empty", "room", "maze", "obstacles", "moving"])
-def test_bug2_reaches_the_goal_in_every_shipped_world(network: Network, world: str) -> None:
+def test_bug2_reaches_the_goal_in_every_shipped_world(run_scenario: Scenario, world: str) -> None:
     # the default limit (600 s): the maze's long route takes ~360 s
-    code, result = run_scenario(network, world, "--behaviour", "bug2")
+    code, result = run_scenario(world, "--behaviour", "bug2")
     assert_reached(code, result)
     assert result["pose_rmse_m"] < 0.2  # it navigated on the fused pose, which stayed honest
 
 
-def test_bug2_reports_an_enclosed_goal_unreachable(network: Network) -> None:
-    code, result = run_scenario(network, "enclosed", "--behaviour", "bug2", "--max-sim-time", "600")
+def test_bug2_reports_an_enclosed_goal_unreachable(run_scenario: Scenario) -> None:
+    code, result = run_scenario("enclosed", "--behaviour", "bug2", "--max-sim-time", "600")
     assert result["outcome"] == "unreachable", result
     assert result["goal_reachable"] is False
     assert code == 0  # correctly reported
@@ -74,13 +94,13 @@ def test_bug2_reports_an_enclosed_goal_unreachable(network: Network) -> None:
     assert result["hit_points"], "Bug2 must have hit the enclosure"
 
 
-def test_wallfollow_exits_the_maze_with_the_right_hand_rule(network: Network) -> None:
-    code, result = run_scenario(network, "maze", "--behaviour", "wallfollow", "--max-sim-time", "600")
+def test_wallfollow_exits_the_maze_with_the_right_hand_rule(run_scenario: Scenario) -> None:
+    code, result = run_scenario("maze", "--behaviour", "wallfollow", "--max-sim-time", "600")
     assert_reached(code, result)
 
 
-def test_wallfollow_goes_once_round_the_room(network: Network) -> None:
-    code, result = run_scenario(network, "room", "--behaviour", "wallfollow", "--laps", "1", "--max-sim-time", "300")
+def test_wallfollow_goes_once_round_the_room(run_scenario: Scenario) -> None:
+    code, result = run_scenario("room", "--behaviour", "wallfollow", "--laps", "1", "--max-sim-time", "300")
     assert_reached(code, result)  # the loop closed: back where the walk began, the same way
     assert result["message"] == "completed 1 of 1 laps"
     # Along the room's walls (7 m x 5 m, furniture adds a little): about the perimeter.

@@ -151,3 +151,59 @@ def test_headings_follow_the_tangent_and_end_at_the_goal_heading():
     assert res.poses[-1, 2] == pytest.approx(-1.0)
     no_yaw = planner.plan((1.0, 1.0, 0.0), (5.0, 1.0, math.nan))
     assert no_yaw.poses[-1, 2] == pytest.approx(no_yaw.poses[-2, 2])
+
+
+def _roomy_planner(algorithm: str, preferred: float = 0.15) -> Planner:
+    inflation = InflationConfig(robot_radius=ROBOT.chassis_radius, safety_margin=0.05,
+                                preferred_margin=preferred)
+    return Planner(PlannerConfig(algorithm=algorithm, inflation=inflation, time_budget=5.0,
+                                 rrtstar=RRTStarConfig(time_budget=5.0)))
+
+
+def _wall_with_gap(gap: float, gap_centre: float = 2.0) -> object:
+    """A 6 m x 4 m box split at x = 3 by a wall with one gap of width `gap` (m)."""
+    grid = walled_box(6.0, 4.0, 0.05)
+    add_box(grid, 2.9, 0.0, 3.1, gap_centre - gap / 2)
+    add_box(grid, 2.9, gap_centre + gap / 2, 3.1, 4.0)
+    return grid
+
+
+@pytest.mark.parametrize("algorithm", ["astar", "rrtstar"])
+def test_a_preferred_margin_keeps_paths_off_obstacles_where_there_is_room(algorithm, clearance_of):
+    grid = random_obstacle_map(2)
+    tight, roomy = _planner(algorithm), _roomy_planner(algorithm, preferred=0.15)
+    tight.set_map(grid)
+    roomy.set_map(grid)
+    a = tight.plan((1.0, 1.0), (9.0, 9.0))
+    b = roomy.plan((1.0, 1.0), (9.0, 9.0))
+    assert a.ok and b.ok
+    assert a.details["margin"] == 0.05 and b.details["margin"] == 0.15
+    # The shortest path grazes the safety margin; the roomy one keeps the preferred one.
+    assert clearance_of(grid, a.xy) < ROBOT.chassis_radius + 0.10
+    assert clearance_of(grid, b.xy) >= ROBOT.chassis_radius + 0.15 - 3e-3
+    assert b.length <= roomy.config.detour_limit * a.length
+
+
+def test_a_gap_only_the_safety_margin_fits_is_still_used():
+    gap = 2 * (ROBOT.chassis_radius + 0.05) + 0.1  # fits at 0.05 m of margin, not at 0.15 m
+    planner = _roomy_planner("astar")
+    planner.set_map(_wall_with_gap(gap))
+    res = planner.plan((1.0, 2.0), (5.0, 2.0))
+    assert res.ok and res.length < 4.2
+    assert res.details["margin"] == 0.05
+
+
+def test_a_roomy_detour_is_taken_only_when_it_is_not_much_longer():
+    # Two gaps: a tight one on the straight line, a wide one off to the side.
+    tight = 2 * (ROBOT.chassis_radius + 0.05) + 0.1
+    for wide_centre, takes_wide in ((2.6, True), (3.6, False)):
+        grid = _wall_with_gap(tight, gap_centre=1.5)
+        add_box(grid, 2.9, 1.5 + tight / 2, 3.1, 4.0)  # close the wall above the tight gap
+        add_box(grid, 2.9, wide_centre - 0.5, 3.1, wide_centre + 0.5, value=0)  # a 1 m gap
+        planner = _roomy_planner("astar")
+        planner.set_map(grid)
+        res = planner.plan((1.0, 1.5), (5.0, 1.5))
+        assert res.ok
+        through_wide = bool(np.any(np.abs(np.interp(3.0, res.xy[:, 0], res.xy[:, 1]) - wide_centre) < 0.5))
+        assert through_wide == takes_wide, (wide_centre, res.length, res.details["margin"])
+        assert res.details["margin"] == (0.15 if takes_wide else 0.05)

@@ -135,3 +135,17 @@ def test_a_corridor_mouth_gets_a_target_at_the_frontier_not_at_the_near_edge_of_
     gap = np.min(np.hypot(cells[:, 0] - step.best.target[0], cells[:, 1] - step.best.target[1]))
     assert abs(gap - cfg.view_distance) < 0.1
     assert step.best.target[1] > 1.0  # in the corridor's mouth, not next to the start
+
+
+def test_targets_keep_the_preferred_margin_where_there_is_room() -> None:
+    grid = walled_box(8.0, 4.0, 0.05)
+    add_box(grid, 4.0, 0.1, 7.9, 3.9, value=-1)  # unknown beyond x = 4
+    robot = (1.0, 0.45)  # beside the bottom wall: the cheapest target is beside it too
+    wall_gap = {}
+    for preferred in (0.0, 0.15):
+        inflation = InflationConfig(robot_radius=0.25, safety_margin=0.05, preferred_margin=preferred)
+        step = FrontierExplorer(FrontierConfig(inflation=inflation)).step(grid, robot)
+        assert not step.done and len(step.frontiers) == 1
+        wall_gap[preferred] = step.frontiers[0].target[1] - 0.1  # from the wall's inner face
+    assert wall_gap[0.0] < 0.25 + 0.15
+    assert wall_gap[0.15] >= 0.25 + 0.15

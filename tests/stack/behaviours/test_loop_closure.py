@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from omnizen.stack.behaviours.loop_closure import LoopClosure
+from omnizen.stack.behaviours.loop_closure import LapCounter, LoopClosure
 
 
 def walk(loop: LoopClosure, points: np.ndarray) -> int | None:
@@ -18,13 +18,35 @@ def walk(loop: LoopClosure, points: np.ndarray) -> int | None:
     return None
 
 
-def test_a_lap_round_a_square_closes_just_after_the_anchor() -> None:
+def square_laps(laps: int = 2) -> np.ndarray:
+    """Points 5 cm apart round a 2 m square from (0, 0), counter-clockwise."""
     side = np.linspace(0.0, 2.0, 41)[1:]
     square = np.concatenate([
         np.c_[side, np.zeros_like(side)], np.c_[np.full_like(side, 2.0), side],
         np.c_[2.0 - side, np.full_like(side, 2.0)], np.c_[np.zeros_like(side), 2.0 - side],
     ])
-    points = np.concatenate([[[0.0, 0.0]], square, square])
+    return np.concatenate([[[0.0, 0.0]], *([square] * laps)])
+
+
+def circle(centre: tuple[float, float], radius: float, start: float, turns: float) -> np.ndarray:
+    """Points 5 cm apart on a clockwise circle (the way a lost right-hand follower arcs)."""
+    n = int(2 * math.pi * radius * turns / 0.05)
+    a = start - np.linspace(0.0, 2 * math.pi * turns, n + 1)
+    return np.c_[centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)]
+
+
+def count_laps(counter: LapCounter, points: np.ndarray, states: list[str]) -> list[int]:
+    """Indices at which the counter completed a lap."""
+    done = []
+    for k in range(1, len(points)):
+        d = points[k] - points[k - 1]
+        if counter.update(points[k], states[k], math.atan2(d[1], d[0])):
+            done.append(k)
+    return done
+
+
+def test_a_lap_round_a_square_closes_just_after_the_anchor() -> None:
+    points = square_laps()
     loop = LoopClosure(anchor_after=0.5, return_radius=0.3, loop_angle=math.radians(45))
     loop.start(points[0])
     closed = walk(loop, points)
@@ -38,3 +60,41 @@ def test_coming_back_out_of_a_dead_end_is_not_a_lap() -> None:
     loop = LoopClosure(anchor_after=0.5, return_radius=0.3, loop_angle=math.radians(45))
     loop.start(out[0])
     assert walk(loop, np.concatenate([out, back])) is None
+
+
+def test_laps_of_a_followed_wall_are_counted_one_by_one() -> None:
+    points = square_laps(laps=3)
+    counter = LapCounter()
+    done = count_laps(counter, points, ["follow"] * len(points))
+    assert counter.laps == len(done) == 2  # the third would close past the points' end
+    assert 8.0 < 0.05 * (done[1] - done[0]) < 8.0 + 0.5 + 0.3  # the next lap walks from the last one's end
+
+
+def test_a_circle_driven_with_the_wall_lost_is_not_a_lap() -> None:
+    # Along a wall for 1 m, then the wall is lost and the follower arcs round a full circle
+    # (radius 0.45 m, its set distance) back through the anchor the same way, then finds
+    # the wall again and goes round the 2 m square.
+    along = np.c_[np.linspace(0.0, 1.0, 21), np.zeros(21)]
+    arc = circle((1.0, -0.45), 0.45, math.pi / 2, 1.0)[1:]
+    lap = square_laps(laps=1)[1:] + [1.0, 0.0]
+    points = np.concatenate([along, arc, lap])
+    states = ["follow"] * len(along) + ["lost"] * len(arc) + ["follow"] * len(lap)
+    loop_only = LoopClosure()
+    loop_only.start(points[0])
+    assert walk(loop_only, points[: len(along) + len(arc)]) is not None  # what LoopClosure alone sees
+
+    counter = LapCounter()
+    assert count_laps(counter, points, states) == []  # the arc did not count, the lap is under way
+    assert counter.restarts == 1 and counter.walking
+    more = square_laps(laps=1)[1:] + [1.0, 0.0]
+    done = count_laps(counter, np.concatenate([points[-1:], more]), ["follow"] * (len(more) + 1))
+    assert counter.laps == 1 and len(done) == 1  # a lap of the square from where the wall was found
+
+
+def test_a_blind_pause_does_not_break_the_lap() -> None:
+    points = square_laps(laps=2)
+    states = ["follow"] * len(points)
+    states[100:120] = ["blind"] * 20  # the robot would stand still; the walk waits
+    counter = LapCounter()
+    assert len(count_laps(counter, points, states)) == 1
+    assert counter.restarts == 0

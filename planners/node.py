@@ -121,6 +121,8 @@ class PlannerNode(Node):
                 msgs.Path(poses=self.path, goal_id=stopped.goal_id if stopped else msg.goal_id)
             )
             return
+        if msg.repeats(self.goal):
+            return  # the same goal sent again: its path stands (re-planning is the map's business)
         self.goal = msg
         self.path = np.zeros((0, 3))
         self.replan("new goal")

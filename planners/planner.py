@@ -149,24 +149,26 @@ class Planner:
             return _fail("no map", t0)
         s_in = np.asarray(start, dtype=np.float64)
         g_in = np.asarray(goal, dtype=np.float64)
-        margin = self.config.inflation.safety_margin
         if self.preferred_cmap is not None:
-            roomy = self._plan_on(self.preferred_cmap, s_in, g_in, algo, t0)
-            if roomy.ok and self._no_detour(roomy):
-                roomy.details["margin"] = self.config.inflation.preferred_margin
-                return roomy
+            # A* at the safety margin first: if even that finds no path, neither does the
+            # roomier map; else its length (a raw grid path, no shorter than a smoothed one)
+            # bounds the detour.
+            tight = self._astar_length(self.cmap, s_in, g_in)
+            if tight is not None:
+                roomy = self._plan_on(self.preferred_cmap, s_in, g_in, algo, t0)
+                if roomy.ok and roomy.length <= self.config.detour_limit * tight:
+                    roomy.details["margin"] = self.config.inflation.preferred_margin
+                    return roomy
         result = self._plan_on(self.cmap, s_in, g_in, algo, t0)
-        result.details["margin"] = margin
+        result.details["margin"] = self.config.inflation.safety_margin
         return result
 
-    def _no_detour(self, result: PlanResult) -> bool:
-        """Whether a path at the preferred margin is at most detour_limit × the length of A*
-        at the safety margin (whose raw grid path is no shorter than a smoothed one)."""
-        assert self.cmap is not None
-        start = self._endpoint(self.cmap, result.xy[0], self.config.start_snap)
-        goal = self._endpoint(self.cmap, result.xy[-1], self.config.goal_snap)
-        tight = self.astar(start, goal) if start is not None and goal is not None else None
-        return tight is None or result.length <= self.config.detour_limit * path_length(tight)
+    def _astar_length(self, cmap: ClearanceMap, s_in: FloatArray, g_in: FloatArray) -> float | None:
+        """Length of the raw A* path on `cmap` between the snapped endpoints; None: no path."""
+        start = self._endpoint(cmap, s_in[:2], self.config.start_snap)
+        goal = self._endpoint(cmap, g_in[:2], self.config.goal_snap)
+        path = self.astar(start, goal, cmap) if start is not None and goal is not None else None
+        return path_length(path) if path is not None else None
 
     def _plan_on(
         self, cmap: ClearanceMap, s_in: FloatArray, g_in: FloatArray, algo: str, t0: float

@@ -353,6 +353,14 @@ class Goal(Message):
         if self.command not in self.COMMANDS:
             raise ValueError(f"command must be one of {self.COMMANDS}, got {self.command!r}")
 
+    def repeats(self, other: Goal | None) -> bool:
+        """Whether this is `other` sent again: a "go" with the same id, place and heading.
+        Senders repeat a goal until it is acknowledged; a repeat must not restart the run."""
+        if other is None or self.command != "go" or other.command != "go" or self.goal_id != other.goal_id:
+            return False
+        same_yaw = self.yaw == other.yaw or (math.isnan(self.yaw) and math.isnan(other.yaw))
+        return self.x == other.x and self.y == other.y and same_yaw
+
 
 @dataclass
 class Path(Message):

@@ -220,7 +220,9 @@ def map_agreement(world: Any, grid: msgs.OccupancyGrid, free_below: int = 25,
       map reads free, leaving out a `band` (m) along the walls, where a 15° sonar cone cannot
       place a wall to better than a couple of cells;
     - `free_strict`: the same with no band;
-    - `walls`: share of the occupied cells bordering the reachable space read occupied.
+    - `walls`: share of the occupied cells bordering the reachable space with a cell read
+      occupied within one cell of them (the cone again; as benchmarks/bench_explore.py scores);
+    - `walls_strict`: the share read occupied on the cell itself.
 
     Unknown counts as wrong everywhere.
     """
@@ -238,15 +240,20 @@ def map_agreement(world: Any, grid: msgs.OccupancyGrid, free_below: int = 25,
     gx, gy = truth.cell_centers()
     rows, cols = built.world_to_cell(gx, gy)
     inside = built.in_bounds(rows, cols)
+    # (dilated on the built map: a wall a cell off may lie beyond the world's raster)
+    near_built = ndimage.binary_dilation(built.data > occupied_above, structure=np.ones((3, 3), bool))
     value = np.full(truth.grid.shape, -1, dtype=np.int16)
     value[inside] = built.data[rows[inside], cols[inside]]
+    near_occupied = np.zeros(truth.grid.shape, dtype=bool)
+    near_occupied[inside] = near_built[rows[inside], cols[inside]]
     known_free = (value >= 0) & (value < free_below)
+    occupied = value > occupied_above
 
     def share(cells: np.ndarray, good: np.ndarray) -> float:
         return float((cells & good).sum() / max(1, cells.sum()))
 
     return {"free": share(reachable & clear, known_free), "free_strict": share(reachable, known_free),
-            "walls": share(border, value > occupied_above)}
+            "walls": share(border, near_occupied), "walls_strict": share(border, occupied)}
 
 
 def reference_path(world: Any, start: tuple[float, float], goal: tuple[float, float]) -> tuple[bool, float | None]:

@@ -65,6 +65,7 @@ class BehaviourNode(PoseDrivenNode):
         self._driving = False  # cmd/twist is ours: a zero twist is owed when we stop
         self._last_status: tuple[str, str, str] = ("", "", "")
         self._last_status_time = -math.inf
+        self._goal: msgs.Goal | None = None  # the last goal started
 
         self.subscribe("sensors/sonar", self.on_sonar)
         self.subscribe("sensors/ir", self.on_ir)
@@ -124,9 +125,13 @@ class BehaviourNode(PoseDrivenNode):
         if msg.command == "stop":
             self.log.info("stop command")
             self.stop()
+            self._goal = None
+        elif self.active and msg.repeats(self._goal):
+            pass  # sent again before the sender saw our status: the status below answers it
         else:
             self.log.info("new goal", x=msg.x, y=msg.y, goal_id=msg.goal_id)
             self.start(msg)
+            self._goal = msg
         self.publish_status(force=True)
 
     # -- control ---------------------------------------------------------------------------

@@ -51,6 +51,17 @@ def test_plans_once_goal_map_and_pose_are_known(node):
     assert node.status_pub.sent[-1].level == "ok"
 
 
+def test_a_goal_sent_again_is_not_planned_again(node):
+    node.on_map(walled_box(6.0, 4.0, 0.05).to_msg())
+    node.on_pose(_pose(1.0, 2.0))
+    node.on_goal(msgs.Goal(x=5.0, y=2.0, goal_id=3))
+    node.on_goal(msgs.Goal(x=5.0, y=2.0, goal_id=3))  # repeated until acknowledged
+    assert len(node.path_pub.sent) == 1
+    node.on_goal(msgs.Goal(x=5.0, y=1.0, goal_id=3))  # another place: planned
+    node.on_goal(msgs.Goal(x=5.0, y=1.0, goal_id=4))  # another id: planned
+    assert len(node.path_pub.sent) == 3
+
+
 def test_no_path_publishes_an_empty_path_and_a_warning(node):
     grid = walled_box(6.0, 4.0, 0.05)
     add_box(grid, 2.9, 0.0, 3.1, 4.0)  # a wall right across

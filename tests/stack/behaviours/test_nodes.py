@@ -118,6 +118,23 @@ def test_bug2_node_a_new_goal_pre_empts_and_the_old_one_is_reported_aborted(make
     assert node.status_pub.sent[-1].goal_id == 2 and node.status_pub.sent[-1].outcome == ""
 
 
+def test_bug2_node_a_goal_sent_again_does_not_restart_the_run(make) -> None:
+    node = make(Bug2Node)
+    node._test_pose = (0.0, 0.0, 0.0)
+    node.on_pose(odom(0.0, 0.0))
+    node.on_goal(goal(3.0, 0.0, goal_id=1))
+    for k in range(10):
+        tick(node, 10.0 + 0.05 * k)
+    started = node.bug.started_at
+    reports = len(node.status_pub.sent)
+    node.on_goal(goal(3.0, 0.0, goal_id=1))  # the sender had not seen our status yet
+    assert all(s.outcome != "aborted" for s in node.status_pub.sent[reports:])
+    assert node.status_pub.sent[-1].goal_id == 1  # answered with the run's status
+    assert node.bug.started_at == started
+    node.on_goal(goal(2.0, 0.0, goal_id=1))  # same id, another place: a new goal
+    assert (1, "aborted") in [(s.goal_id, s.outcome) for s in node.status_pub.sent[reports:]]
+
+
 def test_a_stale_pose_stops_the_robot(make) -> None:
     node = make(Bug2Node, pose_timeout=0.3)
     node._test_pose = (0.0, 0.0, 0.0)

@@ -13,7 +13,10 @@ field). Planners:
              nothing, and the shorter smoothed path of the two is returned ("RRT* own" is
              RRT*'s smoothed path either way: the number the 5 % target is about);
 - `rrt_only`: RRT* alone (no A* reference: stop within 2 % of the straight line, else at the
-             1 s budget), smoothed — what OMPL achieves by itself.
+             1 s budget), smoothed — what OMPL achieves by itself;
+- `astar_roomy`: `astar` with the planner node's preferred margin (0.15 m): first planned at
+             that margin, at the safety margin when no path keeps it or it is > 1.2 × longer.
+             Reported: its length against `astar`'s and both paths' smallest clearance.
 "Shortest" reference: Dijkstra on the 16-connected lattice of traversable cells (every edge
 checked with the continuous motion check), then the same smoothing with more rounds. It is an
 upper bound on the true shortest path at this inflation (a 16-connected lattice is within
@@ -33,7 +36,7 @@ import os
 import statistics
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -52,6 +55,7 @@ from omnizen.stack.robot import load_robot
 RESULTS = Path(__file__).resolve().parent / "results"
 RESOLUTION = 0.05
 MARGIN = 0.05
+PREFERRED_MARGIN = 0.15  # the planner node's default
 
 
 @dataclass
@@ -157,6 +161,9 @@ def run_case(case: Case, inflation: InflationConfig) -> Row:
             fallback_to_astar=False,
             rrtstar=RRTStarConfig(time_budget=1.0),
         ),
+        "astar_roomy": PlannerConfig(
+            algorithm="astar", inflation=replace(inflation, preferred_margin=PREFERRED_MARGIN)
+        ),
     }
     cmap = ClearanceMap(case.grid, inflation)
     ref = reference_path(cmap, start, goal)
@@ -187,6 +194,10 @@ def run_case(case: Case, inflation: InflationConfig) -> Row:
             "astar_smoothed_length": float(res.details.get("astar_smoothed_length", math.nan)),
             "astar_time": float(res.details.get("astar_time", 0.0)),
             "valid": bool(res.ok and planner.cmap is not None and planner.cmap.path_valid(res.xy)),
+            # chassis edge to the nearest obstacle along the path (m)
+            "clearance": float(cmap.segments_min_clearance(res.xy[:-1], res.xy[1:]).min()) - inflation.robot_radius
+            if res.ok and len(res.xy) > 1 else math.nan,
+            "margin": float(res.details.get("margin", math.nan)),
         }
     return row
 
@@ -236,6 +247,19 @@ def summarise(rows: list[Row]) -> dict[str, object]:
             default=math.nan,
         ),
     }
+    pairs = [(r.results["astar"], r.results["astar_roomy"]) for r in solvable
+             if r.results["astar"]["ok"] and r.results["astar_roomy"]["ok"]]
+    out["preferred_margin"] = {
+        "maps": len(pairs),
+        "kept_preferred": sum(float(b["margin"]) == PREFERRED_MARGIN for _, b in pairs) / max(len(pairs), 1),
+        "length_ratio_median": statistics.median(float(b["length"]) / float(a["length"]) for a, b in pairs)
+        if pairs else math.nan,
+        "length_ratio_max": max((float(b["length"]) / float(a["length"]) for a, b in pairs), default=math.nan),
+        "clearance_median_astar": statistics.median(float(a["clearance"]) for a, _ in pairs) if pairs else math.nan,
+        "clearance_median_roomy": statistics.median(float(b["clearance"]) for _, b in pairs) if pairs else math.nan,
+        "time_ratio_median": statistics.median(float(b["time"]) / float(a["time"]) for a, b in pairs)
+        if pairs else math.nan,
+    }
     return out
 
 
@@ -271,7 +295,8 @@ def write_markdown(
             f"{d['time_max']:.3f} | {d['length_vs_reference_mean']:.4f}, {d['length_vs_reference_max']:.4f} |"
         )
     rv = s["rrtstar_vs_astar"]
-    assert isinstance(rv, dict)
+    pm = s["preferred_margin"]
+    assert isinstance(rv, dict) and isinstance(pm, dict)
     lines += [
         "",
         f"RRT*'s own smoothed path / A*'s smoothed path, on the {rv['maps_with_rrt_path']} maps where RRT* "
@@ -283,6 +308,16 @@ def write_markdown(
         "re-checked collision free: "
         + ", ".join(f"{n} {s[n]['all_valid']}" for n in ("astar", "rrtstar", "rrt_only"))
         + ".",  # type: ignore[index]
+        "",
+        "## Preferred margin (`astar_roomy`)",
+        "",
+        f"A* with the planner node's preferred margin ({PREFERRED_MARGIN:.2f} m) against plain A* on the same "
+        f"{pm['maps']} maps: it kept that margin on {pm['kept_preferred']:.0%} of them (else it fell back to the "
+        f"{inflation.safety_margin:.2f} m safety margin). Path length ratio median {pm['length_ratio_median']:.3f}, "
+        f"max {pm['length_ratio_max']:.3f}. Smallest chassis-to-obstacle clearance along the path (the conservative "
+        f"distance field), median: "
+        f"{pm['clearance_median_astar']:.3f} m plain, {pm['clearance_median_roomy']:.3f} m with the preferred margin. Planning time ratio median "
+        f"{pm['time_ratio_median']:.2f} (an extra A* search at the safety margin bounds the detour).",
         "",
         "## Per map",
         "",

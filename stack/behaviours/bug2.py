@@ -80,7 +80,7 @@ class Bug2Params:
     loop_angle: float = loop_closure.LOOP_ANGLE
     static_time: float = 1.0  # s an obstacle ahead must stand still before it counts as a hit
     hit_wait: float = 8.0  # s at most to wait for a moving obstacle to clear the M-line
-    moved: float = 0.05  # m: the obstacle ahead moved when its nearest echo lands this far from what was seen
+    moved: float = 0.05  # m: the obstacle ahead moved when its nearest point shifts this much
     fresh_age: float = 0.3  # s: only echoes this recent tell whether the obstacle ahead moves
     k_cross: float = 1.5  # 1/s, pulls the robot back onto the M-line
     max_cross_speed: float = 0.15  # m/s
@@ -132,7 +132,6 @@ class Bug2:
         self.radius = robot.chassis_radius
         self.status = Bug2Status()
         self._last_t: float | None = None
-        # watching an obstacle ahead: (since, IR points seen when it last moved, then)
         self._block: tuple[float, FloatArray | None, float] | None = None
 
     # -- inputs --------------------------------------------------------------------------
@@ -280,29 +279,21 @@ class Bug2:
 
         Moving obstacles (the `moving` world's patrols) would turn Bug2 into a chase along
         their boundary, so the robot first stands and watches: the obstacle counts as static
-        once, for `static_time`, the nearest fresh echo in the way has always landed within
-        `moved` of an IR point remembered when the watch (re)started, and as an obstacle
-        anyway after `hit_wait`. Remembered points, not the last nearest echo: the body
-        keeps spinning to scan, so successive echoes come from different spots of a wall.
+        once that point has stayed within `moved` for `static_time`, and as an obstacle
+        anyway after `hit_wait`.
         """
         p = self.params
         if self._block is None:
-            self._block = (t, self._seen_ir() if blocker is not None else None, t)
+            self._block = (t, None if blocker is None else blocker.copy(), t)
             self.status.message = "obstacle ahead: waiting to see whether it moves"
             return p.static_time == 0.0 and blocker is not None
-        since, seen, ref_t = self._block
+        since, ref, ref_t = self._block
         # No fresh echo in the way (only points left behind) counts as moved: static
         # needs the obstacle confirmed where it was for the whole of static_time.
-        if blocker is None or seen is None or not len(seen) or (
-            float(np.min(np.hypot(*(seen - blocker).T))) > p.moved
-        ):
-            self._block = (since, self._seen_ir() if blocker is not None else None, t)
+        if blocker is None or ref is None or float(np.hypot(*(blocker - ref))) > p.moved:
+            self._block = (since, None if blocker is None else blocker.copy(), t)
             ref_t = t
         return t - ref_t >= p.static_time or t - since >= p.hit_wait
-
-    def _seen_ir(self) -> FloatArray:
-        """The IR points in memory now (odom)."""
-        return self.memory.points[self.memory.source == RINGS.index("ir")].copy()
 
     def _hit(self, pose: FloatArray, d_goal: float, t: float, point: FloatArray) -> Twist:
         """Start a boundary walk round the obstacle that `point` (odom) belongs to."""

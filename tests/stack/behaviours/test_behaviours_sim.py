@@ -114,3 +114,18 @@ def test_bug2_waits_out_the_patrol_whatever_its_phase(t0: float) -> None:
     res = run_closed_loop(sim, driver, max_time=t0 + 120.0, stop_when=lambda t, p: driver.started and not bug.active)
     assert bug.status.outcome == REACHED, bug.status.message
     assert res.collisions == 0
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("t0", [round(24.0 * k / 13, 2) for k in range(14)])
+def test_bug2_never_takes_the_patrol_for_a_wall(t0: float) -> None:
+    # Over one patrol cycle: a static test that lets a face sliding along itself pass for a
+    # wall (tried on 2026-12-14) followed the patrol at t0 = 22.15 s and never arrived. The
+    # patrol touching the robot as it crosses (2 of these phases) is a known limit.
+    sim = Simulator(world="moving", seed=0)
+    bug = Bug2(ROBOT)
+    driver = StartsLater(bug, sim.world.goal, t0)
+    run_closed_loop(sim, driver, max_time=t0 + 90.0, stop_when=lambda t, p: driver.started and not bug.active)
+    assert bug.status.outcome == REACHED, bug.status.message
+    assert not bug.status.hit_points or all(abs(x - 4.0) > 0.6 for x, _ in bug.status.hit_points), (
+        "a hit at the patrol's lane (x = 4 m)")

@@ -196,10 +196,15 @@ def test_a_gap_only_the_safety_margin_fits_is_still_used():
 def test_a_roomy_detour_is_taken_only_when_it_is_not_much_longer():
     # Two gaps: a tight one on the straight line, a wide one off to the side.
     tight = 2 * (ROBOT.chassis_radius + 0.05) + 0.1
-    for wide_centre, takes_wide in ((2.6, True), (3.6, False)):
+    # Through the wide gap: about 1.13x the straight line at 2.6 m, 1.31x at 3.2 m.
+    for wide_centre, takes_wide in ((2.6, True), (3.2, False)):
         grid = _wall_with_gap(tight, gap_centre=1.5)
         add_box(grid, 2.9, 1.5 + tight / 2, 3.1, 4.0)  # close the wall above the tight gap
         add_box(grid, 2.9, wide_centre - 0.5, 3.1, wide_centre + 0.5, value=0)  # a 1 m gap
+        at_preferred = Planner(PlannerConfig(algorithm="astar", inflation=InflationConfig(
+            robot_radius=ROBOT.chassis_radius, safety_margin=0.15)))
+        at_preferred.set_map(grid)
+        assert at_preferred.plan((1.0, 1.5), (5.0, 1.5)).ok  # a roomy way exists either way
         planner = _roomy_planner("astar")
         planner.set_map(grid)
         res = planner.plan((1.0, 1.5), (5.0, 1.5))

@@ -40,6 +40,7 @@ POINT_STYLES: dict[str, dict[str, Any]] = {
     "leave": {"marker": "o", "facecolors": "none", "edgecolors": "#9467bd", "s": 60, "label": "leave points"},
     "waypoint": {"marker": ".", "color": "#444444", "s": 30, "label": "waypoints"},
     "collision": {"marker": "*", "color": "#000000", "s": 120, "label": "collisions"},
+    "closest": {"marker": "D", "facecolors": "none", "edgecolors": "#e377c2", "s": 50, "label": "closest approach"},
 }
 
 
@@ -122,7 +123,7 @@ def plot_mline(ax: Axes, start: Sequence[float], goal: Sequence[float], label: s
 
 
 def plot_points(ax: Axes, xy: npt.ArrayLike, kind: str = "hit", **style: Any) -> Any:
-    """Marked points: kind 'hit', 'leave', 'waypoint' or 'collision' (see POINT_STYLES); style overrides."""
+    """Marked points: kind 'hit', 'leave', 'waypoint', 'collision' or 'closest' (see POINT_STYLES); style overrides."""
     p = np.asarray(xy, dtype=float).reshape(-1, 2)
     return ax.scatter(p[:, 0], p[:, 1], zorder=5, **{**POINT_STYLES[kind], **style})
 

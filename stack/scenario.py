@@ -508,7 +508,8 @@ class ScenarioRunner:
         )
 
     def plot(self, result: ScenarioResult, out: str | Path) -> Path:
-        """Top-down picture: world, M-line, trajectory (truth and estimate), hit/leave, goal."""
+        """Top-down picture: world, M-line, trajectory (truth and estimate), hit/leave, goal,
+        collisions and the closest approach."""
         import matplotlib.pyplot as plt
 
         from omnizen.sim import plot
@@ -528,6 +529,8 @@ class ScenarioRunner:
             plot.plot_points(ax, result.leave_points, "leave")
         if result.collision_points:
             plot.plot_points(ax, result.collision_points, "collision")
+        if result.min_clearance_at is not None:
+            plot.plot_points(ax, result.min_clearance_at, "closest")
         plot.plot_robot(ax, result.final_pose)
         ax.set_title(f"{result.behaviour} in {result.world}: {result.outcome}, "
                      f"{result.path_length_m:.1f} m, {result.sim_time_s:.0f} s sim")

@@ -152,28 +152,40 @@ class Planner:
         if self.preferred_cmap is not None:
             # A* at the safety margin first: if even that finds no path, neither does the
             # roomier map; else its length (a raw grid path, no shorter than a smoothed one)
-            # bounds the detour.
-            tight = self._astar_length(self.cmap, s_in, g_in)
-            if tight is not None:
+            # bounds the detour. Planning at the safety margin after all reuses that search.
+            tight = self._snapped_astar(self.cmap, s_in, g_in)
+            if tight is None:
+                result = self._plan_on(self.cmap, s_in, g_in, algo, t0)  # says why not
+            else:
                 roomy = self._plan_on(self.preferred_cmap, s_in, g_in, algo, t0)
-                if roomy.ok and roomy.length <= self.config.detour_limit * tight:
+                if roomy.ok and roomy.length <= self.config.detour_limit * path_length(tight[0]):
                     roomy.details["margin"] = self.config.inflation.preferred_margin
                     return roomy
-        result = self._plan_on(self.cmap, s_in, g_in, algo, t0)
+                result = self._plan_on(self.cmap, s_in, g_in, algo, t0, tight)
+        else:
+            result = self._plan_on(self.cmap, s_in, g_in, algo, t0)
         result.details["margin"] = self.config.inflation.safety_margin
         return result
 
-    def _astar_length(self, cmap: ClearanceMap, s_in: FloatArray, g_in: FloatArray) -> float | None:
-        """Length of the raw A* path on `cmap` between the snapped endpoints; None: no path."""
+    def _snapped_astar(
+        self, cmap: ClearanceMap, s_in: FloatArray, g_in: FloatArray
+    ) -> tuple[FloatArray, float] | None:
+        """The raw A* path on `cmap` between the endpoints snapped as `_plan_on` snaps them,
+        and the search time (s); None: no path."""
         start = self._endpoint(cmap, s_in[:2], self.config.start_snap)
         goal = self._endpoint(cmap, g_in[:2], self.config.goal_snap)
-        path = self.astar(start, goal, cmap) if start is not None and goal is not None else None
-        return path_length(path) if path is not None else None
+        if start is None or goal is None:
+            return None
+        ta = time.perf_counter()
+        path = self.astar(start, goal, cmap)
+        return None if path is None else (path, time.perf_counter() - ta)
 
     def _plan_on(
-        self, cmap: ClearanceMap, s_in: FloatArray, g_in: FloatArray, algo: str, t0: float
+        self, cmap: ClearanceMap, s_in: FloatArray, g_in: FloatArray, algo: str, t0: float,
+        known_astar: tuple[FloatArray, float] | None = None,
     ) -> PlanResult:
-        """One query on one inflation of the map, within what is left of the time budget."""
+        """One query on one inflation of the map, within what is left of the time budget;
+        `known_astar` is this query's A* search on `cmap` when it has already run."""
         cfg = self.config
         goal_yaw = float(g_in[2]) if len(g_in) > 2 and math.isfinite(g_in[2]) else None
         start_yaw = float(s_in[2]) if len(s_in) > 2 else None
@@ -190,9 +202,12 @@ class Planner:
         astar_path: FloatArray | None = None
         astar_len = math.inf
         if algo == "astar" or cfg.astar_reference:
-            ta = time.perf_counter()
-            astar_path = self.astar(s_xy, g_xy, cmap)
-            details["astar_time"] = time.perf_counter() - ta
+            if known_astar is not None:
+                astar_path, details["astar_time"] = known_astar
+            else:
+                ta = time.perf_counter()
+                astar_path = self.astar(s_xy, g_xy, cmap)
+                details["astar_time"] = time.perf_counter() - ta
             if astar_path is None:
                 return _fail("no path: goal unreachable", t0, **details)
             astar_len = path_length(astar_path)

@@ -193,6 +193,18 @@ def test_a_gap_only_the_safety_margin_fits_is_still_used():
     assert res.details["margin"] == 0.05
 
 
+class _CountedAstar:
+    """Wraps a planner's A* to record the clearance map of every search."""
+
+    def __init__(self, planner: Planner) -> None:
+        self.planner, self.search, self.on = planner, planner.astar, []
+        planner.astar = self  # type: ignore[method-assign]
+
+    def __call__(self, start, goal, cmap=None):
+        self.on.append(cmap or self.planner.cmap)
+        return self.search(start, goal, cmap)
+
+
 def test_a_roomy_detour_is_taken_only_when_it_is_not_much_longer():
     # Two gaps: a tight one on the straight line, a wide one off to the side.
     tight = 2 * (ROBOT.chassis_radius + 0.05) + 0.1
@@ -207,8 +219,10 @@ def test_a_roomy_detour_is_taken_only_when_it_is_not_much_longer():
         assert at_preferred.plan((1.0, 1.5), (5.0, 1.5)).ok  # a roomy way exists either way
         planner = _roomy_planner("astar")
         planner.set_map(grid)
+        searches = _CountedAstar(planner)
         res = planner.plan((1.0, 1.5), (5.0, 1.5))
         assert res.ok
+        assert searches.on.count(planner.cmap) == 1  # the safety-margin search is not run twice
         through_wide = bool(np.any(np.abs(np.interp(3.0, res.xy[:, 0], res.xy[:, 1]) - wide_centre) < 0.5))
         assert through_wide == takes_wide, (wide_centre, res.length, res.details["margin"])
         assert res.details["margin"] == (0.15 if takes_wide else 0.05)

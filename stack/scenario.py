@@ -172,13 +172,16 @@ class Recorder:
     def _on_contacts(self, m: msgs.Contacts) -> None:
         events_before = self.contacts.events if self.contacts is not None else 0
         if m.events > events_before:
-            where = m.points[0] if len(m.points) else self.truth[-1][1:3] if self.truth else (math.nan, math.nan)
-            self.collision_points.append([round(float(v), 3) for v in where])
+            where = [round(float(v), 3) for v in m.points[0]] if len(m.points) else self._robot_xy()
+            self.collision_points.append(where or [math.nan, math.nan])
         self.contacts = m
         if m.clearance < self.min_clearance:
             self.min_clearance = m.clearance
-            if self.truth:
-                self.min_clearance_at = [round(v, 3) for v in self.truth[-1][1:3]]
+            self.min_clearance_at = self._robot_xy()
+
+    def _robot_xy(self) -> list[float] | None:
+        """The robot's latest true (x, y), to the mm; None before any truth arrived."""
+        return [round(v, 3) for v in self.truth[-1][1:3]] if self.truth else None
 
     def _on_clock(self, m: msgs.Clock) -> None:
         self.sim_time = max(self.sim_time, m.time)

@@ -44,7 +44,7 @@ from ompl import util as ou
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from omnizen.planners.clearance import ClearanceMap, InflationConfig
+from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, ClearanceMap, InflationConfig
 from omnizen.planners.planner import Planner, PlannerConfig
 from omnizen.planners.rrtstar import RRTStarConfig
 from omnizen.planners.smoothing import path_length, smooth_path
@@ -55,7 +55,6 @@ from omnizen.stack.robot import load_robot
 RESULTS = Path(__file__).resolve().parent / "results"
 RESOLUTION = 0.05
 MARGIN = 0.05
-PREFERRED_MARGIN = 0.15  # the planner node's default
 
 
 @dataclass
@@ -162,7 +161,7 @@ def run_case(case: Case, inflation: InflationConfig) -> Row:
             rrtstar=RRTStarConfig(time_budget=1.0),
         ),
         "astar_roomy": PlannerConfig(
-            algorithm="astar", inflation=replace(inflation, preferred_margin=PREFERRED_MARGIN)
+            algorithm="astar", inflation=replace(inflation, preferred_margin=NODE_PREFERRED_MARGIN)
         ),
     }
     cmap = ClearanceMap(case.grid, inflation)
@@ -251,7 +250,7 @@ def summarise(rows: list[Row]) -> dict[str, object]:
              if r.results["astar"]["ok"] and r.results["astar_roomy"]["ok"]]
     out["preferred_margin"] = {
         "maps": len(pairs),
-        "kept_preferred": sum(float(b["margin"]) == PREFERRED_MARGIN for _, b in pairs) / max(len(pairs), 1),
+        "kept_preferred": sum(float(b["margin"]) == NODE_PREFERRED_MARGIN for _, b in pairs) / max(len(pairs), 1),
         "length_ratio_median": statistics.median(float(b["length"]) / float(a["length"]) for a, b in pairs)
         if pairs else math.nan,
         "length_ratio_max": max((float(b["length"]) / float(a["length"]) for a, b in pairs), default=math.nan),
@@ -311,7 +310,7 @@ def write_markdown(
         "",
         "## Preferred margin (`astar_roomy`)",
         "",
-        f"A* with the planner node's preferred margin ({PREFERRED_MARGIN:.2f} m) against plain A* on the same "
+        f"A* with the planner node's preferred margin ({NODE_PREFERRED_MARGIN:.2f} m) against plain A* on the same "
         f"{pm['maps']} maps: it kept that margin on {pm['kept_preferred']:.0%} of them (else it fell back to the "
         f"{inflation.safety_margin:.2f} m safety margin). Path length ratio median {pm['length_ratio_median']:.3f}, "
         f"max {pm['length_ratio_max']:.3f}. Smallest chassis-to-obstacle clearance along the path (the conservative "

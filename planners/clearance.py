@@ -34,6 +34,10 @@ FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
 
+# m: the preferred margin the planner and explore nodes use (off in InflationConfig itself)
+NODE_PREFERRED_MARGIN = 0.15
+
+
 @dataclass(frozen=True)
 class InflationConfig:
     """How the map is turned into free space for the robot's centre."""

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from omnizen.planners.clearance import InflationConfig
+from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig
 from omnizen.planners.planner import ALGORITHMS, Planner, PlannerConfig
 from omnizen.planners.rrtstar import RRTStarConfig
 from omnizen.stack import msgs
@@ -44,7 +44,7 @@ class PlannerNode(Node):
         algorithm = self.declare_param("algorithm", "rrtstar", f"one of {ALGORITHMS}")
         margin = self.declare_param("safety_margin", 0.05, "m of clearance beyond the robot radius")
         preferred = self.declare_param(
-            "preferred_margin", 0.15, "m of clearance kept where the map leaves room (<= safety_margin: off)"
+            "preferred_margin", NODE_PREFERRED_MARGIN, "m of clearance kept where the map leaves room (<= safety_margin: off)"
         )
         unknown_is_free = self.declare_param("unknown_is_free", False, "plan through unknown cells")
         self.despeckle_width = self.declare_param(

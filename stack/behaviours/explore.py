@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from omnizen.planners.clearance import InflationConfig
+from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig
 from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.frontier import Frontier, FrontierConfig, FrontierExplorer
@@ -49,7 +49,7 @@ class ExploreNode(Node):
         )
         margin = self.declare_param("safety_margin", 0.05, "m of clearance beyond the robot radius")
         preferred = self.declare_param(
-            "preferred_margin", 0.15, "m of clearance targets keep where there is room (as the planner's)"
+            "preferred_margin", NODE_PREFERRED_MARGIN, "m of clearance targets keep where there is room (as the planner's)"
         )
         min_size = self.declare_param("min_frontier_size", 6, "cells in the smallest frontier kept")
         gain = self.declare_param("gain_weight", 0.0, "m of path traded per m of frontier length")

@@ -689,6 +689,58 @@ def targets(cases: list[Case], rat: dict[str, dict[str, float]]) -> list[dict[st
     return rows
 
 
+# --------------------------------------------------------------------------- CPU idle state
+CPU_DMA_LATENCY = Path("/dev/cpu_dma_latency")
+
+
+def cpu_idle_state(latency_request_us: int | None) -> dict[str, Any]:
+    """How idle CPUs sleep: on a VM, a halted vCPU wakes slowly and with cold caches."""
+
+    def read(path: str) -> str | None:
+        with contextlib.suppress(OSError):
+            return Path(path).read_text().strip()
+        return None
+
+    return {
+        "driver": read("/sys/devices/system/cpu/cpuidle/current_driver"),
+        "states": [read(str(d / "name")) for d in sorted(Path("/sys/devices/system/cpu/cpu0/cpuidle").glob("state*"))],
+        "guest_halt_poll_ns": read("/sys/module/haltpoll/parameters/guest_halt_poll_ns"),
+        "latency_request_us": latency_request_us,
+    }
+
+
+def idle_text(idle: dict[str, Any]) -> str:
+    states = "/".join(s for s in idle["states"] if s) or "unknown"
+    text = f"cpuidle driver {idle['driver'] or 'unknown'} (states {states}"
+    if idle["guest_halt_poll_ns"] is not None:
+        text += f", guest_halt_poll_ns {idle['guest_halt_poll_ns']}"
+    text += ")"
+    if idle["latency_request_us"] is None:
+        return text + ", no CPU latency request: idle vCPUs halt"
+    return text + f", CPU wake-up latency held at {idle['latency_request_us']} µs (/dev/cpu_dma_latency)"
+
+
+@contextlib.contextmanager
+def cpu_latency_request(us: int | None) -> Iterator[None]:
+    """Hold a PM QoS CPU latency limit for the run (0: idle CPUs poll instead of halting).
+
+    What `cyclictest` and tuned's latency-performance profile do; it needs root, and it
+    costs the host a busy vCPU while it is held. Released when the file closes.
+    """
+    if us is None:
+        yield
+        return
+    try:
+        fd = os.open(CPU_DMA_LATENCY, os.O_WRONLY)
+    except OSError as exc:
+        raise SystemExit(f"--cpu-latency-us needs write access to {CPU_DMA_LATENCY}: {exc}") from None
+    try:
+        os.write(fd, int(us).to_bytes(4, sys.byteorder, signed=True))
+        yield
+    finally:
+        os.close(fd)
+
+
 # --------------------------------------------------------------------------- report
 def versions() -> dict[str, str]:
     from importlib.metadata import PackageNotFoundError, version
@@ -724,6 +776,7 @@ def write_results(res: dict[str, Any], path_md: Path, path_json: Path) -> str:
         f"Run {meta['date']} on {meta['cpus']} vCPUs shared with other work (1-min load average "
         f"{meta['load_start']} at start, {meta['load_end']} at end): compare systems within this run only; "
         "absolute numbers move a lot between runs.",
+        f"CPU idle: {idle_text(meta['cpu_idle'])}.",
         f"{meta['samples']} paced pings per system and payload (one per {meta['period_s'] * 1e3:.0f} ms, "
         f"one in flight, after {meta['warmup']} warm-up), systems taking turns every {meta['chunk']} pings. "
         "One-way latency = round trip / 2. Throughput = messages received per second during a "
@@ -764,7 +817,8 @@ def write_results(res: dict[str, Any], path_md: Path, path_json: Path) -> str:
         "## omnizen codec cost per message (in-process, median µs)",
         "",
         "Back to back, and (CPU time) for a decode that follows 1 ms of sleep, as in a paced ping:",
-        "on this VM, code that runs after an idle gap runs several times slower.",
+        "on this VM, code that runs after an idle gap runs several times slower: the idle vCPU halts",
+        "(see the CPU idle line above); with idle CPUs polling (`--cpu-latency-us 0`) most of that goes.",
         "",
         "| payload | encode | decode + validate | decode after 1 ms idle |",
         "| --- | --- | --- | --- |",
@@ -827,6 +881,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "load_start": load_start, "load_end": round(os.getloadavg()[0], 2), "systems": systems,
         "samples": args.samples, "warmup": args.warmup, "period_s": args.period, "chunk": args.chunk,
         "flood_s": args.flood, "flood_runs": args.flood_runs, "versions": versions(),
+        "cpu_idle": cpu_idle_state(args.cpu_latency_us),
         "wall_s": round(time.monotonic() - started, 1),
     }
     return {"meta": meta, "cases": [{"key": c.key, "label": c.label} for c in cases],
@@ -847,6 +902,8 @@ def main() -> int:
     p.add_argument("--systems", default=",".join(SYSTEMS), help="comma-separated subset")
     p.add_argument("--cases", default="", help="comma-separated payload keys (default: all)")
     p.add_argument("--out", default=str(RESULTS / "transport"), help="results path without suffix")
+    p.add_argument("--cpu-latency-us", type=int, default=None, metavar="US",
+                   help="hold this CPU wake-up latency limit during the run (root; 0 = idle CPUs poll)")
     p.add_argument("--echo", choices=SYSTEMS, help=argparse.SUPPRESS)
     p.add_argument("--ns", help=argparse.SUPPRESS)
     p.add_argument("--domain", type=int, default=0, help=argparse.SUPPRESS)
@@ -855,7 +912,8 @@ def main() -> int:
         return echo_main(args.echo, args.ns, args.domain)
     if args.quick:
         args.samples, args.warmup, args.chunk, args.flood, args.flood_runs = 200, 50, 50, 0.3, 1
-    res = run(args)
+    with cpu_latency_request(args.cpu_latency_us):
+        res = run(args)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     print(write_results(res, out.with_suffix(".md"), out.with_suffix(".json")))

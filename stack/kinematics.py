@@ -123,8 +123,10 @@ class OmniKinematics:
         limit = self.max_wheel_speed if limit is None else limit
         if limit is None:
             return phi.copy(), np.ones(phi.shape[:-1])
-        peak = np.max(np.abs(phi), axis=-1)
-        scale = np.where(peak > limit, limit / np.where(peak > 0, peak, 1.0), 1.0)
+        if not limit > 0:
+            raise ValueError(f"saturate: limit = {limit!r}: expected a positive number")
+        # limit / limit is exactly 1, so speeds within the limit pass unchanged.
+        scale = limit / np.maximum(np.max(np.abs(phi), axis=-1), limit)
         return phi * scale[..., None], scale
 
 

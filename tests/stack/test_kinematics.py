@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -109,6 +110,20 @@ def test_saturation_uses_the_robot_limit_and_batches() -> None:
     unlimited = OmniKinematics(R, L, SPEC.wheel_angles)
     out2, scale2 = unlimited.saturate(phi)
     assert np.array_equal(out2, phi) and np.all(scale2 == 1)
+
+
+def test_saturation_of_tiny_speeds_is_exact_and_silent() -> None:
+    phi = np.array([5e-324, -1e-310, 0.0])  # limit / peak would overflow to inf
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out, scale = KIN.saturate(phi, 10.0)
+    assert scale == 1 and np.array_equal(out, phi)
+
+
+@pytest.mark.parametrize("limit", [0.0, -1.0, float("nan")])
+def test_saturation_refuses_a_limit_that_is_not_positive(limit: float) -> None:
+    with pytest.raises(ValueError, match="positive"):
+        KIN.saturate(np.ones(3), limit)
 
 
 @pytest.mark.parametrize(

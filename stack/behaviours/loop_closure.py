@@ -11,6 +11,7 @@ a dead-end corridor, or across a corner, it passes close by in another direction
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -60,6 +61,11 @@ class LoopClosure:
         return abs(wrap_angle(travel - self.anchor[1])) < self.loop_angle
 
 
+LapEvent = Literal["lap", "wall lost"] | None
+LAP: LapEvent = "lap"
+WALL_LOST: LapEvent = "wall lost"
+
+
 class LapCounter:
     """Counts a wall follower's laps round the boundary it follows.
 
@@ -75,27 +81,33 @@ class LapCounter:
         self.laps = 0
         self.walking = False  # a walk has started at a wall contact and is still in contact
         self.restarts = 0  # walks ended because the wall was lost
+        self.last_walk = 0.0  # m walked by the lap or walk that ended last
 
     def reset(self) -> None:
         """Forget the laps and the walk."""
-        self.laps, self.walking, self.restarts = 0, False, 0
+        self.laps, self.walking, self.restarts, self.last_walk = 0, False, 0, 0.0
 
-    def update(self, xy: npt.ArrayLike, state: str, travel: float | None) -> bool:
-        """Advance with the follower at `xy` in `state`, travelling along `travel` (rad);
-        True when this step completed a lap."""
+    def update(self, xy: npt.ArrayLike, state: str, travel: float | None) -> LapEvent:
+        """Advance with the follower at `xy` in `state`, travelling along `travel` (rad).
+
+        Returns LAP when this step completed a lap, WALL_LOST when it ended a walk (the
+        length of either is then `last_walk`), else None."""
         if state in ("lost", "seek"):
-            if self.walking:
-                self.walking = False
-                self.restarts += 1
-            return False
+            if not self.walking:
+                return None
+            self.walking = False
+            self.restarts += 1
+            self.last_walk = self.loop.walked
+            return WALL_LOST
         if state != "follow":
-            return False
+            return None
         if not self.walking:
             self.loop.start(xy)
             self.walking = True
-            return False
+            return None
         if not self.loop.update(xy, travel):
-            return False
+            return None
         self.laps += 1
+        self.last_walk = self.loop.walked
         self.loop.start(xy)
-        return True
+        return LAP

@@ -22,7 +22,7 @@ from omnizen.stack import msgs
 from omnizen.stack.behaviours.behaviour_node import BehaviourNode
 from omnizen.stack.behaviours.bug2 import ABORTED, REACHED, TIMED_OUT
 from omnizen.stack.behaviours.limits import Twist
-from omnizen.stack.behaviours.loop_closure import LapCounter
+from omnizen.stack.behaviours.loop_closure import LAP, WALL_LOST, LapCounter
 from omnizen.stack.behaviours.ranges import ObstacleMemory
 from omnizen.stack.behaviours.wallfollow import WallFollower
 from omnizen.stack.errors import ConfigError
@@ -101,11 +101,11 @@ class WallFollowNode(BehaviourNode):
     def _count_laps(self, pose: FloatArray) -> bool:
         """Track laps round the boundary followed; True once `laps` are complete."""
         counter = self.lap_counter
-        was_walking, walked = counter.walking, counter.loop.walked
-        if counter.update(pose[:2], self.follower.state, self.follower.travel):
-            self.log.info("lap completed", lap=counter.laps, of=self.laps, walked=round(walked, 2))
-        elif was_walking and not counter.walking:
-            self.log.info("wall lost: the lap starts again at the next wall", walked=round(walked, 2))
+        event = counter.update(pose[:2], self.follower.state, self.follower.travel)
+        if event == LAP:
+            self.log.info("lap completed", lap=counter.laps, of=self.laps, walked=round(counter.last_walk, 2))
+        elif event == WALL_LOST:
+            self.log.info("wall lost: the lap starts again at the next wall", walked=round(counter.last_walk, 2))
         return counter.laps >= self.laps
 
     def status(self) -> msgs.BehaviourStatus:

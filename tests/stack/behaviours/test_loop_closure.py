@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
-from omnizen.stack.behaviours.loop_closure import LapCounter, LoopClosure
+from omnizen.stack.behaviours.loop_closure import LAP, WALL_LOST, LapCounter, LoopClosure
 
 
 def walk(loop: LoopClosure, points: np.ndarray) -> int | None:
@@ -35,14 +36,20 @@ def circle(centre: tuple[float, float], radius: float, start: float, turns: floa
     return np.c_[centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)]
 
 
-def count_laps(counter: LapCounter, points: np.ndarray, states: list[str]) -> list[int]:
-    """Indices at which the counter completed a lap."""
-    done = []
+def lap_events(counter: LapCounter, points: np.ndarray, states: list[str]) -> list[tuple[int, str, float]]:
+    """(index, event, metres walked) for each step at which the counter reported an event."""
+    events = []
     for k in range(1, len(points)):
         d = points[k] - points[k - 1]
-        if counter.update(points[k], states[k], math.atan2(d[1], d[0])):
-            done.append(k)
-    return done
+        event = counter.update(points[k], states[k], math.atan2(d[1], d[0]))
+        if event is not None:
+            events.append((k, event, counter.last_walk))
+    return events
+
+
+def count_laps(counter: LapCounter, points: np.ndarray, states: list[str]) -> list[int]:
+    """Indices at which the counter completed a lap."""
+    return [k for k, event, _ in lap_events(counter, points, states) if event == LAP]
 
 
 def test_a_lap_round_a_square_closes_just_after_the_anchor() -> None:
@@ -67,6 +74,7 @@ def test_laps_of_a_followed_wall_are_counted_one_by_one() -> None:
     counter = LapCounter()
     done = count_laps(counter, points, ["follow"] * len(points))
     assert counter.laps == len(done) == 2  # the third would close past the points' end
+    assert 8.0 < counter.last_walk < 8.0 + 0.5 + 0.3  # the second lap's length
     assert 8.0 < 0.05 * (done[1] - done[0]) < 8.0 + 0.5 + 0.3  # the next lap walks from the last one's end
 
 
@@ -84,7 +92,9 @@ def test_a_circle_driven_with_the_wall_lost_is_not_a_lap() -> None:
     assert walk(loop_only, points[: len(along) + len(arc)]) is not None  # what LoopClosure alone sees
 
     counter = LapCounter()
-    assert count_laps(counter, points, states) == []  # the arc did not count, the lap is under way
+    events = lap_events(counter, points, states)
+    assert [e for _, e, _ in events] == [WALL_LOST]  # the arc did not count, the lap is under way
+    assert events[0][0] == len(along) and events[0][2] == pytest.approx(1.0, abs=0.06)
     assert counter.restarts == 1 and counter.walking
     more = square_laps(laps=1)[1:] + [1.0, 0.0]
     done = count_laps(counter, np.concatenate([points[-1:], more]), ["follow"] * (len(more) + 1))

@@ -7,8 +7,12 @@ distance driven, collisions, and the map against the world's occupancy raster:
 - free coverage: fraction of the *reachable free space* (cells the inflated robot can reach
   from the start in the true world) mapped free (≤ 25);
 - false obstacles: fraction of that space mapped occupied (≥ 65);
-- walls: fraction of obstacle cells facing the reachable space with an occupied cell in the
-  map within one cell.
+- walls: fraction of obstacle cells bordering the free space connected to the start with an
+  occupied cell in the map within one cell;
+- free (all): fraction of all the free space connected to the start mapped free, but for a
+  10 cm band along the walls (what the multi-process scenarios report as `free`).
+The scores are `omnizen.stack.scenario.map_agreement`'s (`free_centre`, `false_obstacles`,
+`walls`, `free`), the same the scenario runner reports for multi-process explorations.
 
 Run: .venv/bin/python benchmarks/bench_explore.py [--quick]
 Writes benchmarks/results/explore.md and explore.json.
@@ -24,44 +28,23 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-from scipy import ndimage
-
-from omnizen.planners.clearance import ClearanceMap, InflationConfig
-from omnizen.planners.gridgraph import cost_to_come
+from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig
 from omnizen.planners.planner import PlannerConfig
 from omnizen.sim.simulator import Simulator
-from omnizen.stack.gridmap import GridMap
 from omnizen.stack.mapping import MapperConfig, OccupancyMapper
 from omnizen.stack.navigation_loop import NavigationLoop
+from omnizen.stack.scenario import map_agreement
 
 RESULTS = Path(__file__).resolve().parent / "results"
 MAX_SIM_TIME = 900.0
 
 
-def scores(
-    truth: GridMap, built: GridMap, start: tuple[float, float], inflation: InflationConfig
-) -> dict[str, float]:
-    trav = ClearanceMap(truth, inflation).traversable
-    r, c = truth.world_to_cell(*start)
-    reach = np.isfinite(cost_to_come(trav, (int(r), int(c))))
-    # obstacle faces the robot drives past: occupied cells within the inflation radius (+2
-    # cells) of the space its centre can reach
-    near = ndimage.distance_transform_edt(~reach) * truth.resolution
-    faces = truth.occupied_mask() & (near <= inflation.inflation_radius + 2 * truth.resolution)
-    occ_map = ndimage.binary_dilation(built.occupied_mask(), structure=np.ones((3, 3), dtype=bool))
-    return {
-        "free_coverage": float((built.free_mask() & reach).sum() / reach.sum()),
-        "false_obstacles": float((built.occupied_mask() & reach).sum() / reach.sum()),
-        "walls": float((occ_map & faces).sum() / max(faces.sum(), 1)),
-    }
-
-
 def run(world: str, seed: int, lidar: bool) -> dict[str, object]:
     sim = Simulator(world, seed=seed, lidar=lidar)
     truth = sim.world.occupancy(0.05).to_gridmap()
-    # Planning through unknown space, as configs/explore.toml's planner does.
-    inflation = InflationConfig(robot_radius=sim.robot.chassis_radius, safety_margin=0.05, unknown_is_free=True)
+    # Planning through unknown space with the preferred margin, as the explore group's nodes do.
+    inflation = InflationConfig(robot_radius=sim.robot.chassis_radius, safety_margin=0.05,
+                                preferred_margin=NODE_PREFERRED_MARGIN, unknown_is_free=True)
     mapper = OccupancyMapper(
         MapperConfig(width=truth.width, height=truth.height, origin=truth.origin)
     )
@@ -79,11 +62,10 @@ def run(world: str, seed: int, lidar: bool) -> dict[str, object]:
         "collisions": res.collisions,
         "min_clearance": round(res.min_clearance, 3),
     }
+    scores = map_agreement(sim.world, mapper.to_gridmap().to_msg(), inflation=inflation)
     out.update(
-        {
-            k: round(v, 4)
-            for k, v in scores(truth, mapper.to_gridmap(), sim.world.start[:2], inflation).items()
-        }
+        free_coverage=round(scores["free_centre"], 4), false_obstacles=round(scores["false_obstacles"], 4),
+        walls=round(scores["walls"], 4), free_all=round(scores["free"], 4),
     )
     return out
 
@@ -112,13 +94,13 @@ def main(argv: list[str] | None = None) -> int:
         "free space mapped free.",
         f"Run took {wall:.0f} s wall; load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end (2 cores, shared).",
         "",
-        "| world | seed | sensors | outcome | sim s | wall s | driven m | collisions | free coverage | false obstacles | walls |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| world | seed | sensors | outcome | sim s | wall s | driven m | collisions | free coverage | false obstacles | walls | free (all) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         lines.append(
             f"| {r['world']} | {r['seed']} | {r['sensors']} | {r['outcome']} | {r['sim_time']} | {r['wall_time']} | "
-            f"{r['distance']} | {r['collisions']} | {r['free_coverage']:.3f} | {r['false_obstacles']:.4f} | {r['walls']:.3f} |"
+            f"{r['distance']} | {r['collisions']} | {r['free_coverage']:.3f} | {r['false_obstacles']:.4f} | {r['walls']:.3f} | {r['free_all']:.3f} |"
         )
     for sensors in ("sonar+ir", "sonar+ir+lidar"):
         sel = [r for r in rows if r["sensors"] == sensors]

@@ -19,7 +19,7 @@ import time
 from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 import zenoh
@@ -30,9 +30,12 @@ from omnizen.stack.errors import ConfigError, DecodeError
 from omnizen.stack.group import GroupConfig, load_group
 from omnizen.stack.introspect import open_session, token_alive
 from omnizen.stack.node import endpoint_token_key, topic_key
-from omnizen.stack.robot import config_path
+from omnizen.stack.robot import config_path, load_robot
 from omnizen.stack.supervisor import Supervisor
 from omnizen.stack.transport import TransportConfig
+
+if TYPE_CHECKING:
+    from omnizen.planners.clearance import InflationConfig
 
 BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore")
 SUCCESS = {"reached"}
@@ -215,7 +218,8 @@ def pose_rmse(truth: np.ndarray, estimate: np.ndarray) -> float:
 
 
 def map_agreement(world: Any, grid: msgs.OccupancyGrid, free_below: int = 25,
-                  occupied_above: int = 65, band: float = 0.10) -> dict[str, float]:
+                  occupied_above: int = 65, band: float = 0.10,
+                  inflation: InflationConfig | None = None) -> dict[str, float]:
     """How well a built map matches the world, scored on the world rasterised at the map's
     resolution:
 
@@ -223,21 +227,28 @@ def map_agreement(world: Any, grid: msgs.OccupancyGrid, free_below: int = 25,
       map reads free, leaving out a `band` (m) along the walls, where a 15° sonar cone cannot
       place a wall to better than a couple of cells;
     - `free_strict`: the same with no band;
+    - `free_centre`: share of the cells the robot's centre can reach (the world inflated by
+      `inflation`, default the robot's radius + 0.05 m; connected to the start) read free:
+      the space a frontier explorer drives through, so what it can be sure to map;
+    - `false_obstacles`: share of those cells read occupied;
     - `walls`: share of the occupied cells bordering the reachable space with a cell read
-      occupied within one cell of them (the cone again; as benchmarks/bench_explore.py scores);
+      occupied within one cell of them (the cone again);
     - `walls_strict`: the share read occupied on the cell itself.
 
-    Unknown counts as wrong everywhere.
+    Unknown counts as wrong everywhere. benchmarks/bench_explore.py scores its runs with this.
     """
     from scipy import ndimage
 
+    from omnizen.planners.clearance import ClearanceMap, InflationConfig
     from omnizen.stack.gridmap import GridMap
 
     built = GridMap.from_msg(grid)
     truth = world.occupancy(built.resolution)
-    labels, _ = ndimage.label(~truth.grid)
     start_rc = tuple(int(v) for v in truth.cell_of(world.start[:2]))
-    reachable = labels == labels[start_rc]
+    reachable = _connected(~truth.grid, start_rc)
+    if inflation is None:
+        inflation = InflationConfig(robot_radius=load_robot().chassis_radius)
+    centre = _connected(ClearanceMap(truth.to_gridmap(), inflation).traversable, start_rc)
     border = ndimage.binary_dilation(reachable, structure=np.ones((3, 3), bool)) & truth.grid
     clear = ndimage.distance_transform_edt(~truth.grid) * built.resolution > band + 1e-9
     gx, gy = truth.cell_centers()
@@ -256,7 +267,17 @@ def map_agreement(world: Any, grid: msgs.OccupancyGrid, free_below: int = 25,
         return float((cells & good).sum() / max(1, cells.sum()))
 
     return {"free": share(reachable & clear, known_free), "free_strict": share(reachable, known_free),
+            "free_centre": share(centre, known_free), "false_obstacles": share(centre, occupied),
             "walls": share(border, near_occupied), "walls_strict": share(border, occupied)}
+
+
+def _connected(cells: np.ndarray, start_rc: tuple[int, ...]) -> np.ndarray:
+    """The cells 4-connected to `start_rc` (none if the start is not among them). A* moves
+    diagonally only where it could go round by the two orthogonal cells: the same sets."""
+    from scipy import ndimage
+
+    labels, _ = ndimage.label(cells)
+    return labels == labels[start_rc] if labels[start_rc] else np.zeros_like(cells, dtype=bool)
 
 
 def reference_path(world: Any, start: tuple[float, float], goal: tuple[float, float]) -> tuple[bool, float | None]:

@@ -69,6 +69,8 @@ def test_explore_then_plan_on_the_saved_map(run_scenario: Scenario, tmp_path: Pa
     assert result["outcome"] == "reached" and code == 0, result  # no reachable frontier left
     assert result["collisions"] == 0
     assert result["map_agreement"]["free"] > 0.90
+    assert result["map_agreement"]["free_centre"] > 0.95  # all the robot can drive through (bench_explore's target)
+    assert result["map_agreement"]["false_obstacles"] < 0.02
     assert result["map_agreement"]["walls"] > 0.85  # faces mapped to within a cell (0.92-0.97 in 7 runs)
     assert (tmp_path / "room_map.yaml").exists() and (tmp_path / "room_map.pgm").exists()
 

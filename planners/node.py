@@ -7,7 +7,8 @@
 - "No path" publishes an empty path for that goal_id (the follower then reports outcome
   no_path on behaviour/status) and a `status/<name>` warning carrying the reason.
 - Each new `map` is checked against the current path from the robot onward; if the robot's
-  footprint would now hit an obstacle, it re-plans. It also re-plans (at most every
+  footprint would now hit an obstacle, or a path planned with the preferred margin has lost
+  more than the safety margin's worth of it (`Planner.path_blocked`), it re-plans. It also re-plans (at most every
   `replan_period`) while the follower reports it is blocked by a close range reading.
 - The follower's `reached` (same goal_id) ends the goal.
 
@@ -81,6 +82,7 @@ class PlannerNode(Node):
         self.pose: np.ndarray | None = None
         self.goal: msgs.Goal | None = None
         self.path = np.zeros((0, 3))
+        self.path_margin: float | None = None  # the clearance `path` was planned with
         self._last_plan = -math.inf
         self.plans = 0
         self.failures = 0
@@ -109,7 +111,7 @@ class PlannerNode(Node):
             return
         if len(self.path) == 0:
             self.replan("map arrived")
-        elif self.planner.path_blocked(self.path, self._progress_index()):
+        elif self.planner.path_blocked(self.path, self._progress_index(), self.path_margin):
             self.replan("path blocked by the new map")
 
     def on_goal(self, msg: msgs.Goal) -> None:
@@ -156,6 +158,7 @@ class PlannerNode(Node):
         self.plans += 1
         if res.ok:
             self.path = res.poses
+            self.path_margin = float(res.details["margin"])
             self.log.info(
                 "planned",
                 why=why,

@@ -275,15 +275,25 @@ class Planner:
         assert self.cmap is not None
         return bool(self.cmap.segments_min_clearance(a, b)[0] >= self.config.inflation.robot_radius)
 
-    def path_blocked(self, poses: npt.ArrayLike, from_index: int = 0) -> bool:
-        """Whether a planned path (from vertex `from_index` on) now runs the robot's footprint
-        into obstacles of the current map: the re-plan trigger. Only the footprint counts, not
-        the safety margin, so a path that merely grazes the margin does not thrash re-planning.
+    def path_blocked(
+        self, poses: npt.ArrayLike, from_index: int = 0, margin: float | None = None
+    ) -> bool:
+        """Whether a planned path (from vertex `from_index` on) has lost its room on the
+        current map: the re-plan trigger. `margin` is the clearance it was planned with
+        (`details["margin"]`; default the safety margin).
+
+        A path planned at the safety margin is blocked only once it runs the robot's footprint
+        into an obstacle, so that one grazing the margin does not thrash re-planning. A path
+        planned with the preferred margin is blocked once the new map has taken more than the
+        safety margin's worth of that room: there was room for it, and a sonar map often
+        places a thin wall's end a cell or two short until the robot is close.
         """
         if self.cmap is None:
             return False
         p = np.asarray(poses, dtype=np.float64)[from_index:, :2]
         if len(p) < 2:
             return False
+        inflation = self.config.inflation
+        room = max((inflation.safety_margin if margin is None else margin) - inflation.safety_margin, 0.0)
         clear = self.cmap.segments_min_clearance(p[:-1], p[1:])
-        return bool((clear < self.config.inflation.robot_radius).any())
+        return bool((clear < inflation.robot_radius + room).any())

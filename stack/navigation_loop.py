@@ -86,6 +86,7 @@ class NavigationLoop:
         self.truth: list[FloatArray] = []
         self.min_clearance = math.inf
         self.plans = 0
+        self.path_margin: float | None = None  # the clearance the current path was planned with
 
     # -- plumbing -----------------------------------------------------------------------------
     def pose(self) -> FloatArray:
@@ -132,6 +133,7 @@ class NavigationLoop:
         self.plans += 1
         if res.ok:
             self.follower.set_path(res.poses)
+            self.path_margin = float(res.details["margin"])
         else:
             self.follower.clear()
         return res.ok
@@ -175,7 +177,7 @@ class NavigationLoop:
                 if grid is None:
                     self.planner.set_map(self.current_map())
                 blocked = self.follower.state == BLOCKED or self.planner.path_blocked(
-                    self.follower.path
+                    self.follower.path, margin=self.path_margin
                 )
                 if blocked and not self._plan(target):
                     return self._result("no_path", t0)
@@ -228,7 +230,7 @@ class NavigationLoop:
             )
             timed_out = current is not None and self.sim.time - started > 60.0
             blocked = self.follower.state == BLOCKED or (
-                current is not None and self.planner.path_blocked(self.follower.path)
+                current is not None and self.planner.path_blocked(self.follower.path, margin=self.path_margin)
             )
             if reached and not stale and not arrived_look:
                 self.look_around()  # arrived: give the narrow sensors a full view first

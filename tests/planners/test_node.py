@@ -100,6 +100,25 @@ def test_replans_when_the_map_blocks_the_path_and_when_the_follower_is_blocked(n
     assert node.goal is None
 
 
+def test_replans_when_the_map_takes_the_room_a_path_was_planned_with(node):
+    node.on_map(walled_box(6.0, 4.0, 0.05).to_msg())
+    node.on_pose(_pose(1.0, 2.0))
+    node.on_goal(msgs.Goal(x=5.0, y=2.0, goal_id=6))
+    assert node.path_margin == 0.15  # the node's preferred margin: the room was there
+    grid = walled_box(6.0, 4.0, 0.05)
+    add_box(grid, 2.95, 2.0 + 0.32, 3.05, 4.0)  # a wall's end 0.32 m beside the path
+    node.on_map(grid.to_msg())
+    assert len(node.path_pub.sent) == 2  # outside the footprint and the safety margin: re-planned all the same
+    second = node.path_pub.sent[-1].poses[:, :2]
+    t = np.linspace(0.0, 1.0, 50)[:, None, None]
+    points = (second[:-1] + t * (second[1:] - second[:-1])).reshape(-1, 2)  # along every segment
+    dx = np.maximum(np.abs(points[:, 0] - 3.0) - 0.05, 0.0)
+    dy = np.maximum(2.32 - points[:, 1], 0.0)
+    assert np.hypot(dx, dy).min() > 0.25 + 0.15 - 0.05  # the preferred room again (within a cell)
+    node.on_map(grid.to_msg())  # the same map again: that path stands
+    assert len(node.path_pub.sent) == 2
+
+
 def test_stop_goal_sends_an_empty_path(node):
     node.on_map(walled_box(6.0, 4.0, 0.05).to_msg())
     node.on_pose(_pose(1.0, 2.0))

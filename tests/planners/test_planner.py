@@ -129,6 +129,28 @@ def test_path_blocked_detects_new_obstacles():
     assert replanned.ok and not planner.path_blocked(replanned.poses)
 
 
+def test_a_path_that_had_room_is_replanned_when_the_map_takes_it():
+    grid = walled_box(6.0, 3.0, 0.05)
+    planner = _roomy_planner("astar", preferred=0.15)
+    planner.set_map(grid)
+    res = planner.plan((1.0, 1.5), (5.0, 1.5))
+    assert res.ok and res.details["margin"] == 0.15
+    # A wall end turns up 0.32 m beside the path: outside the footprint and the safety
+    # margin (0.25 + 0.05 m), inside the room the path was planned with (0.25 + 0.15 m).
+    add_box(grid, 2.95, 1.5 + 0.32, 3.05, 3.0)
+    planner.set_map(grid)
+    assert not planner.path_blocked(res.poses)  # as if planned at the safety margin
+    assert planner.path_blocked(res.poses, margin=res.details["margin"])
+    replanned = planner.plan((1.0, 1.5), (5.0, 1.5))
+    assert replanned.ok and replanned.details["margin"] == 0.15
+    assert not planner.path_blocked(replanned.poses, margin=replanned.details["margin"])
+    # Only losing more than the safety margin's worth of the room counts: 0.42 m is kept.
+    moved = walled_box(6.0, 3.0, 0.05)
+    add_box(moved, 2.95, 1.5 + 0.42, 3.05, 3.0)
+    planner.set_map(moved)
+    assert not planner.path_blocked(res.poses, margin=res.details["margin"])
+
+
 def test_smoothing_never_lengthens_and_stays_valid():
     grid = random_obstacle_map(4)
     planner = _planner("astar")

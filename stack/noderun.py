@@ -2,7 +2,8 @@
 
 This is what the supervisor starts for each `[nodes.X]` entry (and what a user can run by
 hand). It builds the node from its parameters, spins it, and shuts it down cleanly on
-SIGINT/SIGTERM. A configuration error exits with code 2 and one clear line.
+SIGINT/SIGTERM; a shutdown that takes more than SHUTDOWN_DEADLINE_S is ended by SIGALRM.
+A configuration error exits with code 2 and one clear line.
 """
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ import json
 import os
 import signal
 import sys
+import threading
+import time
+from collections.abc import Callable
 from typing import Any
 
 from omnizen.stack.errors import ConfigError
@@ -55,6 +59,50 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# After SIGINT/SIGTERM a node has this long to shut down cleanly before the kernel ends it.
+# A supervisor escalates to SIGKILL itself; this covers a node whose supervisor is gone
+# (killed: its children get SIGTERM through PR_SET_PDEATHSIG) and nobody is left to.
+SHUTDOWN_DEADLINE_S = 3
+# Set by the supervisor to its pid: a node whose parent is no longer that pid shuts down,
+# in case the death signal was lost (a SIGTERM that lands between fork and exec is taken by
+# the supervisor's own handler, copied into the child, and never acted on).
+SUPERVISOR_PID_ENV = "OMNIZEN_SUPERVISOR_PID"
+
+
+class Shutdown:
+    """Ends a node: a clean shutdown first, then the kernel after SHUTDOWN_DEADLINE_S."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.armed = False
+
+    def request(self, *_signal: object) -> None:
+        """A signal handler (and safe from other threads): shut down, with a deadline."""
+        self.node.request_shutdown()
+        if not self.armed:
+            self.armed = True
+            # SIGALRM's default action ends the process in the kernel, whatever its threads
+            # are doing: no Python needs to run, so a shutdown hung in a C call ends too.
+            signal.alarm(SHUTDOWN_DEADLINE_S)
+
+    def supervisor_gone(self) -> None:
+        self.node.log.warning("supervisor gone: shutting down")
+        self.request()
+
+
+def watch_parent(pid: int, on_gone: Callable[[], None], period: float = 0.2) -> threading.Thread:
+    """Call `on_gone()` (from a daemon thread) once this process's parent is no longer `pid`."""
+
+    def watch() -> None:
+        while os.getppid() == pid:
+            time.sleep(period)
+        on_gone()
+
+    thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
+    thread.start()
+    return thread
+
+
 def make_node(args: argparse.Namespace) -> Node:
     cls = load_class(args.cls)
     try:
@@ -78,11 +126,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
 
-    def on_signal(signum: int, _frame: object) -> None:
-        node.request_shutdown()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
+    shutdown = Shutdown(node)
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, shutdown.request)
+    signal.signal(signal.SIGTERM, shutdown.request)
+    supervisor = os.environ.get(SUPERVISOR_PID_ENV, "")
+    if supervisor.isdigit() and int(supervisor) == os.getppid():
+        watch_parent(int(supervisor), shutdown.supervisor_gone)
     try:
         node.spin()
     except ConfigError as exc:

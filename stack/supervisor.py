@@ -3,7 +3,9 @@
 - each node is its own OS process (`python -m omnizen.stack.noderun ...`), in its own process
   group so a terminal Ctrl-C reaches only the supervisor, which then stops nodes in reverse
   start order: SIGTERM, a grace period, then SIGKILL;
-- children die with the supervisor even if it is SIGKILLed (PR_SET_PDEATHSIG);
+- children die with the supervisor even if it is SIGKILLed (PR_SET_PDEATHSIG; and each node
+  watches that its parent is still the supervisor, and ends itself 3 s after a signal if its
+  clean shutdown hangs: omnizen.stack.noderun);
 - nodes start in dependency order, each waiting for the liveliness of the nodes it is `after`;
 - restart policies never / on-failure / always, with exponential backoff and a cap; a
   `required` node that fails for good takes the group down with a non-zero exit;
@@ -32,6 +34,7 @@ import zenoh
 
 from omnizen.stack.group import GroupConfig, NodeConfig
 from omnizen.stack.node import node_token_key
+from omnizen.stack.noderun import SUPERVISOR_PID_ENV
 from omnizen.stack.transport import TransportConfig, open_session, tcp_endpoint_open
 
 COLOURS = ["\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[31m", "\033[96m", "\033[92m"]
@@ -192,7 +195,8 @@ class Supervisor:
     def _spawn(self, child: Child) -> None:
         cfg = child.config
         env = {**os.environ, **self.transport.to_env(), **self.extra_env,
-               "OMNIZEN_NS": self.group.namespace, "PYTHONUNBUFFERED": "1"}
+               "OMNIZEN_NS": self.group.namespace, "PYTHONUNBUFFERED": "1",
+               SUPERVISOR_PID_ENV: str(os.getpid())}
         log = None
         if cfg.log_file:
             path = self.log_dir / cfg.log_file

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from omnizen.stack import msgs
@@ -27,3 +28,13 @@ class Relay(Node):
 
     def on_tick(self) -> None:
         self.beat.publish(msgs.Clock(time=self.now()))
+
+
+class HangsOnShutdown(Node):
+    """A node whose shutdown hook never returns (as if a close hung)."""
+
+    def __init__(self, name: str = "stubborn", **kw: Any) -> None:
+        super().__init__(name, **kw)
+
+    def on_shutdown(self) -> None:
+        time.sleep(3600)

@@ -72,6 +72,18 @@ class Launched:
         return {m[0]: int(m[1]) for m in re.findall(r"started (\S+) \(pid (\d+)\)", self.output())}
 
 
+def process_state(pid: int) -> str:
+    """What a process is doing, for a failure message: its command, state and kernel wait."""
+    def read(name: str) -> str:
+        try:
+            return Path(f"/proc/{pid}/{name}").read_text().replace("\0", " ").strip()
+        except OSError:
+            return "?"
+
+    state = next((line for line in read("status").splitlines() if line.startswith("State:")), "State: ?")
+    return f"pid {pid} [{read('cmdline')[:160]}] {state} wchan={read('wchan')}"
+
+
 def pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

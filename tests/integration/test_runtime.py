@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -16,8 +17,9 @@ import zenoh
 from omnizen.stack import msgs
 from omnizen.stack.introspect import open_session
 from omnizen.stack.node import node_token_key, topic_key
+from omnizen.stack.noderun import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV
 
-from .conftest import REPO, pid_alive
+from .conftest import REPO, pid_alive, process_state
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -123,7 +125,57 @@ def test_children_die_even_if_the_supervisor_is_killed(network, launch) -> None:
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline and any(pid_alive(p) for p in pids.values()):
         time.sleep(0.05)
-    assert not [p for p in pids.values() if pid_alive(p)]
+    assert not {name: process_state(p) for name, p in pids.items() if pid_alive(p)}
+
+
+def test_a_node_whose_shutdown_hangs_is_ended_by_its_deadline(network, launch) -> None:
+    group = launch("""
+        [group]
+        name = "hangs"
+        [nodes.stubborn]
+        class = "tests.nodes:HangsOnShutdown"
+    """)
+    group.wait_for(r"started stubborn")
+    with open_session(network.transport) as s:
+        Liveliness(s, network.ns).wait(("alive", "stubborn"))  # spinning, its handlers in place
+    pid = group.pids()["stubborn"]
+    group.proc.kill()  # no supervisor left to escalate: the node gets SIGTERM and hangs
+    group.proc.wait()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < SHUTDOWN_DEADLINE_S + 5 and pid_alive(pid):
+        time.sleep(0.05)
+    assert not pid_alive(pid), process_state(pid)
+    assert time.monotonic() - t0 > SHUTDOWN_DEADLINE_S - 1  # it did hang, until its deadline
+
+
+def test_a_node_shuts_down_when_its_supervisor_is_gone_even_without_a_death_signal(network) -> None:
+    # A shell stands in for a supervisor whose death signal was lost: it sets no
+    # PR_SET_PDEATHSIG, so killing it sends the node nothing.
+    router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.router", "--listen", *network.transport.connect],
+                              env=network.env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    shell = subprocess.Popen(
+        ["sh", "-c", f'{SUPERVISOR_PID_ENV}=$$ "$0" -m omnizen.stack.noderun tests.nodes:Relay --ns {network.ns} '
+                     '& echo $!; wait', sys.executable],
+        env=network.env, cwd=REPO, stdout=subprocess.PIPE, text=True,
+    )
+    pid: int | None = None
+    try:
+        assert shell.stdout is not None
+        pid = int(shell.stdout.readline())
+        with open_session(network.transport) as s:
+            Liveliness(s, network.ns).wait(("alive", "relay"))
+        shell.kill()
+        shell.wait()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 5 and pid_alive(pid):
+            time.sleep(0.05)
+        assert not pid_alive(pid), process_state(pid)
+    finally:
+        if pid is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        router.terminate()
+        router.wait(10)
 
 
 def test_a_required_node_that_fails_for_good_takes_the_group_down(launch) -> None:

@@ -694,7 +694,8 @@ CPU_DMA_LATENCY = Path("/dev/cpu_dma_latency")
 
 
 def cpu_idle_state(latency_request_us: int | None) -> dict[str, Any]:
-    """How idle CPUs sleep: on a VM, a halted vCPU wakes slowly and with cold caches."""
+    """How idle CPUs sleep: on this VM an idle vCPU halts at once, and code run after it wakes
+    is several times slower (docs/performance.md, "The idle vCPU")."""
 
     def read(path: str) -> str | None:
         with contextlib.suppress(OSError):

@@ -16,6 +16,11 @@ kinematics node), so the lag is the whole chain's: sensors → fusion → behavi
 and "max" means as fast as the slowest link keeps up. A sim with no
 controller (or whose controller died) runs freely. Deadman: wheels are zeroed when
 cmd/wheels has been silent for `deadman` s of sim time.
+
+Lockstep (a node built with `lockstep=True`, as `omnizen scenario` runs it): the simulator is
+the coordinator of omnizen.stack.lockstep. After each physics chunk it runs the rounds until
+every node has handled everything the step caused, so the control lag above is zero and a run
+is the same whatever the machine's load; `speed` still paces it (default "max").
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from omnizen.sim.sensors import (
 from omnizen.sim.simulator import Simulator
 from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
+from omnizen.stack.lockstep import DEFAULT_TIMEOUT, LockstepCoordinator
 from omnizen.stack.node import Node
 
 # sensor name -> (topic, frame)
@@ -116,6 +122,8 @@ class ControlGate:
 class SimNode(Node):
     """MuJoCo simulator node (see the module docstring)."""
 
+    owns_time = True
+
     def __init__(self, name: str = "sim", **kw: Any) -> None:
         super().__init__(name, **kw)
         world = self.declare_param("world", "maze", "shipped world name or world file path")
@@ -143,7 +151,12 @@ class SimNode(Node):
                 self.subscribe(self.start_on, self.on_start_signal)
             except (KeyError, ValueError) as exc:
                 raise ConfigError(f"sim: start_on = {self.start_on!r}: {exc}") from exc
+        self.lockstep_timeout = self.declare_param(
+            "lockstep_timeout", DEFAULT_TIMEOUT, "wall s a node may take for one lockstep round")
+        self.lockstep_wait_for: list[str] = self.declare_param(
+            "lockstep_wait_for", [], "lockstep: nodes that must take part before sim time starts")
         self.stalled = 0.0  # wall seconds spent waiting for the controller
+        self.coordinator: LockstepCoordinator | None = None
         self.log.info("simulator ready", world=self.sim.world.name, speed=self.speed, lidar=self.sim.lidar)
 
     def on_start_signal(self, msg: msgs.Message) -> None:
@@ -176,8 +189,10 @@ class SimNode(Node):
 
     def spin(self, until: Any = None) -> None:
         """Step, publish and serve subscriptions until shutdown (paced by `speed`)."""
-        self.params.check_unknown()
-        self.on_start()
+        if self.lockstep is not None:
+            self.spin_lockstep(until)
+            return
+        self.begin()
         self.publish_readings(list(self.sim.sensors().items()))
         self.publish_clock()
         wall0, sim0 = time.monotonic(), self.sim.time
@@ -205,3 +220,57 @@ class SimNode(Node):
                 if ahead < -0.25:  # too slow to keep up: don't burst to catch up
                     wall0, sim0 = now, self.sim.time
             self.advance()
+
+    def spin_lockstep(self, until: Any = None) -> None:
+        """Lockstep: step physics, then run the rounds of that step; until shutdown or `until()`.
+
+        Held at the start (`start_on`), sim time stays at 0 and the rounds run whenever a node
+        has published something, with a clock tick every 0.1 s wall for nodes that act on it.
+        """
+        self.begin()
+        assert self.lockstep is not None
+        coord = self.coordinator = LockstepCoordinator(self.ns, self.bus, self.lockstep, self.log,
+                                                      timeout=self.lockstep_timeout)
+        required = set(self.lockstep_wait_for)
+        last_clock = last_note = -math.inf
+        started = False
+        wall0 = sim0 = 0.0
+        try:
+            while not self.shutting_down and not (until and until()):
+                if not started and not coord.wait_members(0.0, required):  # the group is starting
+                    if time.monotonic() - last_note > 5.0:
+                        self.log.info("lockstep: waiting for nodes", missing=sorted(required - set(coord.members())),
+                                      unadmitted=coord.waiting_for_hello())
+                        last_note = time.monotonic()
+                    self.spin_once(0.02)
+                    continue
+                if not self.running:
+                    if coord.pending():
+                        coord.settle(self.sim.time, timers=False)
+                    elif time.monotonic() - last_clock > 0.1:
+                        coord.wait_members(0.0)
+                        self.publish_clock()
+                        last_clock = time.monotonic()
+                    else:
+                        self.spin_once(0.005)
+                    continue
+                if not started:  # the first step: every node that holds a token takes part
+                    started = True
+                    if not coord.wait_members(2.0, required):
+                        self.log.warning("lockstep: starting without", nodes=coord.waiting_for_hello())
+                    self.publish_readings(list(self.sim.sensors().items()))
+                    self.publish_clock()
+                    coord.settle(self.sim.time)
+                    wall0, sim0 = time.monotonic(), self.sim.time
+                    continue
+                self.spin_once(0.0)  # what arrives from outside the group (a CLI, teleop)
+                if math.isfinite(self.speed):
+                    ahead = wall0 + (self.sim.time - sim0) / self.speed - time.monotonic()
+                    if ahead > 0:
+                        time.sleep(ahead)
+                    elif ahead < -0.25:  # too slow to keep up: don't burst to catch up
+                        wall0, sim0 = time.monotonic(), self.sim.time
+                self.advance()
+                coord.settle(self.sim.time)
+        finally:
+            coord.close()

@@ -6,6 +6,7 @@ Schema::
     name = "sim"
     namespace = "sbu"            # topic prefix
     use_sim_time = true          # nodes follow {ns}/clock
+    lockstep = false             # sim time waits for every node (omnizen.stack.lockstep)
     include = ["base.toml"]      # other groups, relative to this file; this file wins
     router = "auto"              # auto: use a router at the endpoint, start one if none; "none"
 
@@ -35,7 +36,7 @@ from omnizen.stack.configfile import read_toml
 from omnizen.stack.errors import ConfigError
 
 RESTART_POLICIES = ("never", "on-failure", "always")
-GROUP_KEYS = {"name", "namespace", "use_sim_time", "include", "router", "description"}
+GROUP_KEYS = {"name", "namespace", "use_sim_time", "lockstep", "include", "router", "description"}
 NODE_KEYS = {
     "class", "command", "restart", "max_restarts", "backoff", "required", "after", "enabled",
     "log_file", "params", "use_sim_time", "stop_timeout",
@@ -68,6 +69,10 @@ class GroupConfig:
     router: str
     nodes: dict[str, NodeConfig]
     source: str
+    lockstep: bool = False  # the sim-time nodes run in the simulator's rounds
+
+    def uses_sim_time(self, node: NodeConfig) -> bool:
+        return self.use_sim_time if node.use_sim_time is None else node.use_sim_time
 
     def start_order(self) -> list[NodeConfig]:
         """Nodes sorted so each starts after the ones it names in `after`."""
@@ -214,6 +219,9 @@ def load_group(path: str | Path, overrides: dict[str, dict[str, Any]] | None = N
         router=_expect(g.get("router", "auto"), str, f"{where} router", "'auto', 'none' or an endpoint"),
         nodes=nodes,
         source=str(path),
+        lockstep=_expect(g.get("lockstep", False), bool, f"{where} lockstep", "true/false"),
     )
+    if group.lockstep and not group.use_sim_time:
+        raise ConfigError(f"{where} lockstep = true needs use_sim_time = true")
     group.start_order()  # reject cycles now, not at launch
     return group

@@ -1,8 +1,11 @@
 """The Node base class every omnizen process is built on.
 
-A node owns one Zenoh session (a peer), publishes and subscribes typed messages under its
-namespace, runs timers on its clock (sim time or wall time), reads declared parameters,
-announces itself with a liveliness token `{ns}/@node/<name>`, and shuts down cleanly.
+A node owns one bus (omnizen.stack.bus: a Zenoh session, a peer, or the in-memory bus of an
+in-process run), publishes and subscribes typed messages under its namespace, runs timers on
+its clock (sim time or wall time), reads declared parameters, announces itself with a
+liveliness token `{ns}/@node/<name>`, and shuts down cleanly. In a lockstep group
+(omnizen.stack.lockstep) the same callbacks and timers run in the rounds the simulator
+calls, in a canonical order; a node's code does not change.
 
 Threading: Zenoh delivers samples on its own threads. The node decodes them there, then
 hands them to the executor (the thread that calls `spin()`), which also runs the timers.
@@ -12,6 +15,7 @@ times except while the executor is blocked waiting for work; a sample that arriv
 with nothing queued, runs its callback directly on the Zenoh thread that decoded it. This
 saves a thread wake-up per message (the main cost of a hand-off on a loaded machine) and
 changes nothing else: timers, `call_soon` and everything queued still run on the executor.
+On the in-memory bus, which delivers on the publisher's thread, callbacks run at once.
 
 Sketch of a node::
 
@@ -27,6 +31,7 @@ Sketch of a node::
 from __future__ import annotations
 
 import contextlib
+import math
 import queue
 import threading
 import time
@@ -34,13 +39,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
-import zenoh
-import zenoh.ext as zext
-
 from omnizen.stack import msgs
+from omnizen.stack.bus import Bus, ZenohBus
 from omnizen.stack.clock import Clock
 from omnizen.stack.errors import DecodeError
 from omnizen.stack.exit_hooks import close_before_exit
+from omnizen.stack.lockstep import Go, LockstepPort
 from omnizen.stack.log import NodeLogger, RateLimited
 from omnizen.stack.params import Params
 from omnizen.stack.transport import TransportConfig
@@ -96,16 +100,10 @@ class TypedPublisher(Generic[M]):
         self._seq = 0
         self._encode = msgs.encoder(msg_type)
         self._now = node.now
-        self._pub: Any
-        if latched:
-            self._pub = zext.declare_advanced_publisher(
-                node.session, self.key, cache=zext.CacheConfig(max_samples=1), publisher_detection=True
-            )
-        else:
-            self._pub = node.session.declare_publisher(self.key)
-        self._token = node.session.liveliness().declare_token(
-            endpoint_token_key(node.ns, "pub", node.name, msg_type.TYPE, topic)
-        )
+        self._lockstep = node.lockstep
+        self._attachment = node.lockstep.attachment if node.lockstep else None
+        self._pub = node.bus.publisher(self.key, latched=latched, block=node.lockstep is not None)
+        self._token = node.bus.token(endpoint_token_key(node.ns, "pub", node.name, msg_type.TYPE, topic))
 
     def publish(self, msg: M, stamp: float | None = None) -> None:
         """Send `msg`; its header gets the node's time (or `stamp`), the next seq and the frame."""
@@ -117,8 +115,10 @@ class TypedPublisher(Generic[M]):
         header.seq = seq
         if not header.frame:
             header.frame = self.frame
-        self._pub.put(self._encode(msg))
+        self._pub.put(self._encode(msg), self._attachment)
         self.node.stats.published += 1
+        if self._lockstep is not None:
+            self._lockstep.published(self.topic, seq)
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
@@ -160,7 +160,11 @@ class Node(metaclass=_ClosesOnFailedInit):
         params: dict[str, Any] | None = None,
         transport: TransportConfig | None = None,
         use_sim_time: bool = False,
+        bus: Bus | None = None,
+        lockstep: bool = False,
     ) -> None:
+        """`bus`: the transport (default: a Zenoh session per `transport`). `lockstep`: run in
+        the simulator's rounds (omnizen.stack.lockstep); needs `use_sim_time`."""
         self.name = name
         self.ns = ns.strip("/")
         self.params = Params(params, where=f"node '{name}'")
@@ -178,16 +182,32 @@ class Node(metaclass=_ClosesOnFailedInit):
         self._stop = threading.Event()
         self._decode_log = RateLimited(2.0)
         self._callback_log = RateLimited(2.0)
+        if lockstep and not use_sim_time:
+            raise ValueError(f"node '{name}': lockstep runs on sim time (use_sim_time=True)")
         self.transport = transport or TransportConfig.from_env()
-        self.session = zenoh.open(self.transport.zenoh_config())
+        self.bus: Bus = bus if bus is not None else ZenohBus.open(self.transport.zenoh_config())
         # A node nobody closed still lets its process exit (it undeclares first: an
         # advanced subscriber outlives a bare session.close()).
         self._exit_hook = close_before_exit(self.close)
-        self._token = self.session.liveliness().declare_token(node_token_key(self.ns, name))
-        if use_sim_time:
-            self._clock_sub = self.session.declare_subscriber(
-                topic_key(self.ns, "clock"), self._on_clock_sample
-            )
+        self._token = self.bus.token(node_token_key(self.ns, name))
+        self.lockstep: LockstepPort | None = None
+        if lockstep:
+            self.lockstep = LockstepPort(
+                name, self.ns, self.bus, set_time=self.clock.set_sim_time, run_timers=self._fire_timers,
+                run_callback=self._run_callback, log=self.log, local=self.owns_time)
+            self.lockstep.open(self._on_go)
+        elif use_sim_time:
+            self._clock_sub = self.bus.subscribe(topic_key(self.ns, "clock"), self._on_clock_sample)
+
+    #: The simulator owns time: in lockstep it runs the rounds instead of taking part in them.
+    owns_time = False
+
+    @property
+    def session(self) -> Any:
+        """The Zenoh session, for nodes that speak Zenoh itself (the ROS 2 bridge)."""
+        if not isinstance(self.bus, ZenohBus):
+            raise RuntimeError(f"node '{self.name}' needs Zenoh itself: it cannot run on an in-memory bus")
+        return self.bus.session
 
     # ------------------------------------------------------------------ declarations
     def declare_param(self, name: str, default: Any, doc: str = "", kind: type | None = None) -> Any:
@@ -221,25 +241,25 @@ class Node(metaclass=_ClosesOnFailedInit):
         key = topic_key(self.ns, topic)
         decode = msgs.decoder(kind)
         dispatch = self._dispatch
+        port = self.lockstep
 
-        def on_sample(sample: zenoh.Sample) -> None:
+        def on_sample(payload: bytes, attachment: bytes | None) -> None:
             try:
-                msg = decode(sample.payload.to_bytes())
+                msg = decode(payload)
             except DecodeError as exc:
                 self._count_decode_error(topic, exc)
                 return
             self.stats.received += 1
-            dispatch(callback, msg)
+            if port is not None:
+                port.deliver(topic, attachment, msg, callback)
+            else:
+                dispatch(callback, msg)
 
-        if topic in LATCHED_TOPICS if latched is None else latched:
-            sub: Any = zext.declare_advanced_subscriber(
-                self.session, key, on_sample, history=zext.HistoryConfig(detect_late_publishers=True)
-            )
-        else:
-            sub = self.session.declare_subscriber(key, on_sample)
-        token = self.session.liveliness().declare_token(
-            endpoint_token_key(self.ns, "sub", self.name, kind.TYPE, topic)
-        )
+        if port is not None:
+            port.add_subscription(topic)
+        sub = self.bus.subscribe(key, on_sample, latched=topic in LATCHED_TOPICS if latched is None else latched)
+        token = self.bus.token(endpoint_token_key(self.ns, "sub", self.name, kind.TYPE, topic))
+
         def close() -> None:
             token.undeclare()
             sub.undeclare()
@@ -271,9 +291,9 @@ class Node(metaclass=_ClosesOnFailedInit):
         self.clock.set_sim_time(t)
         self._queue.put(_WAKE)
 
-    def _on_clock_sample(self, sample: zenoh.Sample) -> None:
+    def _on_clock_sample(self, payload: bytes, _attachment: bytes | None) -> None:
         try:
-            tick = msgs.Clock.decode(sample.payload.to_bytes())
+            tick = msgs.Clock.decode(payload)
         except DecodeError as exc:
             self._count_decode_error("clock", exc)
             return
@@ -284,7 +304,23 @@ class Node(metaclass=_ClosesOnFailedInit):
                 t.armed = False
         else:
             self.clock.set_sim_time(tick.time)
-        self._queue.put(_WAKE)
+        if self.bus.synchronous:
+            self._run_due_timers()
+        else:
+            self._queue.put(_WAKE)
+
+    def _on_go(self, payload: bytes, _attachment: bytes | None) -> None:
+        """The simulator's go for a lockstep round: handled on the executor, like any callback."""
+        try:
+            go = Go.decode(payload)
+        except Exception as exc:
+            self.log.error("lockstep: malformed go", error=str(exc))
+            return
+        assert self.lockstep is not None
+        if self.bus.synchronous:
+            self.lockstep.run_round(go)
+        else:
+            self.call_soon(lambda: self.lockstep.run_round(go) if self.lockstep else None)
 
     # ------------------------------------------------------------------ errors
     def _count_decode_error(self, topic: str, exc: DecodeError) -> None:
@@ -312,7 +348,11 @@ class Node(metaclass=_ClosesOnFailedInit):
 
     # ------------------------------------------------------------------ executor
     def _dispatch(self, callback: Callable[[Any], None], msg: Any) -> None:
-        """From a Zenoh thread: run now if the executor is idle and nothing is queued, else queue."""
+        """From a Zenoh thread: run now if the executor is idle and nothing is queued, else queue.
+        On a synchronous bus (in memory) the publisher's thread runs it at once."""
+        if self.bus.synchronous:
+            self._run_callback(callback, msg)
+            return
         with self._backlog_lock:
             if self._backlog or not self._exec_lock.acquire(False):
                 self._backlog += 1
@@ -338,9 +378,15 @@ class Node(metaclass=_ClosesOnFailedInit):
         finally:
             self._exec_lock.acquire()
 
-    def _run_due_timers(self) -> float | None:
-        """Fire due timers; return the earliest next due time (clock seconds) or None."""
-        if not self.clock.started:
+    def _fire_timers(self) -> float:
+        """Lockstep: fire the timers due now; the earliest next due time (inf if none)."""
+        earliest = self._run_due_timers(lockstep_round=True)
+        return math.inf if earliest is None else earliest
+
+    def _run_due_timers(self, lockstep_round: bool = False) -> float | None:
+        """Fire due timers; return the earliest next due time (clock seconds) or None.
+        Under lockstep, timers fire only in the rounds the simulator calls."""
+        if not self.clock.started or (self.lockstep is not None and not lockstep_round):
             return None
         now = self.clock.now()
         earliest: float | None = None
@@ -381,10 +427,17 @@ class Node(metaclass=_ClosesOnFailedInit):
 
     def spin(self, until: Callable[[], bool] | None = None) -> None:
         """Run the executor until shutdown is requested (or `until()` turns true)."""
-        self.params.check_unknown()
-        self.on_start()
+        self.begin()
         while not self._stop.is_set() and not (until and until()):
             self.spin_once(0.1)
+
+    def begin(self) -> None:
+        """Check the parameters, run `on_start`, and join the lockstep group if in one. `spin()`
+        calls it; an in-process run calls it for each node."""
+        self.params.check_unknown()
+        self.on_start()
+        if self.lockstep is not None:
+            self.lockstep.hello()
 
     def on_start(self) -> None:
         """Hook run once before spinning (after parameters are checked)."""
@@ -410,15 +463,18 @@ class Node(metaclass=_ClosesOnFailedInit):
             hook.cancel()
         if self._constructed:  # a half-built node has nothing to shut down gracefully
             self._run_callback(self.on_shutdown)
-        if not hasattr(self, "session"):
+        if not hasattr(self, "bus"):
             return
         for closer in reversed(getattr(self, "_closers", [])):
             with contextlib.suppress(Exception):
                 closer()
+        if getattr(self, "lockstep", None) is not None:
+            with contextlib.suppress(Exception):
+                self.lockstep.close()  # type: ignore[union-attr]
         with contextlib.suppress(Exception):
             self._token.undeclare()
         with contextlib.suppress(Exception):
-            self.session.close()
+            self.bus.close()
 
     def __enter__(self) -> Node:
         return self

@@ -53,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--use-sim-time", action="store_true",
                    default=os.environ.get("OMNIZEN_USE_SIM_TIME") == "1",
                    help="follow {ns}/clock instead of wall time")
+    p.add_argument("--lockstep", action="store_true",
+                   help="run in the simulator's lockstep rounds (needs --use-sim-time)")
     p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to, repeatable")
     p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on, repeatable")
     p.add_argument("--zenoh-config", help="a Zenoh JSON5 config file")
@@ -112,9 +114,11 @@ def make_node(args: argparse.Namespace) -> Node:
     params.update(parse_overrides(args.param))
     transport = TransportConfig.from_env().with_overrides(args.connect, args.listen, args.zenoh_config)
     kwargs: dict[str, Any] = {"ns": args.ns, "params": params, "transport": transport,
-                              "use_sim_time": args.use_sim_time}
+                              "use_sim_time": args.use_sim_time, "lockstep": args.lockstep}
     if args.name:
         kwargs["name"] = args.name
+    if args.lockstep and not args.use_sim_time:
+        raise ConfigError("--lockstep needs --use-sim-time")
     return cls(**kwargs)
 
 

@@ -23,13 +23,13 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 import zenoh
-import zenoh.ext as zext
 
 from omnizen.stack import msgs
-from omnizen.stack.errors import ConfigError, DecodeError
+from omnizen.stack.errors import ConfigError
 from omnizen.stack.group import GroupConfig, load_group
+from omnizen.stack.inprocess import InProcessGroup
 from omnizen.stack.introspect import open_session, token_alive
-from omnizen.stack.node import endpoint_token_key, topic_key
+from omnizen.stack.node import Node, endpoint_token_key
 from omnizen.stack.robot import config_path, load_robot
 from omnizen.stack.supervisor import Supervisor
 from omnizen.stack.transport import TransportConfig
@@ -67,6 +67,9 @@ class ScenarioOptions:
     lidar: bool = False
     laps: int = 0  # wallfollow: end after this many laps round the first boundary (no goal)
     group_file: str | None = None  # default configs/<behaviour>.toml
+    # Sim time waits for every node (omnizen.stack.lockstep): the same seed, the same run.
+    lockstep: bool = True
+    in_process: bool = False  # the group's node classes in this process, on the in-memory bus
     extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
 
@@ -97,6 +100,8 @@ class ScenarioResult:
     # where each collision began: the world contact point (x, y), or the robot's if none came
     collision_points: list[list[float]] = field(default_factory=list)
     min_clearance_at: list[float] | None = None  # the robot's (x, y) at its closest approach
+    lockstep: bool = True
+    in_process: bool = False
 
     @property
     def success(self) -> bool:
@@ -116,12 +121,23 @@ class ScenarioResult:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
 
 
-class Recorder:
-    """Everything the runner watches, gathered from Zenoh threads."""
+class ScenarioObserver(Node):
+    """The runner's node: it gives the goal and records what the run did, in sim time.
 
-    def __init__(self, session: zenoh.Session, ns: str, behaviour: str) -> None:
+    It takes part in the run like any node (in lockstep too), so what it records is cut at
+    the sim time the run ended: the outcome's stamp, or `max_sim_time` after the start.
+    Nothing after that counts, so a lockstep run's result does not depend on how long the
+    runner took to notice the end. Ground truth is read only here, to score the run.
+    """
+
+    def __init__(self, behaviour: str, goal: tuple[float, float] | None, max_sim_time: float,
+                 name: str = "scenario", **kw: Any) -> None:
+        super().__init__(name, **kw)
         self.behaviour = behaviour
-        self.lock = threading.Lock()
+        self.goal = goal
+        self.goal_id = 1
+        self.max_sim_time = max_sim_time
+        self.lock = threading.Lock()  # the runner's thread reads what the callbacks write
         self.truth: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
         self.estimate: list[tuple[float, float, float]] = []  # t, x, y
         self.status: msgs.BehaviourStatus | None = None
@@ -132,69 +148,106 @@ class Recorder:
         self.sim_time = 0.0
         self.path: np.ndarray | None = None
         self.map: msgs.OccupancyGrid | None = None
-        self.bad_payloads = 0
-        self._subs: list[Any] = [
-            session.declare_subscriber(topic_key(ns, topic), self._handler(kind, handler))
-            for topic, kind, handler in (
-                ("sim/truth", msgs.Truth, self._on_truth),
-                ("state/pose", msgs.Odometry, self._on_pose),
-                ("behaviour/status", msgs.BehaviourStatus, self._on_status),
-                ("sim/contacts", msgs.Contacts, self._on_contacts),
-                ("clock", msgs.Clock, self._on_clock),
-                ("plan/path", msgs.Path, self._on_path),
-            )
-        ]
-        self._subs.append(zext.declare_advanced_subscriber(
-            session, topic_key(ns, "map"), self._handler(msgs.OccupancyGrid, self._on_map),
-            history=zext.HistoryConfig(detect_late_publishers=True)))
+        # Set by the runner once the nodes that take the goal listen for it.
+        self.ready = threading.Event()
+        self.sim_start: float | None = None if goal is not None else 0.0  # the run's t = 0
+        self.outcome = ""
+        self.end_time = math.inf  # sim time the run ended
+        self.finished = threading.Event()
+        self._goal_sent_wall = -math.inf
+        self.goal_pub = self.publisher("goal")
+        self.subscribe("sim/truth", self._on_truth)
+        self.subscribe("state/pose", self._on_pose)
+        self.subscribe("behaviour/status", self._on_status)
+        self.subscribe("sim/contacts", self._on_contacts)
+        self.subscribe("clock", self._on_clock)
+        self.subscribe("plan/path", self._on_path)
+        self.subscribe("map", self._on_map)
 
-    def _handler(self, kind: type[msgs.Message], fn: Any) -> Any:
-        def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                msg = kind.decode(sample.payload.to_bytes())
-            except DecodeError:
-                self.bad_payloads += 1
-                return
-            with self.lock:
-                fn(msg)
-        return on_sample
+    # ------------------------------------------------------------------ the goal
+    def _send_goal(self) -> None:
+        """Send the goal (again, through processes, until the behaviour acknowledges it: a
+        lockstep run delivers it once, at sim time 0)."""
+        if self.goal is None or not self.ready.is_set() or self.acknowledged:
+            return
+        if self.lockstep is not None and self.sim_start is not None:
+            return
+        if time.monotonic() - self._goal_sent_wall < 0.5:
+            return
+        msg = msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=self.goal_id)
+        msg.header.frame = "odom"
+        self.goal_pub.publish(msg)
+        self._goal_sent_wall = time.monotonic()
+        self.sim_start = self.sim_time
+
+    @property
+    def acknowledged(self) -> bool:
+        st = self.status
+        return st is not None and (st.goal_id == self.goal_id or self.goal is None)
+
+    def stop_behaviour(self) -> None:
+        """Pre-empt the behaviour (a run that timed out or was aborted)."""
+        self.goal_pub.publish(msgs.Goal(command="stop", goal_id=self.goal_id + 1))
+
+    def _finish(self, outcome: str, t: float) -> None:
+        if not self.finished.is_set():
+            self.outcome, self.end_time = outcome, t
+            self.finished.set()
+
+    # ------------------------------------------------------------------ records
+    def _on_clock(self, m: msgs.Clock) -> None:
+        if self.finished.is_set():
+            return
+        with self.lock:
+            self.sim_time = max(self.sim_time, m.time)
+        self._send_goal()
+        if self.sim_start is not None and m.time - self.sim_start >= self.max_sim_time:
+            self._finish("timed_out", m.time)
 
     def _on_truth(self, m: msgs.Truth) -> None:
-        self.truth.append((m.header.stamp, *m.pose.tolist()))
+        if not self.finished.is_set():
+            with self.lock:
+                self.truth.append((m.header.stamp, *m.pose.tolist()))
 
     def _on_pose(self, m: msgs.Odometry) -> None:
-        self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
+        if not self.finished.is_set():
+            with self.lock:
+                self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
 
     def _on_status(self, m: msgs.BehaviourStatus) -> None:
-        if m.behaviour == self.behaviour:
+        if m.behaviour != self.behaviour or self.finished.is_set():
+            return
+        with self.lock:
             self.status = m
+        if self.acknowledged and m.outcome:
+            self._finish(m.outcome, m.header.stamp)
 
     def _on_map(self, m: msgs.OccupancyGrid) -> None:
-        self.map = m
+        if not self.finished.is_set():
+            with self.lock:
+                self.map = m
 
     def _on_contacts(self, m: msgs.Contacts) -> None:
-        events_before = self.contacts.events if self.contacts is not None else 0
-        if m.events > events_before:
-            where = [round(float(v), 3) for v in m.points[0]] if len(m.points) else self._robot_xy()
-            self.collision_points.append(where or [math.nan, math.nan])
-        self.contacts = m
-        if m.clearance < self.min_clearance:
-            self.min_clearance = m.clearance
-            self.min_clearance_at = self._robot_xy()
+        if self.finished.is_set():
+            return
+        with self.lock:
+            events_before = self.contacts.events if self.contacts is not None else 0
+            if m.events > events_before:
+                where = [round(float(v), 3) for v in m.points[0]] if len(m.points) else self._robot_xy()
+                self.collision_points.append(where or [math.nan, math.nan])
+            self.contacts = m
+            if m.clearance < self.min_clearance:
+                self.min_clearance = m.clearance
+                self.min_clearance_at = self._robot_xy()
 
     def _robot_xy(self) -> list[float] | None:
         """The robot's latest true (x, y), to the mm; None before any truth arrived."""
         return [round(v, 3) for v in self.truth[-1][1:3]] if self.truth else None
 
-    def _on_clock(self, m: msgs.Clock) -> None:
-        self.sim_time = max(self.sim_time, m.time)
-
     def _on_path(self, m: msgs.Path) -> None:
-        self.path = m.poses.copy()
-
-    def close(self) -> None:
-        for s in self._subs:
-            s.undeclare()
+        if not self.finished.is_set():
+            with self.lock:
+                self.path = m.poses.copy()
 
 
 def path_length(xy: np.ndarray) -> float:
@@ -322,7 +375,15 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
                                "width": xmax - xmin + 2.0, "height": ymax - ymin + 2.0}
     for node, params in opts.extra_params.items():
         overrides.setdefault(node, {}).update(params)
-    return load_group(group_file, overrides)
+    if opts.in_process and not opts.lockstep:
+        raise ConfigError("--in-process runs in lockstep: it cannot free-run")
+    if opts.lockstep:
+        # Sim time starts once every node of the group and the runner's observer take part.
+        names = [n for n in group.nodes if n != "sim"]
+        overrides["sim"]["lockstep_wait_for"] = [*names, "scenario"]
+    group = load_group(group_file, overrides)
+    group.lockstep = opts.lockstep
+    return group
 
 
 class LogTail(io.TextIOBase):
@@ -377,7 +438,6 @@ class ScenarioRunner:
             self.group.namespace = namespace
         self.progress = progress
         self.log = log
-        self.sim_start = 0.0  # sim time when the behaviour took the goal: the run's t = 0
 
     def _check_namespace_free(self) -> None:
         """Refuse to start a second simulated robot on a namespace that already has nodes: the
@@ -405,117 +465,144 @@ class ScenarioRunner:
             token_alive(session, endpoint_token_key(self.group.namespace, "sub", name, msgs.Goal.TYPE, "goal"), 0.5)
             for name in self.goal_takers)
 
-    def _send_goal(self, session: zenoh.Session, goal_id: int) -> None:
-        if self.goal is None:
-            return
-        msg = msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=goal_id)
-        msg.header.frame = "odom"
-        session.put(topic_key(self.group.namespace, "goal"), msg.encode())
+    def _observer(self, **kw: Any) -> ScenarioObserver:
+        return ScenarioObserver(self.status_name, self.goal, self.opts.max_sim_time, ns=self.group.namespace,
+                                use_sim_time=True, lockstep=self.group.lockstep, **kw)
 
-    def _progress(self, rec: Recorder, wall: float) -> None:
+    def _progress(self, obs: ScenarioObserver, wall: float) -> None:
         if self.progress is None:
             return
-        st = rec.status
+        st = obs.status
         d = f"{st.distance_to_goal:6.2f} m" if st and math.isfinite(st.distance_to_goal) else "   -   "
         state = f"{st.behaviour}:{st.state}" if st else "starting"
-        line = f"  sim {rec.sim_time - self.sim_start:7.1f} s  wall {wall:6.1f} s  to goal {d}  {state:<32}"
+        line = (f"  sim {obs.sim_time - (obs.sim_start or 0.0):7.1f} s  wall {wall:6.1f} s  "
+                f"to goal {d}  {state:<32}")
         if self.progress.isatty():
             self.progress.write("\r" + line)
         else:
             self.progress.write(line + "\n")
         self.progress.flush()
 
+    def _progress_due(self, wall: float) -> bool:
+        every = 0.5 if self.progress is not None and self.progress.isatty() else 5.0
+        if wall - self._last_progress > every:
+            self._last_progress = wall
+            return True
+        return False
+
     def run(self) -> ScenarioResult:
-        opts = self.opts
+        """Run the scenario (through processes, or in this process with `opts.in_process`)."""
+        self._last_progress = 0.0
+        t0 = time.monotonic()
+        obs, outcome = self._run_in_process(t0) if self.opts.in_process else self._run_processes(t0)
+        return self._result(obs, outcome, time.monotonic() - t0)
+
+    def _run_processes(self, t0: float) -> tuple[ScenarioObserver, str]:
         logs = LogTail(self.log)
         sup = Supervisor(self.group, self.transport, out=logs, colour=False)
-        t0 = time.monotonic()
-        goal_id = 1
         self._check_namespace_free()
+        obs: ScenarioObserver | None = None
         try:
-            sup.start()
+            sup.start_router()
+            obs = self._observer(transport=sup.transport)
+            spinner = threading.Thread(target=obs.spin, name="scenario-observer", daemon=True)
+            spinner.start()
+            sup.start_nodes()
             sup.supervise_in_background()
-            with open_session(sup.transport) as session:
-                rec = Recorder(session, self.group.namespace, self.status_name)
-                deadline = time.monotonic() + 60.0
-                while not (sup.wait_alive([self.main_node], 0.5) and self._takes_goals(session)):
-                    if sup.exit_code or time.monotonic() > deadline:
-                        raise RuntimeError(f"the {self.main_node} node never came up; the group's last "
-                                           f"log lines:\n{logs.tail()}")
-                last_goal, last_progress = -math.inf, 0.0
-                outcome = ""
-                while True:
-                    wall = time.monotonic() - t0
-                    with rec.lock:
-                        st = rec.status
-                    acknowledged = st is not None and (st.goal_id == goal_id or not self.sends_goal)
-                    if not acknowledged and wall - last_goal > 0.5:
-                        self._send_goal(session, goal_id)
-                        last_goal = wall
-                        self.sim_start = rec.sim_time
-                    if acknowledged and st is not None and st.outcome:
-                        outcome = st.outcome
-                        break
-                    if rec.sim_time - self.sim_start >= opts.max_sim_time:
-                        outcome = "timed_out"
-                        break
-                    if wall > opts.wall_timeout or sup.exit_code:
-                        outcome = "aborted"
-                        break
-                    if wall - last_progress > (0.5 if self.progress and self.progress.isatty() else 5.0):
-                        self._progress(rec, wall)
-                        last_progress = wall
-                    time.sleep(0.02)
-                if outcome in ("timed_out", "aborted"):
-                    stop = msgs.Goal(command="stop", goal_id=goal_id + 1)
-                    session.put(topic_key(self.group.namespace, "goal"), stop.encode())
+            deadline = time.monotonic() + 60.0
+            while not (sup.wait_alive([self.main_node], 0.5) and self._takes_goals(obs.session)):
+                if sup.exit_code or time.monotonic() > deadline:
+                    raise RuntimeError(f"the {self.main_node} node never came up; the group's last "
+                                       f"log lines:\n{logs.tail()}")
+            obs.ready.set()
+            outcome = ""
+            while not obs.finished.wait(0.02):
+                wall = time.monotonic() - t0
+                if not self.group.lockstep:
+                    obs.call_soon(obs._send_goal)  # resent until acknowledged
+                if wall > self.opts.wall_timeout or sup.exit_code:
+                    outcome = "aborted"
+                    break
+                if self._progress_due(wall):
+                    self._progress(obs, wall)
+            outcome = obs.outcome or outcome
+            if outcome in ("timed_out", "aborted"):
+                obs.call_soon(obs.stop_behaviour)
                 time.sleep(0.1)
-                if opts.save_map:
-                    self._save_map(rec)
-                rec.close()
-                if self.progress:
-                    self.progress.write("\n")
+            if self.progress:
+                self.progress.write("\n")
+            obs.request_shutdown()
+            spinner.join(5.0)
         finally:
             sup.stop()
-        return self._result(rec, outcome, time.monotonic() - t0)
+            if obs is not None:
+                obs.close()
+        self.logs = logs
+        return obs, outcome
 
-    def _save_map(self, rec: Recorder) -> None:
+    def _run_in_process(self, t0: float) -> tuple[ScenarioObserver, str]:
+        group = InProcessGroup(self.group)
+        try:
+            obs = self._observer(bus=group.bus())
+            group.add(obs)
+            obs.ready.set()
+            aborted = False
+
+            def done() -> bool:
+                nonlocal aborted
+                wall = time.monotonic() - t0
+                if self._progress_due(wall):
+                    self._progress(obs, wall)
+                aborted = wall > self.opts.wall_timeout
+                return obs.finished.is_set() or aborted
+
+            group.run(done)
+            if self.progress:
+                self.progress.write("\n")
+        finally:
+            group.close()
+        return obs, obs.outcome or ("aborted" if aborted else "")
+
+    def _save_map(self, grid: msgs.OccupancyGrid | None) -> None:
         from omnizen.stack.gridmap import GridMap
         from omnizen.stack.mapio import save_map
 
         assert self.opts.save_map is not None
-        with rec.lock:
-            grid = rec.map
         if grid is None:
             raise RuntimeError("--save-map: no map was published during the run")
         self.saved_map = save_map(GridMap.from_msg(grid), Path(self.opts.save_map).with_suffix(".yaml"))
 
-    def _result(self, rec: Recorder, outcome: str, wall: float) -> ScenarioResult:
-        truth = np.asarray(rec.truth, dtype=float).reshape(-1, 4)
-        est = np.asarray(rec.estimate, dtype=float).reshape(-1, 3)
-        truth = truth[truth[:, 0] >= self.sim_start]  # the run starts when the goal is taken
-        est = est[est[:, 0] >= self.sim_start]
+    def _result(self, obs: ScenarioObserver, outcome: str, wall: float) -> ScenarioResult:
+        with obs.lock:
+            truth = np.asarray(obs.truth, dtype=float).reshape(-1, 4)
+            est = np.asarray(obs.estimate, dtype=float).reshape(-1, 3)
+        sim_start = obs.sim_start or 0.0
+        end = obs.end_time if math.isfinite(obs.end_time) else obs.sim_time
+        truth = truth[(truth[:, 0] >= sim_start) & (truth[:, 0] <= end)]  # the run: goal to outcome
+        est = est[(est[:, 0] >= sim_start) & (est[:, 0] <= end)]
+        if self.opts.save_map:
+            self._save_map(obs.map)
         final = truth[-1, 1:].tolist() if len(truth) else list(self.world.start)
         goal = list(self.goal) if self.goal else None
         reachable, shortest = (reference_path(self.world, self.world.start[:2], self.goal)
                                if self.goal else (None, None))
-        st = rec.status
-        scores = (map_agreement(self.world, rec.map)
-                  if rec.map is not None and self.opts.behaviour == "explore" else None)
+        st = obs.status
+        scores = (map_agreement(self.world, obs.map)
+                  if obs.map is not None and self.opts.behaviour == "explore" else None)
         reached = outcome == "reached" and goal is not None and math.dist(final[:2], goal) < 0.5
         self.truth_xy = truth[:, 1:3]
         self.estimate_xy = est[:, 1:3]
-        self.planned_path = rec.path
+        self.planned_path = obs.path
         return ScenarioResult(
             world=self.world.name,
             behaviour=self.opts.behaviour,
             reached=reached if self.goal else outcome in SUCCESS,
             outcome=outcome,
-            sim_time_s=round(rec.sim_time - self.sim_start, 3),
+            sim_time_s=round(end - sim_start, 3),
             wall_time_s=round(wall, 3),
             path_length_m=round(path_length(truth[:, 1:3]), 3),
-            collisions=int(rec.contacts.events) if rec.contacts else 0,
-            min_clearance_m=round(rec.min_clearance, 4),
+            collisions=int(obs.contacts.events) if obs.contacts else 0,
+            min_clearance_m=round(obs.min_clearance, 4),
             final_pose=[round(v, 4) for v in final],
             goal=goal,
             pose_rmse_m=round(pose_rmse(truth, est), 4),
@@ -525,10 +612,12 @@ class ScenarioRunner:
             leave_points=st.leave_points.tolist() if st is not None else [],
             seed=self.opts.seed,
             message=st.message if st is not None else "",
-            sim_time_before_goal_s=self.sim_start,
-            collision_points=list(rec.collision_points),
-            min_clearance_at=rec.min_clearance_at,
+            sim_time_before_goal_s=sim_start,
+            collision_points=list(obs.collision_points),
+            min_clearance_at=obs.min_clearance_at,
             map_agreement=None if scores is None else {k: round(v, 4) for k, v in scores.items()},
+            lockstep=self.group.lockstep,
+            in_process=self.opts.in_process,
         )
 
     def plot(self, result: ScenarioResult, out: str | Path) -> Path:

@@ -185,11 +185,13 @@ class Supervisor:
     def _command(self, cfg: NodeConfig) -> list[str]:
         if cfg.command is not None:
             return list(cfg.command)
-        sim_time = self.group.use_sim_time if cfg.use_sim_time is None else cfg.use_sim_time
+        sim_time = self.group.uses_sim_time(cfg)
         cmd = [sys.executable, "-m", "omnizen.stack.noderun", str(cfg.cls), "--name", cfg.name,
                "--ns", self.group.namespace, "--params-json", json.dumps(cfg.params)]
         if sim_time:
             cmd.append("--use-sim-time")
+            if self.group.lockstep:
+                cmd.append("--lockstep")
         return cmd
 
     def _spawn(self, child: Child) -> None:
@@ -216,8 +218,16 @@ class Supervisor:
 
     def start(self) -> None:
         """Start the router (if needed) and every node, in dependency order."""
+        self.start_router()
+        self.start_nodes()
+
+    def start_router(self) -> None:
+        """Start the router if none listens, and watch the group's liveliness tokens."""
         self._ensure_router()
         self._watch_liveliness()
+
+    def start_nodes(self) -> None:
+        """Start every node, in dependency order (after `start_router`)."""
         for i, cfg in enumerate(self.group.start_order()):
             if self._stop.is_set():
                 return

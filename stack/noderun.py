@@ -14,12 +14,10 @@ import json
 import os
 import signal
 import sys
-import threading
-import time
-from collections.abc import Callable
 from typing import Any
 
 from omnizen.stack.errors import ConfigError
+from omnizen.stack.lifecycle import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV, watch_parent
 from omnizen.stack.node import DEFAULT_NAMESPACE, Node
 from omnizen.stack.params import parse_overrides
 from omnizen.stack.transport import TransportConfig
@@ -59,16 +57,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-# After SIGINT/SIGTERM a node has this long to shut down cleanly before the kernel ends it.
-# A supervisor escalates to SIGKILL itself; this covers a node whose supervisor is gone
-# (killed: its children get SIGTERM through PR_SET_PDEATHSIG) and nobody is left to.
-SHUTDOWN_DEADLINE_S = 3
-# Set by the supervisor to its pid: a node whose parent is no longer that pid shuts down,
-# in case the death signal was lost (a SIGTERM that lands between fork and exec is taken by
-# the supervisor's own handler, copied into the child, and never acted on).
-SUPERVISOR_PID_ENV = "OMNIZEN_SUPERVISOR_PID"
-
-
 class Shutdown:
     """Ends a node: a clean shutdown first, then the kernel after SHUTDOWN_DEADLINE_S."""
 
@@ -88,19 +76,6 @@ class Shutdown:
     def supervisor_gone(self) -> None:
         self.node.log.warning("supervisor gone: shutting down")
         self.request()
-
-
-def watch_parent(pid: int, on_gone: Callable[[], None], period: float = 0.2) -> threading.Thread:
-    """Call `on_gone()` (from a daemon thread) once this process's parent is no longer `pid`."""
-
-    def watch() -> None:
-        while os.getppid() == pid:
-            time.sleep(period)
-        on_gone()
-
-    thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
-    thread.start()
-    return thread
 
 
 def make_node(args: argparse.Namespace) -> Node:

@@ -2,16 +2,42 @@
 
 Peers connect to it to find each other (gossip); their data then flows peer to peer. It
 plays the part of ROS 2's `rmw_zenohd`, so either one serves a group.
+
+It ends on SIGINT/SIGTERM like a node does: a clean close first, and the kernel (SIGALRM's
+default action) once SHUTDOWN_DEADLINE_S have passed, so a close or an exit that hangs in a
+C call still ends. Started by a supervisor (SUPERVISOR_PID_ENV), it also ends once that
+supervisor is no longer its parent, in case the death signal was lost.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
 
+from omnizen.stack.lifecycle import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV, watch_parent
 from omnizen.stack.transport import DEFAULT_ROUTER, TransportConfig, open_session
+
+
+class RouterShutdown:
+    """Ends the router: set `stop`, and arm the kernel deadline on the first request."""
+
+    def __init__(self) -> None:
+        self.stop = threading.Event()
+        self.armed = False
+
+    def request(self, *_signal: object) -> None:
+        """A signal handler (and safe from other threads)."""
+        self.stop.set()
+        if not self.armed:
+            self.armed = True
+            signal.alarm(SHUTDOWN_DEADLINE_S)
+
+    def supervisor_gone(self) -> None:
+        print("router: supervisor gone: shutting down", file=sys.stderr, flush=True)
+        self.request()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -21,16 +47,25 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     tc = TransportConfig(connect=[], listen=args.listen or [DEFAULT_ROUTER],
                          config_file=args.zenoh_config, mode="router")
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    shutdown = RouterShutdown()
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, shutdown.request)
+    signal.signal(signal.SIGTERM, shutdown.request)
+    supervisor = os.environ.get(SUPERVISOR_PID_ENV, "")
+    if supervisor.isdigit():
+        if int(supervisor) != os.getppid():
+            # The supervisor died before this process got this far; its death signal may
+            # have landed between fork and exec, where nothing of this program handles it.
+            print("router: supervisor gone before the router started", file=sys.stderr)
+            return 1
+        watch_parent(int(supervisor), shutdown.supervisor_gone)
     try:
         session = open_session(tc.zenoh_config())
     except Exception as exc:
         print(f"error: cannot start router on {tc.listen}: {exc}", file=sys.stderr)
         return 1
     print(f"router {session.info.zid()} listening on {', '.join(tc.listen)}", file=sys.stderr, flush=True)
-    stop.wait()
+    shutdown.stop.wait()
     session.close()
     return 0
 

@@ -33,8 +33,8 @@ from typing import IO, Any
 import zenoh
 
 from omnizen.stack.group import GroupConfig, NodeConfig
+from omnizen.stack.lifecycle import SUPERVISOR_PID_ENV
 from omnizen.stack.node import node_token_key
-from omnizen.stack.noderun import SUPERVISOR_PID_ENV
 from omnizen.stack.transport import TransportConfig, open_session, tcp_endpoint_open
 
 COLOURS = ["\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[31m", "\033[96m", "\033[92m"]
@@ -140,7 +140,7 @@ class Supervisor:
         self.router = subprocess.Popen(
             [sys.executable, "-m", "omnizen.stack.router", "--listen", endpoint],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=dies_with_this_process(),
-            process_group=0,
+            process_group=0, env={**os.environ, SUPERVISOR_PID_ENV: str(os.getpid())},
         )
         assert self.router.stdout is not None
         threading.Thread(target=self._pump, args=(ROUTER_NAME, self.router.stdout, "", None),

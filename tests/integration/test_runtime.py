@@ -18,6 +18,7 @@ from omnizen.stack import msgs
 from omnizen.stack.introspect import open_session
 from omnizen.stack.node import node_token_key, topic_key
 from omnizen.stack.noderun import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV
+from omnizen.stack.transport import tcp_endpoint_open
 
 from .conftest import REPO, pid_alive, process_state
 
@@ -176,6 +177,73 @@ def test_a_node_shuts_down_when_its_supervisor_is_gone_even_without_a_death_sign
                 os.kill(pid, signal.SIGKILL)
         router.terminate()
         router.wait(10)
+
+
+def test_a_router_shuts_down_when_its_supervisor_is_gone_even_without_a_death_signal(network) -> None:
+    # As for a node above: a shell stands in for a supervisor whose death signal was lost
+    # (it landed between fork and exec), so killing it sends the router nothing.
+    shell = subprocess.Popen(
+        ["sh", "-c", f'{SUPERVISOR_PID_ENV}=$$ "$0" -m omnizen.stack.router --listen {network.transport.connect[0]} '
+                     '& echo $!; wait', sys.executable],
+        env=network.env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )
+    pid: int | None = None
+    try:
+        assert shell.stdout is not None
+        pid = int(shell.stdout.readline())
+        t0 = time.monotonic()
+        while not tcp_endpoint_open(network.transport.connect[0]):
+            assert time.monotonic() - t0 < 20 and pid_alive(pid), "the router never listened"
+            time.sleep(0.05)
+        shell.kill()
+        shell.wait()
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 5 and pid_alive(pid):
+            time.sleep(0.05)
+        assert not pid_alive(pid), process_state(pid)
+    finally:
+        if pid is not None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+# The router's session.close() never returns: what a router stuck in its shutdown does.
+HANGING_CLOSE_ROUTER = """
+import sys, time
+import omnizen.stack.router as router
+
+class HangingClose:
+    def __init__(self, session):
+        self.info = session.info
+    def close(self):
+        while True:
+            time.sleep(1)
+
+real_open = router.open_session
+router.open_session = lambda config: HangingClose(real_open(config))
+sys.exit(router.main(sys.argv[1:]))
+"""
+
+
+def test_a_router_whose_shutdown_hangs_is_ended_by_the_kernel_deadline(network) -> None:
+    # Its signal handlers only ask the main thread to stop: once that thread is stuck, every
+    # later SIGTERM or SIGINT is a no-op. SIGALRM's default action ends it all the same.
+    proc = subprocess.Popen([sys.executable, "-c", HANGING_CLOSE_ROUTER, "--listen", *network.transport.connect],
+                            env=network.env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None
+        assert "listening on" in proc.stderr.readline()
+        proc.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=SHUTDOWN_DEADLINE_S + 5)
+        assert proc.returncode == -signal.SIGALRM
+        assert time.monotonic() - t0 > SHUTDOWN_DEADLINE_S - 1  # it did hang, until its deadline
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def test_a_required_node_that_fails_for_good_takes_the_group_down(launch) -> None:

@@ -1,0 +1,33 @@
+"""What a process the supervisor starts (a node, the router) needs to end on time.
+
+Kept free of heavy imports: the router imports it before it installs its signal handlers.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable
+
+# After SIGINT/SIGTERM a node has this long to shut down cleanly before the kernel ends it.
+# A supervisor escalates to SIGKILL itself; this covers a node whose supervisor is gone
+# (killed: its children get SIGTERM through PR_SET_PDEATHSIG) and nobody is left to.
+SHUTDOWN_DEADLINE_S = 3
+# Set by the supervisor to its pid: a node whose parent is no longer that pid shuts down,
+# in case the death signal was lost (a SIGTERM that lands between fork and exec is taken by
+# the supervisor's own handler, copied into the child, and never acted on).
+SUPERVISOR_PID_ENV = "OMNIZEN_SUPERVISOR_PID"
+
+
+def watch_parent(pid: int, on_gone: Callable[[], None], period: float = 0.2) -> threading.Thread:
+    """Call `on_gone()` (from a daemon thread) once this process's parent is no longer `pid`."""
+
+    def watch() -> None:
+        while os.getppid() == pid:
+            time.sleep(period)
+        on_gone()
+
+    thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
+    thread.start()
+    return thread

@@ -12,6 +12,12 @@
   `replan_period`) while the follower reports it is blocked by a close range reading.
 - The follower's `reached` (same goal_id) ends the goal.
 
+Reproducible paths (sim runs in lockstep): with `seed` >= 0 RRT* restarts OMPL's random
+numbers from it for every query and stops after `iterations` (default then
+`REPRODUCIBLE_ITERATIONS`) instead of at `time_budget`, so the same map, pose and goal give
+the same path on any machine load. Without a seed, RRT* stops at the wall-time budget and
+its paths vary from run to run. A* never depends on either.
+
 The maths is `omnizen.planners.planner.Planner`.
 """
 
@@ -24,7 +30,7 @@ import numpy as np
 
 from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig
 from omnizen.planners.planner import ALGORITHMS, Planner, PlannerConfig
-from omnizen.planners.rrtstar import RRTStarConfig
+from omnizen.planners.rrtstar import REPRODUCIBLE_ITERATIONS, RRTStarConfig
 from omnizen.stack import msgs
 from omnizen.stack.errors import ConfigError
 from omnizen.stack.frontier import despeckle
@@ -52,6 +58,15 @@ class PlannerNode(Node):
             "despeckle_width", 0, "cells; unknown specks narrower than this count as free (0: off)"
         )
         budget = self.declare_param("time_budget", 1.0, "s per planning query")
+        seed = self.declare_param(
+            "seed", -1, "RRT* random seed, restarted for every query; -1: OMPL's own (unseeded)"
+        )
+        iterations = self.declare_param(
+            "iterations",
+            0,
+            "RRT* iterations per search, whatever the wall time; 0: stop at time_budget, or "
+            f"{REPRODUCIBLE_ITERATIONS} (about as good as 1 s) when a seed is set",
+        )
         self.pose_topic = declare_pose_topic(self)
         self.replan_period = self.declare_param(
             "replan_period", 2.0, "s between re-plans while blocked"
@@ -60,10 +75,13 @@ class PlannerNode(Node):
             raise ConfigError(
                 f"node '{name}': algorithm {algorithm!r}: expected one of {ALGORITHMS}"
             )
-        if margin < 0 or not budget > 0 or not self.replan_period > 0:
+        if margin < 0 or not budget > 0 or not self.replan_period > 0 or iterations < 0:
             raise ConfigError(
-                f"node '{name}': need safety_margin >= 0, time_budget > 0, replan_period > 0"
+                f"node '{name}': need safety_margin >= 0, time_budget > 0, replan_period > 0,"
+                " iterations >= 0"
             )
+        if seed >= 0 and iterations == 0:  # a seed asks for reproducible paths: no wall time
+            iterations = REPRODUCIBLE_ITERATIONS
         robot = load_robot(robot_path or None)
         self.planner = Planner(
             PlannerConfig(
@@ -75,7 +93,9 @@ class PlannerNode(Node):
                     preferred_margin=preferred,
                     unknown_is_free=unknown_is_free,
                 ),
-                rrtstar=RRTStarConfig(time_budget=budget),
+                rrtstar=RRTStarConfig(
+                    time_budget=budget, iterations=iterations, seed=seed if seed >= 0 else None
+                ),
             )
         )
         self.grid: GridMap | None = None

@@ -7,8 +7,9 @@ against the distance field, with headings from the path tangent (the goal headin
 A* always runs first when it is the algorithm, the fallback, or the RRT* reference: it is
 complete on the grid, so "no path" from A* means the goal is unreachable at this inflation
 and RRT* is not tried. RRT* then searches with an early stop at (1 + tol) × the A* length, for
-at most what is left of `time_budget` after A* and a smoothing reserve, and A* answers if RRT*
-finds nothing in that time. Both raw paths are smoothed the same way; with `keep_shorter`, the
+at most what is left of `time_budget` after A* and a smoothing reserve (or for a fixed number
+of iterations: `RRTStarConfig.iterations`, `seed`, for reproducible paths), and A* answers if
+RRT* finds nothing in that time. Both raw paths are smoothed the same way; with `keep_shorter`, the
 shorter one is returned (`details` records RRT*'s own smoothed length either way).
 
 With a preferred margin (`InflationConfig.preferred_margin` above the safety margin) a query
@@ -42,7 +43,10 @@ ALGORITHMS = ("rrtstar", "astar")
 @dataclass(frozen=True)
 class PlannerConfig:
     algorithm: str = "rrtstar"
-    time_budget: float = 1.0  # s for a whole query: RRT* gets what A* and smoothing leave
+    # s for a whole query: RRT* gets what A* and smoothing leave. Not with rrtstar.iterations
+    # > 0: then RRT* runs that many iterations whatever the time (and with rrtstar.seed the
+    # query is reproducible: nothing else in a query reads the clock, smoothing included).
+    time_budget: float = 1.0
     smoothing_reserve: float = 0.2  # s kept back from RRT* for smoothing
     inflation: InflationConfig = field(default_factory=InflationConfig)
     rrtstar: RRTStarConfig = field(default_factory=RRTStarConfig)
@@ -212,10 +216,10 @@ class Planner:
                 return _fail("no path: goal unreachable", t0, **details)
             astar_len = path_length(astar_path)
         if algo == "rrtstar":
-            left = cfg.time_budget - (time.perf_counter() - t0) - cfg.smoothing_reserve
-            rrt_cfg = replace(
-                cfg.rrtstar, time_budget=max(min(cfg.rrtstar.time_budget, left), 0.05)
-            )
+            rrt_cfg = cfg.rrtstar
+            if rrt_cfg.iterations == 0:  # a wall-time search: what the query's budget leaves
+                left = cfg.time_budget - (time.perf_counter() - t0) - cfg.smoothing_reserve
+                rrt_cfg = replace(rrt_cfg, time_budget=max(min(rrt_cfg.time_budget, left), 0.05))
             res = plan_rrtstar(
                 cmap,
                 s_xy,

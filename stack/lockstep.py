@@ -40,6 +40,7 @@ import os
 import threading
 import time
 import uuid
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -50,7 +51,8 @@ from omnizen.stack.bus import Bus, BusPublisher
 
 DEFAULT_TIMEOUT = 10.0  # wall s a node may take for one round before the step goes on without it
 MAX_ROUNDS = 200  # per step: a feedback loop with no delay in it must not spin for ever
-LOCKSTEP_ENV = "OMNIZEN_LOCKSTEP"
+# A folder: each node writes there what it handled in each round (<name>.trace), to compare runs.
+TRACE_ENV = "OMNIZEN_LOCKSTEP_TRACE"
 
 # (topic, publisher id) -> the publisher's header seq on that topic
 Key = tuple[str, str]
@@ -166,6 +168,8 @@ class LockstepPort:
         self._next_due = math.inf
         self._report_pub: BusPublisher | None = None
         self._token: Any = None
+        trace_dir = os.environ.get(TRACE_ENV)
+        self._trace = open(os.path.join(trace_dir, f"{name}.trace"), "w") if trace_dir else None  # noqa: SIM115
 
     # ------------------------------------------------------------------ set-up
     def open(self, on_go: Callable[[bytes, bytes | None], None]) -> None:
@@ -229,8 +233,14 @@ class LockstepPort:
                     if item.seq <= self._handled.get(key, 0):
                         continue  # a latched sample heard twice (history and live)
                     self._handled[key] = item.seq
+                if self._trace is not None:
+                    self._trace.write(f"{go.time:.3f} {go.round} {item.topic} {item.publisher} {item.seq} "
+                                      f"{item.stamp!r} {zlib.crc32(item.msg.encode()):08x}\n")
+                    self._trace.flush()
                 self._run_callback(item.callback, item.msg)
             if go.timers:
+                if self._trace is not None:
+                    self._trace.write(f"{go.time:.3f} {go.round} timers\n")
                 self._next_due = self._run_timers()
         finally:
             self.in_round = False

@@ -50,6 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="wallfollow: follow the first wall round N times instead of seeking a goal")
     p.add_argument("--save-map", help="write the final map as map_server files PATH.yaml + PATH.pgm")
     p.add_argument("--group", help="group file to run instead of configs/<behaviour>.toml")
+    p.add_argument("--in-process", action="store_true",
+                   help="run the group's node classes in this process, on the in-memory bus (lockstep)")
+    p.add_argument("--free-run", action="store_true",
+                   help="let the simulator run ahead of the nodes (no lockstep): results vary with load")
     p.add_argument("--param", "-p", action="append", default=[], metavar="NODE.KEY=VALUE")
     p.add_argument("--ns", help="namespace for this run's group (default: the group's, sbu)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the result")
@@ -70,12 +74,13 @@ def main(argv: list[str] | None = None) -> int:
         world=args.world, behaviour=args.behaviour, goal=args.goal, speed=args.speed,
         max_sim_time=args.max_sim_time, seed=args.seed, map_file=args.map_file,
         wall_timeout=args.wall_timeout, lidar=args.lidar, laps=args.laps, save_map=args.save_map, group_file=args.group,
-        extra_params=extra,
+        extra_params=extra, in_process=args.in_process, lockstep=not args.free_run,
     )
     log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run
     runner = ScenarioRunner(opts, namespace=args.ns or os.environ.get("OMNIZEN_NS"), progress=sys.stderr, log=log)
     print(f"scenario: {args.behaviour} in {runner.world.name} ({runner.world_path}), goal {runner.goal}, "
-          f"speed {args.speed}", file=sys.stderr)
+          f"speed {args.speed}, {'in-process' if args.in_process else 'processes'}, "
+          f"{'free-running' if args.free_run else 'lockstep'}", file=sys.stderr)
     try:
         result = runner.run()
     except RuntimeError as exc:  # the group could not run: say why, no traceback

@@ -1,19 +1,27 @@
-"""What the scenario runner records of a run: collisions and the closest approach, and where."""
+"""What the scenario runner's observer records of a run: collisions and the closest approach,
+where they were, and nothing after the run ended."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from omnizen.stack import msgs
-from omnizen.stack.scenario import Recorder
-from omnizen.stack.testing import isolated_transport
-from omnizen.stack.transport import open_session
+from omnizen.stack.bus import MemoryNetwork
+from omnizen.stack.node import Node
+from omnizen.stack.scenario import ScenarioObserver
+
+
+def make_pair() -> tuple[ScenarioObserver, Node]:
+    net = MemoryNetwork()
+    obs = ScenarioObserver("bug2", goal=(5.0, 5.0), max_sim_time=10.0, ns="rec", bus=net.bus())
+    sim = Node("fake_sim", ns="rec", bus=net.bus())
+    return obs, sim
 
 
 def test_collisions_and_the_closest_approach_are_located() -> None:
-    session = open_session(isolated_transport().zenoh_config())
+    obs, sim = make_pair()
+    truth_pub, contacts_pub = sim.publisher("sim/truth"), sim.publisher("sim/contacts")
     try:
-        rec = Recorder(session, "rec", "bug2")
         for k, (x, clearance, events, points) in enumerate([
             (1.0, 0.30, 0, []),
             (1.5, 0.08, 0, []),  # closer: the closest approach so far
@@ -22,15 +30,43 @@ def test_collisions_and_the_closest_approach_are_located() -> None:
             (2.5, 0.20, 1, []),
             (3.0, 0.0, 2, []),  # a second one with no contact point: where the robot was
         ]):
-            truth = msgs.Truth(pose=np.array([x, 1.0, 0.0]))
-            truth.header.stamp = 0.1 * k
-            rec._on_truth(truth)
-            rec._on_contacts(msgs.Contacts(active=1 if clearance == 0.0 else 0, events=events,
-                                           points=np.array(points, dtype=float).reshape(-1, 2),
-                                           clearance=clearance))
-        assert rec.collision_points == [[2.3, 1.0], [3.0, 1.0]]
-        assert rec.min_clearance == 0.0
-        assert rec.min_clearance_at == [2.0, 1.0]  # the first time it was this close
-        rec.close()
+            truth_pub.publish(msgs.Truth(pose=np.array([x, 1.0, 0.0])), stamp=0.1 * k)
+            contacts_pub.publish(msgs.Contacts(active=1 if clearance == 0.0 else 0, events=events,
+                                               points=np.array(points, dtype=float).reshape(-1, 2),
+                                               clearance=clearance), stamp=0.1 * k)
+        assert obs.collision_points == [[2.3, 1.0], [3.0, 1.0]]
+        assert obs.min_clearance == 0.0
+        assert obs.min_clearance_at == [2.0, 1.0]  # the first time it was this close
     finally:
-        session.close()
+        sim.close()
+        obs.close()
+
+
+def test_the_record_ends_with_the_outcome() -> None:
+    obs, sim = make_pair()
+    truth_pub, status_pub = sim.publisher("sim/truth"), sim.publisher("behaviour/status")
+    try:
+        obs.ready.set()
+        obs.sim_start = 0.0
+        truth_pub.publish(msgs.Truth(pose=np.array([1.0, 1.0, 0.0])), stamp=1.0)
+        status_pub.publish(msgs.BehaviourStatus(behaviour="bug2", state="done", outcome="reached", goal_id=1),
+                           stamp=1.5)
+        truth_pub.publish(msgs.Truth(pose=np.array([9.0, 9.0, 0.0])), stamp=2.0)  # after the end
+        assert obs.finished.is_set() and obs.outcome == "reached" and obs.end_time == 1.5
+        assert [t[1] for t in obs.truth] == [1.0]
+    finally:
+        sim.close()
+        obs.close()
+
+
+def test_a_run_that_goes_on_too_long_times_out_at_the_limit() -> None:
+    obs, sim = make_pair()
+    clock_pub = sim.publisher("clock")
+    try:
+        obs.sim_start = 0.0
+        for t in (5.0, 9.99, 10.0, 10.5):
+            clock_pub.publish(msgs.Clock(time=t), stamp=t)
+        assert obs.outcome == "timed_out" and obs.end_time == 10.0
+    finally:
+        sim.close()
+        obs.close()

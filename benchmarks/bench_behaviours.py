@@ -28,9 +28,9 @@ from omnizen.sim.maze import maze_world
 from omnizen.sim.simulator import Simulator
 from omnizen.sim.world import Box, Cylinder, Wall, World
 from omnizen.stack.behaviours.bug2 import REACHED, Bug2, Bug2Params
-from omnizen.stack.behaviours.closed_loop import run_closed_loop
 from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.evaluation.closed_loop import run_closed_loop
 
 ROBOT = load_robot()
 RESULTS = Path(__file__).parent / "results"

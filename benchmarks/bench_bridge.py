@@ -1,6 +1,6 @@
 """Added latency of the ROS 2 bridge hop: omnizen topic -> rmw_zenoh-format ROS topic.
 
-Setup: a private router, the bridge as its own process (`noderun omnizen.bridge.node:BridgeNode`),
+Setup: a private router, the bridge as its own process (`noderun omnizen.bridge.bridge_node:BridgeNode`),
 and this process, which publishes omnizen messages and listens both to the omnizen topic
 (direct) and to the ROS key the bridge republishes it on. Both arrivals are timed on this
 process's clock, so the added latency of one sample is t(ROS) - t(direct): the bridge's
@@ -30,11 +30,11 @@ import zenoh
 
 from omnizen.bridge import convert
 from omnizen.bridge.rmw_zenoh import topic_keyexpr
-from omnizen.stack import msgs
-from omnizen.stack.node import Node, topic_key
-from omnizen.stack.supervisor import dies_with_this_process
-from omnizen.stack.testing import private_network
-from omnizen.stack.transport import TransportConfig, open_session
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.node import Node, topic_key
+from omnizen.stack.runtime.supervisor import dies_with_this_process
+from omnizen.stack.runtime.testing import private_network
+from omnizen.stack.runtime.transport import TransportConfig, open_session
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -110,7 +110,7 @@ def run(samples: int, period: float, warmup: int) -> dict[str, object]:
     router = open_session(TransportConfig(connect=[], listen=transport.connect, mode="router").zenoh_config())
     env = {**os.environ, **transport.to_env(), "OMNIZEN_NS": ns}
     bridge = subprocess.Popen(
-        [sys.executable, "-m", "omnizen.stack.noderun", "omnizen.bridge.node:BridgeNode", "--ns", ns],
+        [sys.executable, "-m", "omnizen.stack.runtime.noderun", "omnizen.bridge.bridge_node:BridgeNode", "--ns", ns],
         env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         preexec_fn=dies_with_this_process(),
     )

@@ -22,7 +22,7 @@ import serial
 from omnizen.drivers.driver_core import DriverCore
 from omnizen.drivers.emulator import FirmwareEmulator
 from omnizen.drivers.protocol import FrameDecoder, load_spec
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
 
 RESULTS = Path(__file__).parent / "results"
 FW = Path(__file__).resolve().parents[1] / "drivers" / "firmware" / "build"

@@ -37,16 +37,16 @@ import numpy as np  # noqa: E402
 
 from omnizen.sim.plot import plot_trajectory, plot_world  # noqa: E402
 from omnizen.sim.simulator import Simulator  # noqa: E402
-from omnizen.stack.follower import FollowerConfig, PathFollower  # noqa: E402
-from omnizen.stack.fusion import PoseEKF  # noqa: E402
-from omnizen.stack.geometry import wrap_angle  # noqa: E402
-from omnizen.stack.gridmap import GridMap  # noqa: E402
-from omnizen.stack.kinematics import OmniKinematics, WheelOdometry  # noqa: E402
-from omnizen.stack.likelihood import Beams  # noqa: E402
-from omnizen.stack.localization import MCLParams, MonteCarloLocalizer, TimedLocalizer  # noqa: E402
-from omnizen.stack.localization_node import default_models  # noqa: E402
-from omnizen.stack.map_server_node import world_map  # noqa: E402
-from omnizen.stack.robot import RobotSpec, load_robot  # noqa: E402
+from omnizen.stack.core.geometry import wrap_angle  # noqa: E402
+from omnizen.stack.core.gridmap import GridMap  # noqa: E402
+from omnizen.stack.core.kinematics import OmniKinematics, WheelOdometry  # noqa: E402
+from omnizen.stack.core.robot import RobotSpec, load_robot  # noqa: E402
+from omnizen.stack.estimation.fusion import PoseEKF  # noqa: E402
+from omnizen.stack.estimation.likelihood import Beams  # noqa: E402
+from omnizen.stack.estimation.localization import MCLParams, MonteCarloLocalizer, TimedLocalizer  # noqa: E402
+from omnizen.stack.estimation.localization_node import default_models  # noqa: E402
+from omnizen.stack.mapping.map_server_node import world_map  # noqa: E402
+from omnizen.stack.motion.follower import FollowerConfig, PathFollower  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 WORLD = "maze"

@@ -1,6 +1,6 @@
 """Exploration benchmark: frontier exploration in the simulator, map accuracy vs the world.
 
-In-process (omnizen.stack.navigation_loop: mapper + frontier explorer + A* + path follower on
+In-process (omnizen.stack.evaluation.navigation_loop: mapper + frontier explorer + A* + path follower on
 the MuJoCo simulator, ground-truth pose), for shipped worlds and seeds, with the robot's own
 sensors (3 sonars + 6 IR) and with the optional lidar. Per run: outcome, sim/wall time,
 distance driven, collisions, and the map against the world's occupancy raster:
@@ -11,7 +11,7 @@ distance driven, collisions, and the map against the world's occupancy raster:
   occupied cell in the map within one cell;
 - free (all): fraction of all the free space connected to the start mapped free, but for a
   10 cm band along the walls (what the multi-process scenarios report as `free`).
-The scores are `omnizen.stack.scenario.map_agreement`'s (`free_centre`, `false_obstacles`,
+The scores are `omnizen.stack.evaluation.scenario.map_agreement`'s (`free_centre`, `false_obstacles`,
 `walls`, `free`), the same the scenario runner reports for multi-process explorations.
 
 Run: .venv/bin/python benchmarks/bench_explore.py [--quick]
@@ -31,9 +31,9 @@ from pathlib import Path
 from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig
 from omnizen.planners.planner import PlannerConfig
 from omnizen.sim.simulator import Simulator
-from omnizen.stack.mapping import MapperConfig, OccupancyMapper
-from omnizen.stack.navigation_loop import NavigationLoop
-from omnizen.stack.scenario import map_agreement
+from omnizen.stack.evaluation.navigation_loop import NavigationLoop
+from omnizen.stack.evaluation.scenario import map_agreement
+from omnizen.stack.mapping.mapping import MapperConfig, OccupancyMapper
 
 RESULTS = Path(__file__).resolve().parent / "results"
 MAX_SIM_TIME = 900.0

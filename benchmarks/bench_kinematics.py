@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from omnizen.stack.kinematics import OmniKinematics, WheelOdometry, integrate_twist
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.kinematics import OmniKinematics, WheelOdometry, integrate_twist
+from omnizen.stack.core.robot import load_robot
 
 
 def per_call_us(fn, number: int) -> float:

@@ -49,8 +49,8 @@ from omnizen.planners.planner import Planner, PlannerConfig
 from omnizen.planners.rrtstar import RRTStarConfig
 from omnizen.planners.smoothing import path_length, smooth_path
 from omnizen.planners.synthetic import random_obstacle_map
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.robot import load_robot
 
 RESULTS = Path(__file__).resolve().parent / "results"
 RESOLUTION = 0.05

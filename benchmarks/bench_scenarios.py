@@ -2,7 +2,7 @@
 
 For each shipped world: Bug2 (and the wall follower where it has a job) run twice,
 1. in-process: the behaviour core on a PoseEKF in the same Python process as the simulator
-   (`omnizen.stack.behaviours.closed_loop`), zero latency, and
+   (`omnizen.stack.evaluation.closed_loop`), zero latency, and
 2. through the supervisor: `ScenarioRunner` at `--speed max` (sim, kinematics, fusion and the
    behaviour node as separate processes, a private router port and namespace),
 so the table shows whether the peer-to-peer stack drives the course the in-process loop
@@ -26,11 +26,11 @@ import numpy as np
 
 from omnizen.sim.simulator import Simulator
 from omnizen.stack.behaviours.bug2 import REACHED, Bug2
-from omnizen.stack.behaviours.closed_loop import run_closed_loop
 from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
-from omnizen.stack.robot import load_robot
-from omnizen.stack.scenario import ScenarioOptions, ScenarioRunner
-from omnizen.stack.testing import private_network
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.evaluation.closed_loop import run_closed_loop
+from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioRunner
+from omnizen.stack.runtime.testing import private_network
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROBOT = load_robot()

@@ -27,8 +27,8 @@ import mujoco
 import numpy as np
 
 from omnizen.sim.simulator import Simulator
-from omnizen.stack.geometry import wrap_angle
-from omnizen.stack.kinematics import OmniKinematics
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.kinematics import OmniKinematics
 
 RESULTS = Path(__file__).parent / "results"
 TARGET = {False: 50.0, True: 20.0}

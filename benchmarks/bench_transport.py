@@ -55,10 +55,15 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from omnizen.stack import msgs
-from omnizen.stack.node import Node
-from omnizen.stack.supervisor import dies_with_this_process
-from omnizen.stack.transport import TransportConfig, free_tcp_port, open_session, tcp_endpoint_open
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.node import Node
+from omnizen.stack.runtime.supervisor import dies_with_this_process
+from omnizen.stack.runtime.transport import (
+    TransportConfig,
+    free_tcp_port,
+    open_session,
+    tcp_endpoint_open,
+)
 
 try:
     from cyclonedds import idl as dds_idl  # optional: the `bench` extra
@@ -517,7 +522,7 @@ def network(systems: list[str]) -> Iterator[tuple[str, int, dict[str, Echo]]]:
         transport = TransportConfig(connect=[endpoint], config_file=str(cfg))
         env = {**os.environ, **transport.to_env(), "CYCLONEDDS_URI": dds_config(domain)}
         os.environ.update(env)  # this process's sessions join the same way
-        router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.router", "--listen", endpoint],
+        router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.runtime.router", "--listen", endpoint],
                                   env=env, stderr=subprocess.DEVNULL, preexec_fn=dies_with_this_process())
         echoes: dict[str, Echo] = {}
         try:

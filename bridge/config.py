@@ -15,9 +15,9 @@ from pathlib import Path
 from typing import Any
 
 from omnizen.bridge.rmw_zenoh import QoS, normalise_namespace
-from omnizen.stack.configfile import read_toml
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.robot import config_path
+from omnizen.stack.core.robot import config_path
+from omnizen.stack.runtime.configfile import read_toml
+from omnizen.stack.runtime.errors import ConfigError
 
 DEFAULT_BRIDGE = "bridge.toml"
 SESSION_MODES = ("shared", "peer", "router")

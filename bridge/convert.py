@@ -1,6 +1,6 @@
 """omnizen messages <-> ROS 2 messages (rosbags' Jazzy typestore), and their CDR codec.
 
-Outbound conversions build ROS message objects from `omnizen.stack.msgs` messages;
+Outbound conversions build ROS message objects from `omnizen.stack.runtime.msgs` messages;
 inbound ones read ROS objects into omnizen messages. `OUT_KINDS` / `IN_KINDS` name every
 conversion the bridge config can route, with the types on both sides. Planar states map
 onto ROS 3D types as usual: (x, y, yaw) -> position x, y and a yaw-only quaternion; a 3x3
@@ -21,8 +21,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from omnizen.bridge.config import Frames
 from omnizen.bridge.urdf import Joint
-from omnizen.stack import msgs
-from omnizen.stack.errors import DecodeError
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import DecodeError
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 _T = TYPESTORE.types

@@ -27,7 +27,7 @@ from itertools import count
 
 import xxhash
 
-from omnizen.stack.errors import ConfigError, DecodeError
+from omnizen.stack.runtime.errors import ConfigError, DecodeError
 
 ADMIN_SPACE = "@ros2_lv"
 GID_SIZE = 16  # RMW_GID_STORAGE_SIZE since Iron

@@ -19,7 +19,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from omnizen.stack.robot import RobotSpec
+from omnizen.stack.core.robot import RobotSpec
 
 if TYPE_CHECKING:
     from omnizen.bridge.config import Frames

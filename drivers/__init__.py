@@ -4,7 +4,7 @@ protocol.py (+ protocol_spec.toml)  frames, COBS, CRC-16, the codec built from t
 codegen.py                          firmware headers generated from the spec and robot.toml
 driver_core.py                      link state machine, readings, setpoints, deadman (no I/O)
 serial_driver.py                    pyserial port + reconnect with backoff around the core
-node.py                             DriverNode: cmd/wheels in, sensors/* out
+driver_node.py                      DriverNode: cmd/wheels in, sensors/* out
 emulator.py                         the firmware's behaviour behind a pty, for tests
 cli.py                              `omnizen driver probe | emulate | codegen`
 firmware/                           the Arduino Mega sketch, Makefile, install_deps.sh

@@ -32,8 +32,8 @@ from omnizen.drivers.driver_core import (
 )
 from omnizen.drivers.protocol import load_spec
 from omnizen.drivers.serial_driver import SerialLink
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.runtime.errors import ConfigError
 
 EXIT_OK, EXIT_MISMATCH, EXIT_NO_LINK = 0, 1, 2
 

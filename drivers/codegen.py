@@ -25,7 +25,7 @@ from omnizen.drivers.protocol import (
     ProtocolSpec,
     load_spec,
 )
-from omnizen.stack.robot import RobotSpec, load_robot
+from omnizen.stack.core.robot import RobotSpec, load_robot
 
 SKETCH_DIR = Path(__file__).parent / "firmware" / "omnizen_fw"
 PROTO_HEADER = SKETCH_DIR / "omnizen_proto.h"

@@ -27,8 +27,8 @@ import numpy.typing as npt
 
 from omnizen.drivers.ir_model import IrModel
 from omnizen.drivers.protocol import DecoderStats, Frame, FrameDecoder, ProtocolSpec, seq_gap
-from omnizen.stack.geometry import wrap_angle
-from omnizen.stack.robot import RobotSpec
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.robot import RobotSpec
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -37,9 +37,9 @@ import numpy.typing as npt
 from omnizen.drivers.codegen import sonar_timing
 from omnizen.drivers.ir_model import IrModel
 from omnizen.drivers.protocol import Frame, FrameDecoder, ProtocolSpec, load_spec
-from omnizen.stack.geometry import rotate_xy, wrap_angle
-from omnizen.stack.kinematics import OmniKinematics
-from omnizen.stack.robot import RangeSensorSpec, RobotSpec, load_robot
+from omnizen.stack.core.geometry import rotate_xy, wrap_angle
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.core.robot import RangeSensorSpec, RobotSpec, load_robot
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -26,8 +26,8 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.robot import RobotSpec, load_robot
+from omnizen.stack.core.robot import RobotSpec, load_robot
+from omnizen.stack.runtime.errors import ConfigError
 
 SPEC_PATH = Path(__file__).with_name("protocol_spec.toml")
 

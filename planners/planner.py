@@ -32,7 +32,7 @@ from omnizen.planners.astar import astar_grid, compress_collinear
 from omnizen.planners.clearance import ClearanceMap, InflationConfig
 from omnizen.planners.rrtstar import RRTStarConfig, plan_rrtstar
 from omnizen.planners.smoothing import headings, path_length, smooth_path
-from omnizen.stack.gridmap import GridMap
+from omnizen.stack.core.gridmap import GridMap
 
 FloatArray = npt.NDArray[np.float64]
 

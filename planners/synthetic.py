@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from omnizen.stack.gridmap import GridMap
+from omnizen.stack.core.gridmap import GridMap
 
 
 def walled_box(width: float, height: float, resolution: float, wall: float = 0.1) -> GridMap:

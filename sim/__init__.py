@@ -2,7 +2,7 @@
 
 - `omnizen.sim.world`: world files (`load_world`, `World.occupancy`, ...); `maze`: generator.
 - `omnizen.sim.simulator.Simulator`: the in-process API (wheel speeds in, readings out).
-- `omnizen.sim.node.SimNode`: the Zenoh node (clock, sensors, truth, contacts).
+- `omnizen.sim.sim_node.SimNode`: the Zenoh node (clock, sensors, truth, contacts).
 - `omnizen.sim.plot` / `omnizen.sim.render`: matplotlib plots / offscreen MuJoCo pictures.
 
 Nothing is imported here on purpose: `render` must set MUJOCO_GL before mujoco is imported.

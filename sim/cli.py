@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from omnizen.stack.errors import ConfigError
+from omnizen.stack.runtime.errors import ConfigError
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -98,7 +98,7 @@ def main_sim(argv: list[str] | None = None) -> int:
     r.add_argument("--wheel-model", choices=("capsule", "rollers"), default="capsule")
     args = ap.parse_args(argv)
     if args.verb == "run":
-        from omnizen.stack import noderun
+        from omnizen.stack.runtime import noderun
 
         try:
             speed: float | str = float(args.speed)
@@ -106,7 +106,7 @@ def main_sim(argv: list[str] | None = None) -> int:
             speed = args.speed  # "max", or an error the node reports
         params = {"world": args.world, "speed": speed, "seed": args.seed, "lidar": args.lidar,
                   "wheel_model": args.wheel_model}
-        node_argv = ["omnizen.sim.node:SimNode", "--params-json", json.dumps(params)]
+        node_argv = ["omnizen.sim.sim_node:SimNode", "--params-json", json.dumps(params)]
         node_argv += ["--ns", args.ns] if args.ns else []
         for item in args.param:
             node_argv += ["--param", item]

@@ -1,6 +1,6 @@
 """ROS map_server maps (YAML + image) as world obstacles: occupied cells merged into boxes.
 
-Reading the map is `omnizen.stack.mapio.load_map`'s job; this module only turns its occupied
+Reading the map is `omnizen.stack.core.mapio.load_map`'s job; this module only turns its occupied
 cells into a few boxes so the MuJoCo model stays small.
 """
 
@@ -13,8 +13,8 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.sim.world import DEFAULT_HEIGHT, Box
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.mapio import load_map
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.mapio import load_map
 
 
 def merge_cells(occupied: npt.NDArray[np.bool_]) -> list[tuple[int, int, int, int]]:

@@ -13,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.sim.world import DEFAULT_WALL_THICKNESS, Wall, World
-from omnizen.stack.errors import ConfigError
+from omnizen.stack.runtime.errors import ConfigError
 
 BoolArray = npt.NDArray[np.bool_]
 

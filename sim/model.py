@@ -26,8 +26,8 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.sim.world import World
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.robot import RobotSpec
+from omnizen.stack.core.robot import RobotSpec
+from omnizen.stack.runtime.errors import ConfigError
 
 WHEEL_MODELS = ("capsule", "rollers")
 TIMESTEP = 0.002

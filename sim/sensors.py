@@ -2,7 +2,7 @@
 
 Every sensor has a period and a phase in whole physics steps; `SensorSuite` tells the
 simulator when the next one is due and samples those that are. Readings are small frozen
-dataclasses of plain floats and numpy arrays shaped like the `omnizen.stack.msgs` types
+dataclasses of plain floats and numpy arrays shaped like the `omnizen.stack.runtime.msgs` types
 (without depending on them). Each sensor draws from its own numpy Generator seeded from
 (seed, sensor name), so enabling the lidar does not change the other sensors' noise.
 
@@ -22,9 +22,9 @@ import numpy.typing as npt
 
 from omnizen.sim.model import GROUP_OBSTACLE, ModelIndex
 from omnizen.sim.world import World
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import wrap_angle
-from omnizen.stack.robot import LidarSpec, RangeSensorSpec, RobotSpec
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.robot import LidarSpec, RangeSensorSpec, RobotSpec
+from omnizen.stack.runtime.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

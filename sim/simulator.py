@@ -22,8 +22,8 @@ import numpy.typing as npt
 from omnizen.sim.model import build_model
 from omnizen.sim.sensors import ContactReading, Reading, SensorSuite
 from omnizen.sim.world import World, load_world
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.robot import RobotSpec, load_robot
+from omnizen.stack.core.robot import RobotSpec, load_robot
+from omnizen.stack.runtime.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from omnizen.stack.configfile import read_toml
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.robot import config_path
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.robot import config_path
+from omnizen.stack.runtime.configfile import read_toml
+from omnizen.stack.runtime.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
 

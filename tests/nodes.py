@@ -5,8 +5,8 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from omnizen.stack import msgs
-from omnizen.stack.node import Node
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.node import Node
 
 
 class Relay(Node):

@@ -19,13 +19,13 @@ from typing import Any
 
 import numpy as np
 
-from omnizen.stack import msgs
 from omnizen.stack.behaviours.limits import Twist, TwistLimits
 from omnizen.stack.behaviours.ranges import MemoryParams
 from omnizen.stack.behaviours.wallfollow import SIDES, WallFollowParams
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import FloatArray
-from omnizen.stack.pose_driven_node import PoseDrivenNode
+from omnizen.stack.core.geometry import FloatArray
+from omnizen.stack.estimation.pose_driven_node import PoseDrivenNode
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
 
 
 class BehaviourNode(PoseDrivenNode):

@@ -43,10 +43,10 @@ from omnizen.stack.behaviours.ranges import (
     first_contact,
 )
 from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import wrap_angle
-from omnizen.stack.kinematics import OmniKinematics
-from omnizen.stack.robot import RobotSpec
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.core.robot import RobotSpec
+from omnizen.stack.runtime.errors import ConfigError
 
 IDLE = "idle"
 MOTION_TO_GOAL = "motion_to_goal"

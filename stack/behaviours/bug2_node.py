@@ -16,14 +16,14 @@ from typing import Any
 
 import numpy as np
 
-from omnizen.stack import msgs
 from omnizen.stack.behaviours.behaviour_node import BehaviourNode
 from omnizen.stack.behaviours.bug2 import Bug2, Bug2Params
 from omnizen.stack.behaviours.limits import Twist
 from omnizen.stack.behaviours.ranges import ObstacleMemory
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import FloatArray
-from omnizen.stack.kinematics import OmniKinematics
+from omnizen.stack.core.geometry import FloatArray
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
 
 BEHAVIOUR = "bug2"
 

@@ -15,8 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.kinematics import OmniKinematics
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.runtime.errors import ConfigError
 
 
 class Twist(NamedTuple):

@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from omnizen.stack.geometry import FloatArray, wrap_angle
+from omnizen.stack.core.geometry import FloatArray, wrap_angle
 
 ANCHOR_AFTER = 0.5  # m walked from the start to the point where the loop is closed
 RETURN_RADIUS = 0.3  # m: back this close to the anchor means a closed loop...

@@ -29,9 +29,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import FloatArray
-from omnizen.stack.robot import RangeSensorSpec, RobotSpec
+from omnizen.stack.core.geometry import FloatArray
+from omnizen.stack.core.robot import RangeSensorSpec, RobotSpec
+from omnizen.stack.runtime.errors import ConfigError
 
 BoolArray = npt.NDArray[np.bool_]
 

@@ -48,10 +48,10 @@ from omnizen.stack.behaviours.ranges import (
     free_distance,
     to_body,
 )
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import wrap_angle
-from omnizen.stack.kinematics import OmniKinematics
-from omnizen.stack.robot import RobotSpec
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.core.robot import RobotSpec
+from omnizen.stack.runtime.errors import ConfigError
 
 SIDES = ("right", "left")
 

@@ -18,16 +18,16 @@ from typing import Any
 
 import numpy as np
 
-from omnizen.stack import msgs
 from omnizen.stack.behaviours.behaviour_node import BehaviourNode
 from omnizen.stack.behaviours.bug2 import ABORTED, REACHED, TIMED_OUT
 from omnizen.stack.behaviours.limits import Twist
 from omnizen.stack.behaviours.loop_closure import LAP, WALL_LOST, LapCounter
 from omnizen.stack.behaviours.ranges import ObstacleMemory
 from omnizen.stack.behaviours.wallfollow import WallFollower
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import FloatArray
-from omnizen.stack.kinematics import OmniKinematics
+from omnizen.stack.core.geometry import FloatArray
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
 
 BEHAVIOUR = "wallfollow"
 

@@ -8,16 +8,16 @@ import os
 import sys
 from collections.abc import Callable
 
-from omnizen.stack.errors import ConfigError, DecodeError, OmnizenError
+from omnizen.stack.runtime.errors import ConfigError, DecodeError, OmnizenError
 
 # Nouns implemented in other packages: noun -> (module, function taking argv).
 DELEGATED: dict[str, tuple[str, str, str]] = {
     "world": ("omnizen.sim.cli", "main_world", "generate and inspect world files"),
     "sim": ("omnizen.sim.cli", "main_sim", "simulator tools (render)"),
-    "map": ("omnizen.stack.map_cli", "main_map", "save and serve occupancy maps"),
+    "map": ("omnizen.stack.cli.map_cli", "main_map", "save and serve occupancy maps"),
     "driver": ("omnizen.drivers.cli", "main_driver", "hardware driver tools (probe)"),
     "scenario": ("omnizen.stack.cli.scenario", "main", "run a behaviour in a simulated world"),
-    "router": ("omnizen.stack.router", "main", "run a Zenoh router for this machine"),
+    "router": ("omnizen.stack.runtime.router", "main", "run a Zenoh router for this machine"),
 }
 
 
@@ -27,15 +27,15 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 
 def _transport(args: argparse.Namespace):  # noqa: ANN202 - small local helper
-    from omnizen.stack.transport import TransportConfig
+    from omnizen.stack.runtime.transport import TransportConfig
 
     return TransportConfig.from_env().with_overrides(connect=args.connect)
 
 
 def cmd_launch(args: argparse.Namespace) -> int:
-    from omnizen.stack.group import load_group
-    from omnizen.stack.params import parse_overrides
-    from omnizen.stack.supervisor import Supervisor
+    from omnizen.stack.runtime.group import load_group
+    from omnizen.stack.runtime.params import parse_overrides
+    from omnizen.stack.runtime.supervisor import Supervisor
 
     overrides: dict[str, dict[str, object]] = {}
     for item in args.param:
@@ -51,7 +51,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
 
 
 def cmd_node_list(args: argparse.Namespace) -> int:
-    from omnizen.stack.introspect import list_nodes, open_session
+    from omnizen.stack.runtime.introspect import list_nodes, open_session
 
     with open_session(_transport(args)) as s:
         names = list_nodes(s, args.ns, args.timeout)
@@ -60,13 +60,13 @@ def cmd_node_list(args: argparse.Namespace) -> int:
 
 
 def cmd_node_run(args: argparse.Namespace) -> int:
-    from omnizen.stack import noderun
+    from omnizen.stack.runtime import noderun
 
     return noderun.main(args.rest)
 
 
 def cmd_topic_list(args: argparse.Namespace) -> int:
-    from omnizen.stack.introspect import format_topics, list_topics, open_session
+    from omnizen.stack.runtime.introspect import format_topics, list_topics, open_session
 
     with open_session(_transport(args)) as s:
         print(format_topics(list_topics(s, args.ns, args.timeout)))
@@ -74,7 +74,7 @@ def cmd_topic_list(args: argparse.Namespace) -> int:
 
 
 def cmd_topic_echo(args: argparse.Namespace) -> int:
-    from omnizen.stack.introspect import echo, open_session
+    from omnizen.stack.runtime.introspect import echo, open_session
 
     with open_session(_transport(args)) as s:
         n = echo(s, args.ns, args.topic, once=args.once, count=args.count, as_json=args.json,
@@ -83,7 +83,7 @@ def cmd_topic_echo(args: argparse.Namespace) -> int:
 
 
 def cmd_topic_hz(args: argparse.Namespace) -> int:
-    from omnizen.stack.introspect import hz, open_session
+    from omnizen.stack.runtime.introspect import hz, open_session
 
     with open_session(_transport(args)) as s:
         stats = hz(s, args.ns, args.topic, window=args.window, duration=args.duration)
@@ -91,7 +91,7 @@ def cmd_topic_hz(args: argparse.Namespace) -> int:
 
 
 def cmd_topic_pub(args: argparse.Namespace) -> int:
-    from omnizen.stack.introspect import build_message, open_session, publish
+    from omnizen.stack.runtime.introspect import build_message, open_session, publish
 
     msg = build_message(args.topic, args.json)
     with open_session(_transport(args)) as s:
@@ -118,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(nl)
     nl.add_argument("--timeout", type=float, default=3.0)
     nl.set_defaults(func=cmd_node_list)
-    nr = node_verbs.add_parser("run", help="run one node class (see omnizen.stack.noderun)")
+    nr = node_verbs.add_parser("run", help="run one node class (see omnizen.stack.runtime.noderun)")
     nr.add_argument("rest", nargs=argparse.REMAINDER)
     nr.set_defaults(func=cmd_node_run)
 

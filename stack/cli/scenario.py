@@ -8,9 +8,9 @@ import os
 import sys
 from typing import Any
 
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.params import parse_overrides
-from omnizen.stack.scenario import BEHAVIOURS, ScenarioOptions, ScenarioRunner
+from omnizen.stack.evaluation.scenario import BEHAVIOURS, ScenarioOptions, ScenarioRunner
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.params import parse_overrides
 
 
 def _goal(text: str) -> tuple[float, float]:

@@ -9,9 +9,9 @@ import pytest
 from omnizen.bridge.config import load_bridge, parse_bridge
 from omnizen.bridge.convert import OUT_KINDS
 from omnizen.bridge.rmw_zenoh import Durability, Reliability, fully_qualified_name
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.msgs import TOPICS
-from omnizen.stack.robot import config_path, load_robot
+from omnizen.stack.core.robot import config_path, load_robot
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.msgs import TOPICS
 
 
 def shipped() -> dict:  # type: ignore[type-arg]

@@ -11,9 +11,9 @@ import pytest
 from omnizen.bridge import convert as cv
 from omnizen.bridge.config import Frames
 from omnizen.bridge.urdf import fixed_joints, robot_urdf, wheel_joints
-from omnizen.stack import msgs
-from omnizen.stack.errors import DecodeError
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import DecodeError
 
 FRAMES = Frames()
 

@@ -18,12 +18,12 @@ import zenoh
 import zenoh.ext as zext
 
 from omnizen.bridge import convert
-from omnizen.bridge.node import BridgeNode, SourceSelector
+from omnizen.bridge.bridge_node import BridgeNode, SourceSelector
 from omnizen.bridge.rmw_zenoh import Attachment, Entity, EntityKind, keyexpr_gid, topic_keyexpr
-from omnizen.stack import msgs
-from omnizen.stack.node import Node
-from omnizen.stack.testing import private_network
-from omnizen.stack.transport import TransportConfig, free_tcp_port, open_session
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.node import Node
+from omnizen.stack.runtime.testing import private_network
+from omnizen.stack.runtime.transport import TransportConfig, free_tcp_port, open_session
 
 pytestmark = pytest.mark.timeout(60)
 

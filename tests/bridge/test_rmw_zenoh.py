@@ -34,7 +34,7 @@ from omnizen.bridge.rmw_zenoh import (
     strip_slashes,
     topic_keyexpr,
 )
-from omnizen.stack.errors import ConfigError, DecodeError
+from omnizen.stack.runtime.errors import ConfigError, DecodeError
 
 STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
 ODOM_HASH = "RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0"

@@ -11,8 +11,8 @@ import pytest
 
 from omnizen.bridge.config import Frames
 from omnizen.bridge.urdf import fixed_joints, robot_joints, robot_urdf, wheel_joints
-from omnizen.stack.kinematics import OmniKinematics
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.core.robot import load_robot
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from omnizen.drivers import codegen
 from omnizen.drivers.protocol import FrameDecoder, load_spec
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
 
 SPEC = load_spec()
 ROBOT = load_robot()

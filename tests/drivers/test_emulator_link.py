@@ -22,7 +22,7 @@ from omnizen.drivers.driver_core import (
 from omnizen.drivers.emulator import BoxRoom, FirmwareEmulator
 from omnizen.drivers.protocol import FrameDecoder, cobs_encode, crc16, load_spec
 from omnizen.drivers.serial_driver import SerialLink
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
 
 ROBOT = load_robot()
 SPEC = load_spec()

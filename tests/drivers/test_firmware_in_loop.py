@@ -28,7 +28,7 @@ from omnizen.drivers.driver_core import (
 from omnizen.drivers.ir_model import IrModel
 from omnizen.drivers.protocol import Frame, FrameDecoder, load_spec
 from omnizen.drivers.serial_driver import SerialLink
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
 
 ROBOT = load_robot()
 SPEC = load_spec()

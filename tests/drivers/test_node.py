@@ -9,12 +9,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+from omnizen.drivers.driver_node import DriverNode
 from omnizen.drivers.emulator import FirmwareEmulator
-from omnizen.drivers.node import DriverNode
-from omnizen.stack import msgs
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.robot import load_robot
-from omnizen.stack.testing import isolated_transport
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.testing import isolated_transport
 
 ROBOT = load_robot()
 

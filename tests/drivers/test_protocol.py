@@ -21,8 +21,8 @@ from omnizen.drivers.protocol import (
     parse_spec,
     seq_gap,
 )
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.runtime.errors import ConfigError
 
 SPEC = load_spec()
 ROBOT = load_robot()

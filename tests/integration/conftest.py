@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from omnizen.stack.supervisor import dies_with_this_process
-from omnizen.stack.testing import private_network
-from omnizen.stack.transport import TransportConfig
+from omnizen.stack.runtime.supervisor import dies_with_this_process
+from omnizen.stack.runtime.testing import private_network
+from omnizen.stack.runtime.transport import TransportConfig
 
 REPO = Path(__file__).resolve().parents[2]
 

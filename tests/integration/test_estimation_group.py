@@ -7,9 +7,9 @@ import time
 import numpy as np
 import pytest
 
-from omnizen.stack import msgs
-from omnizen.stack.introspect import open_session
-from omnizen.stack.node import topic_key
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.introspect import open_session
+from omnizen.stack.runtime.node import topic_key
 
 from .test_runtime import Collector, Liveliness
 
@@ -20,20 +20,20 @@ GROUP = """
 name = "estimation"
 use_sim_time = true
 [nodes.sim]
-class = "omnizen.sim.node:SimNode"
+class = "omnizen.sim.sim_node:SimNode"
 required = true
 params = { world = "maze", speed = 1.0, seed = 0, lidar = true }
 [nodes.kinematics]
-class = "omnizen.stack.kinematics_node:KinematicsNode"
+class = "omnizen.stack.motion.kinematics_node:KinematicsNode"
 after = ["sim"]
 [nodes.fusion]
-class = "omnizen.stack.fusion_node:FusionNode"
+class = "omnizen.stack.estimation.fusion_node:FusionNode"
 after = ["sim"]
 [nodes.map_server]
-class = "omnizen.stack.map_server_node:MapServerNode"
+class = "omnizen.stack.mapping.map_server_node:MapServerNode"
 params = { world = "maze" }
 [nodes.localization]
-class = "omnizen.stack.localization_node:LocalizationNode"
+class = "omnizen.stack.estimation.localization_node:LocalizationNode"
 after = ["map_server", "kinematics"]
 params = { init = "pose", initial_pose = [0.5, 0.5, 0.0], seed = 1 }
 """

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from omnizen.stack import msgs
-from omnizen.stack.introspect import open_session
-from omnizen.stack.node import topic_key
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.introspect import open_session
+from omnizen.stack.runtime.node import topic_key
 
 from .test_runtime import Collector
 
@@ -28,10 +28,10 @@ use_sim_time = false
 [nodes.robot]
 command = ["{python}", "-m", "omnizen.drivers.emulator", "--link", "{link}"]
 [nodes.driver]
-class = "omnizen.drivers.node:DriverNode"
+class = "omnizen.drivers.driver_node:DriverNode"
 params = {{ port = "{link}", status_period = 0.5 }}
 [nodes.kinematics]
-class = "omnizen.stack.kinematics_node:KinematicsNode"
+class = "omnizen.stack.motion.kinematics_node:KinematicsNode"
 """
 
 

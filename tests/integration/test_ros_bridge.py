@@ -12,8 +12,8 @@ import time
 import pytest
 
 from omnizen.sim.world import load_world
-from omnizen.stack import msgs
-from omnizen.stack.node import Node
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.node import Node
 
 from .ros_client import RosClient, twist
 
@@ -24,13 +24,13 @@ GROUP = """
 name = "ros-bridge-test"
 use_sim_time = true
 [nodes.sim]
-class = "omnizen.sim.node:SimNode"
+class = "omnizen.sim.sim_node:SimNode"
 params = { world = "empty", speed = 1.0 }
 [nodes.kinematics]
-class = "omnizen.stack.kinematics_node:KinematicsNode"
+class = "omnizen.stack.motion.kinematics_node:KinematicsNode"
 after = ["sim"]
 [nodes.bridge]
-class = "omnizen.bridge.node:BridgeNode"
+class = "omnizen.bridge.bridge_node:BridgeNode"
 after = ["sim"]
 """
 

@@ -14,10 +14,10 @@ import time
 import pytest
 import zenoh
 
-from omnizen.stack import msgs
-from omnizen.stack.introspect import open_session
-from omnizen.stack.node import node_token_key, topic_key
-from omnizen.stack.noderun import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.introspect import open_session
+from omnizen.stack.runtime.node import node_token_key, topic_key
+from omnizen.stack.runtime.noderun import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV
 
 from .conftest import REPO, pid_alive, process_state
 
@@ -151,10 +151,10 @@ def test_a_node_whose_shutdown_hangs_is_ended_by_its_deadline(network, launch) -
 def test_a_node_shuts_down_when_its_supervisor_is_gone_even_without_a_death_signal(network) -> None:
     # A shell stands in for a supervisor whose death signal was lost: it sets no
     # PR_SET_PDEATHSIG, so killing it sends the node nothing.
-    router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.router", "--listen", *network.transport.connect],
+    router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.runtime.router", "--listen", *network.transport.connect],
                               env=network.env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     shell = subprocess.Popen(
-        ["sh", "-c", f'{SUPERVISOR_PID_ENV}=$$ "$0" -m omnizen.stack.noderun tests.nodes:Relay --ns {network.ns} '
+        ["sh", "-c", f'{SUPERVISOR_PID_ENV}=$$ "$0" -m omnizen.stack.runtime.noderun tests.nodes:Relay --ns {network.ns} '
                      '& echo $!; wait', sys.executable],
         env=network.env, cwd=REPO, stdout=subprocess.PIPE, text=True,
     )

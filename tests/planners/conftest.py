@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from omnizen.stack.gridmap import GridMap
+from omnizen.stack.core.gridmap import GridMap
 
 
 def densify(xy: np.ndarray, step: float) -> np.ndarray:

@@ -2,7 +2,7 @@ import numpy as np
 
 from omnizen.planners.clearance import ClearanceMap, InflationConfig
 from omnizen.planners.synthetic import add_box, random_obstacle_map, walled_box
-from omnizen.stack.gridmap import GridMap
+from omnizen.stack.core.gridmap import GridMap
 
 from .conftest import true_clearance
 

@@ -8,11 +8,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from omnizen.planners.node import PlannerNode
+from omnizen.planners.planner_node import PlannerNode
 from omnizen.planners.synthetic import add_box, walled_box
-from omnizen.stack import msgs
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.testing import isolated_transport
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.testing import isolated_transport
 
 
 class Recorder:

@@ -8,7 +8,7 @@ from omnizen.planners.planner import Planner, PlannerConfig
 from omnizen.planners.rrtstar import RRTStarConfig
 from omnizen.planners.smoothing import path_length, smooth_path
 from omnizen.planners.synthetic import add_box, random_obstacle_map, walled_box
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
 
 ROBOT = load_robot()
 INFLATION = InflationConfig(robot_radius=ROBOT.chassis_radius, safety_margin=0.05)

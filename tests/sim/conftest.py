@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from omnizen.sim.world import Wall, World, parse_world
-from omnizen.stack.kinematics import OmniKinematics
-from omnizen.stack.robot import RobotSpec, load_robot
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.core.robot import RobotSpec, load_robot
 
 
 @pytest.fixture(scope="session")

@@ -12,7 +12,7 @@ from scipy import ndimage
 from omnizen.sim.cli import main_world
 from omnizen.sim.maze import generate_maze, maze_world
 from omnizen.sim.world import load_world
-from omnizen.stack.errors import ConfigError
+from omnizen.stack.runtime.errors import ConfigError
 
 
 def bfs(maze, start=(0, 0)) -> dict[tuple[int, int], int]:  # type: ignore[no-untyped-def]

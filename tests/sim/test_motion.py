@@ -11,8 +11,8 @@ import pytest
 
 from omnizen.sim.simulator import Simulator
 from omnizen.sim.world import load_world
-from omnizen.stack.geometry import wrap_angle
-from omnizen.stack.kinematics import OmniKinematics
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.kinematics import OmniKinematics
 
 SETTLE, DURATION = 0.5, 5.0
 

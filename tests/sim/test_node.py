@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from omnizen.sim.node import ControlGate, SimNode, parse_speed, to_message
+from omnizen.sim.sim_node import ControlGate, SimNode, parse_speed, to_message
 from omnizen.sim.simulator import Simulator
-from omnizen.stack import msgs
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.node import topic_key
-from omnizen.stack.testing import isolated_transport
-from omnizen.stack.transport import TransportConfig, free_tcp_port, open_session
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.node import topic_key
+from omnizen.stack.runtime.testing import isolated_transport
+from omnizen.stack.runtime.transport import TransportConfig, free_tcp_port, open_session
 
 
 def test_every_reading_becomes_a_valid_message() -> None:
@@ -136,7 +136,7 @@ def test_speed_factor_paces_sim_time_against_wall_time() -> None:
 def test_sim_and_kinematics_nodes_close_the_loop_at_max_speed() -> None:
     """cmd/twist → kinematics node → cmd/wheels → sim → truth moves as commanded, and the
     max-speed sim keeps pace with the kinematics node's sim-time timer."""
-    from omnizen.stack.kinematics_node import KinematicsNode
+    from omnizen.stack.motion.kinematics_node import KinematicsNode
 
     # Peers do not forward for each other: every pair that talks is connected directly.
     sim_port, kin_port = free_tcp_port(), free_tcp_port()

@@ -17,8 +17,8 @@ from omnizen.sim.sensors import (
     ScanReading,
 )
 from omnizen.sim.simulator import Simulator
-from omnizen.stack.geometry import wrap_angle
-from omnizen.stack.kinematics import OmniKinematics
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.kinematics import OmniKinematics
 from tests.sim.conftest import wall_world
 
 WALL_X = 3.25
@@ -188,7 +188,7 @@ def test_step_keeps_the_fraction_of_a_physics_step() -> None:
 
 
 def test_wheel_odometry_from_simulated_encoders_tracks_truth(kin: OmniKinematics) -> None:
-    from omnizen.stack.kinematics import WheelOdometry
+    from omnizen.stack.core.kinematics import WheelOdometry
 
     sim = Simulator("empty", seed=0)
     odo = WheelOdometry(kin, pose=sim.truth())

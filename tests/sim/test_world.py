@@ -19,7 +19,7 @@ from omnizen.sim.world import (
     resolve_world,
     shipped_worlds,
 )
-from omnizen.stack.errors import ConfigError
+from omnizen.stack.runtime.errors import ConfigError
 from tests.sim.gaps import shape_gaps
 
 ROBOT_RADIUS = 0.25

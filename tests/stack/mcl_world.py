@@ -9,9 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from omnizen.stack.geometry import compose, relative, wrap_angle
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.robot import RangeSensorSpec, load_robot
+from omnizen.stack.core.geometry import compose, relative, wrap_angle
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.robot import RangeSensorSpec, load_robot
 
 SPEC = load_robot()
 RES = 0.05

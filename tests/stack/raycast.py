@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from omnizen.stack.gridmap import GridMap
+from omnizen.stack.core.gridmap import GridMap
 
 
 def cast(truth: GridMap, x, y, heading, max_range: float) -> np.ndarray:

@@ -16,15 +16,15 @@ import time
 
 import pytest
 
-from omnizen.stack.transport import free_tcp_port
+from omnizen.stack.runtime.transport import free_tcp_port
 
 pytestmark = pytest.mark.timeout(60)
 
 SCRIPT = textwrap.dedent(
     """
     import sys
-    from omnizen.stack.node import Node
-    from omnizen.stack.transport import TransportConfig, open_session
+    from omnizen.stack.runtime.node import Node
+    from omnizen.stack.runtime.transport import TransportConfig, open_session
 
     endpoint = sys.argv[1]
     node = Node("forgetful", ns="exit_test", transport=TransportConfig(connect=[], listen=[endpoint]))
@@ -48,8 +48,8 @@ BAD_PARAMETER_SCRIPT = textwrap.dedent(
     """
     import sys
     from omnizen.stack.behaviours.bug2_node import Bug2Node
-    from omnizen.stack.errors import ConfigError
-    from omnizen.stack.transport import TransportConfig
+    from omnizen.stack.runtime.errors import ConfigError
+    from omnizen.stack.runtime.transport import TransportConfig
 
     try:
         Bug2Node(transport=TransportConfig(connect=[], listen=[sys.argv[1]]), params={"side": "middle"})
@@ -71,7 +71,7 @@ def test_a_node_whose_constructor_fails_closes_its_session() -> None:
 PARENT = textwrap.dedent(
     """
     import subprocess, sys, time
-    from omnizen.stack.supervisor import dies_with_this_process
+    from omnizen.stack.runtime.supervisor import dies_with_this_process
 
     child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"],
                              preexec_fn=dies_with_this_process())

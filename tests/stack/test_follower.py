@@ -3,9 +3,16 @@ import math
 import numpy as np
 import pytest
 
-from omnizen.stack.follower import BLOCKED, FOLLOWING, IDLE, REACHED, FollowerConfig, PathFollower
-from omnizen.stack.geometry import wrap_angle
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.motion.follower import (
+    BLOCKED,
+    FOLLOWING,
+    IDLE,
+    REACHED,
+    FollowerConfig,
+    PathFollower,
+)
 
 ROBOT = load_robot()
 DT = 0.02

@@ -6,9 +6,14 @@ from omnizen.planners.clearance import InflationConfig
 from omnizen.planners.gridgraph import cost_to_come
 from omnizen.planners.planner import Planner, PlannerConfig
 from omnizen.planners.synthetic import add_box, walled_box
-from omnizen.stack.frontier import FrontierConfig, FrontierExplorer, despeckle, frontier_mask
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.mapping import MapperConfig, OccupancyMapper
+from omnizen.stack.behaviours.frontier import (
+    FrontierConfig,
+    FrontierExplorer,
+    despeckle,
+    frontier_mask,
+)
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.mapping.mapping import MapperConfig, OccupancyMapper
 
 from .raycast import cast
 

@@ -8,11 +8,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.fusion import EKFParams, PoseEKF
-from omnizen.stack.geometry import wrap_angle
-from omnizen.stack.kinematics import OmniKinematics, WheelOdometry, integrate_twist
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.kinematics import OmniKinematics, WheelOdometry, integrate_twist
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.estimation.fusion import EKFParams, PoseEKF
+from omnizen.stack.runtime.errors import ConfigError
 
 SPEC = load_robot()
 KIN = OmniKinematics.from_robot(SPEC)

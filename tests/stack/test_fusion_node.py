@@ -9,12 +9,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from omnizen.stack import msgs
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.fusion_node import FusionNode
-from omnizen.stack.kinematics import OmniKinematics, integrate_twist
-from omnizen.stack.robot import load_robot
-from omnizen.stack.testing import isolated_transport
+from omnizen.stack.core.kinematics import OmniKinematics, integrate_twist
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.estimation.fusion_node import FusionNode
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.testing import isolated_transport
 
 SPEC = load_robot()
 KIN = OmniKinematics.from_robot(SPEC)

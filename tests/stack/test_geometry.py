@@ -10,7 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from omnizen.stack.geometry import (
+from omnizen.stack.core.geometry import (
     compose,
     inverse_pose,
     relative,

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from omnizen.stack.gridmap import GridMap
+from omnizen.stack.core.gridmap import GridMap
 
 
 def test_world_cell_round_trip_with_rotated_origin():

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.group import load_group
-from omnizen.stack.params import Params, parse_overrides
-from omnizen.stack.robot import config_path
+from omnizen.stack.core.robot import config_path
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.group import load_group
+from omnizen.stack.runtime.params import Params, parse_overrides
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:

@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import compose, rotate_xy, se2_exp, wrap_angle
-from omnizen.stack.kinematics import OmniKinematics, WheelOdometry, integrate_twist
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.geometry import compose, rotate_xy, se2_exp, wrap_angle
+from omnizen.stack.core.kinematics import OmniKinematics, WheelOdometry, integrate_twist
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.runtime.errors import ConfigError
 
 SPEC = load_robot()
 KIN = OmniKinematics.from_robot(SPEC)

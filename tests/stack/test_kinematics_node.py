@@ -8,12 +8,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from omnizen.stack import msgs
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.kinematics import OmniKinematics, integrate_twist
-from omnizen.stack.kinematics_node import KinematicsNode
-from omnizen.stack.robot import load_robot
-from omnizen.stack.testing import isolated_transport
+from omnizen.stack.core.kinematics import OmniKinematics, integrate_twist
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.motion.kinematics_node import KinematicsNode
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.testing import isolated_transport
 
 KIN = OmniKinematics.from_robot(load_robot())
 
@@ -69,7 +69,7 @@ def test_twist_becomes_saturated_wheel_speeds_at_once(node: KinematicsNode) -> N
 
 
 def test_wheel_commands_keep_the_data_time_of_their_twist(node: KinematicsNode) -> None:
-    # The simulator measures the control chain's lag from this stamp (sim/node.py).
+    # The simulator measures the control chain's lag from this stamp (sim/sim_node.py).
     node.on_twist(twist(0.3, stamp=99.93))
     run_until(node, 100.1)
     stamps = {s for s, _ in node.wheels.sent}  # type: ignore[attr-defined]

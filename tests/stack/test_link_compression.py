@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from omnizen.stack import msgs
-from omnizen.stack.transport import TransportConfig, free_tcp_port, open_session
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.transport import TransportConfig, free_tcp_port, open_session
 
 
 def map_like_cells() -> np.ndarray:

@@ -8,11 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import compose, inverse_pose, wrap_angle
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.likelihood import BeamModel, Beams, LikelihoodField
-from omnizen.stack.localization import (
+from omnizen.stack.core.geometry import compose, inverse_pose, wrap_angle
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.estimation.likelihood import BeamModel, Beams, LikelihoodField
+from omnizen.stack.estimation.localization import (
     MCLParams,
     MonteCarloLocalizer,
     PoseHistory,
@@ -21,6 +20,7 @@ from omnizen.stack.localization import (
     low_variance_indices,
     sample_motion,
 )
+from omnizen.stack.runtime.errors import ConfigError
 from tests.stack.mcl_world import SPEC, cast, drive, lidar_reading, ring_reading, room
 
 GRID = room()

@@ -8,12 +8,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from omnizen.stack import msgs
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import compose
-from omnizen.stack.localization_node import LocalizationNode
-from omnizen.stack.mapio import save_map
-from omnizen.stack.testing import isolated_transport
+from omnizen.stack.core.geometry import compose
+from omnizen.stack.core.mapio import save_map
+from omnizen.stack.estimation.localization_node import LocalizationNode
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.testing import isolated_transport
 from tests.stack.mcl_world import SPEC, drive, lidar_reading, ring_reading, room
 
 GRID = room()

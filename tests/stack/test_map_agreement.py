@@ -6,9 +6,9 @@ import numpy as np
 
 from omnizen.planners.clearance import ClearanceMap, InflationConfig
 from omnizen.sim.world import load_world
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.robot import load_robot
-from omnizen.stack.scenario import map_agreement
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.evaluation.scenario import map_agreement
 
 
 def world_map(world_name: str = "room") -> tuple[object, GridMap]:

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from omnizen.planners.synthetic import add_box, walled_box
-from omnizen.stack.map_cli import main_map
-from omnizen.stack.map_server_node import MapServerNode
-from omnizen.stack.mapio import load_map, save_map
-from omnizen.stack.testing import private_network
-from omnizen.stack.transport import TransportConfig, open_session
+from omnizen.stack.cli.map_cli import main_map
+from omnizen.stack.core.mapio import load_map, save_map
+from omnizen.stack.mapping.map_server_node import MapServerNode
+from omnizen.stack.runtime.testing import private_network
+from omnizen.stack.runtime.transport import TransportConfig, open_session
 
 
 @pytest.mark.timeout(60)

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.mapio import load_map, read_metadata, save_map
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.mapio import load_map, read_metadata, save_map
+from omnizen.stack.runtime.errors import ConfigError
 
 
 def _trinary_grid() -> GridMap:

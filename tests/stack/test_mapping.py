@@ -5,9 +5,9 @@ import pytest
 from scipy.ndimage import distance_transform_edt
 
 from omnizen.planners.synthetic import add_box, walled_box
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.mapping import MapperConfig, OccupancyMapper, SensorModel
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.mapping.mapping import MapperConfig, OccupancyMapper, SensorModel
 
 from .raycast import cast, ring_reading
 

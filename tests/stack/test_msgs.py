@@ -13,8 +13,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from omnizen.stack import msgs
-from omnizen.stack.errors import DecodeError
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import DecodeError
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64, min_value=-1e6, max_value=1e6)
 angle = st.floats(min_value=-math.pi, max_value=math.pi)

@@ -14,8 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from omnizen.stack import msgs
-from omnizen.stack.errors import DecodeError
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import DecodeError
 from tests.stack.test_msgs import ALL_TYPES, message_strategy
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from omnizen.stack import msgs
+from omnizen.stack.runtime import msgs
 
 
 def test_a_goal_repeats_itself_and_nothing_else() -> None:

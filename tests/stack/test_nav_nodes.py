@@ -10,17 +10,17 @@ import numpy as np
 import pytest
 
 from omnizen.planners.synthetic import add_box, walled_box
-from omnizen.stack import msgs
-from omnizen.stack.behaviours.explore import ExploreNode
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.follower_node import FollowerNode
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.map_server_node import MapServerNode
-from omnizen.stack.mapio import save_map
-from omnizen.stack.mapping_node import MapperNode
-from omnizen.stack.node import Node
-from omnizen.stack.robot import load_robot
-from omnizen.stack.testing import isolated_transport
+from omnizen.stack.behaviours.explore_node import ExploreNode
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.mapio import save_map
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.mapping.map_server_node import MapServerNode
+from omnizen.stack.mapping.mapping_node import MapperNode
+from omnizen.stack.motion.follower_node import FollowerNode
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.node import Node
+from omnizen.stack.runtime.testing import isolated_transport
 
 from .raycast import cast
 

@@ -14,9 +14,9 @@ import pytest
 from omnizen.planners.clearance import InflationConfig
 from omnizen.planners.gridgraph import cost_to_come
 from omnizen.planners.planner import PlannerConfig
-from omnizen.stack.mapio import load_map, save_map
-from omnizen.stack.mapping import MapperConfig, OccupancyMapper
-from omnizen.stack.navigation_loop import NavigationLoop
+from omnizen.stack.core.mapio import load_map, save_map
+from omnizen.stack.evaluation.navigation_loop import NavigationLoop
+from omnizen.stack.mapping.mapping import MapperConfig, OccupancyMapper
 
 sim_mod = pytest.importorskip("omnizen.sim.simulator")
 

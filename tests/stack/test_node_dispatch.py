@@ -12,9 +12,9 @@ from collections.abc import Iterator
 
 import pytest
 
-from omnizen.stack import msgs
-from omnizen.stack.node import Node
-from omnizen.stack.transport import TransportConfig, free_tcp_port
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.node import Node
+from omnizen.stack.runtime.transport import TransportConfig, free_tcp_port
 
 pytestmark = pytest.mark.timeout(60)
 

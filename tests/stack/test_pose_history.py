@@ -9,10 +9,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from omnizen.stack.clock import DataRate
-from omnizen.stack.geometry import se2_exp, se2_log
-from omnizen.stack.kinematics import integrate_twist
-from omnizen.stack.pose_history import PoseHistory
+from omnizen.stack.core.geometry import se2_exp, se2_log
+from omnizen.stack.core.kinematics import integrate_twist
+from omnizen.stack.estimation.pose_history import PoseHistory
+from omnizen.stack.runtime.clock import DataRate
 
 finite = st.floats(-3.0, 3.0, allow_nan=False)
 

@@ -12,11 +12,11 @@ import time
 
 import pytest
 
-from omnizen.stack import msgs
-from omnizen.stack.introspect import token_alive
-from omnizen.stack.node import Node, node_token_key, topic_key
-from omnizen.stack.scenario import ScenarioOptions, ScenarioRunner
-from omnizen.stack.transport import TransportConfig, free_tcp_port, open_session
+from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioRunner
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.introspect import token_alive
+from omnizen.stack.runtime.node import Node, node_token_key, topic_key
+from omnizen.stack.runtime.transport import TransportConfig, free_tcp_port, open_session
 
 pytestmark = pytest.mark.timeout(60)
 

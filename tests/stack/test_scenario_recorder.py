@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from omnizen.stack import msgs
-from omnizen.stack.scenario import Recorder
-from omnizen.stack.testing import isolated_transport
-from omnizen.stack.transport import open_session
+from omnizen.stack.evaluation.scenario import Recorder
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.testing import isolated_transport
+from omnizen.stack.runtime.transport import open_session
 
 
 def test_collisions_and_the_closest_approach_are_located() -> None:

@@ -19,10 +19,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from omnizen.stack import msgs
-from omnizen.stack.node import Node
-from omnizen.stack.transport import TransportConfig, free_tcp_port
-from omnizen.stack.zenoh_cli_codec import MAX_INLINE, decode
+from omnizen.stack.cli.zenoh_cli_codec import MAX_INLINE, decode
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.node import Node
+from omnizen.stack.runtime.transport import TransportConfig, free_tcp_port
 
 
 def test_small_message_prints_every_field_in_schema_order() -> None:

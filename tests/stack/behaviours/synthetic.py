@@ -14,9 +14,9 @@ import numpy as np
 from scipy.ndimage import distance_transform_edt
 
 from omnizen.sim.world import Box, Cylinder, Wall, World
-from omnizen.stack.gridmap import GridMap
-from omnizen.stack.kinematics import integrate_twist
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.kinematics import integrate_twist
+from omnizen.stack.core.robot import load_robot
 from tests.stack.mcl_world import ring_reading
 
 ROBOT = load_robot()

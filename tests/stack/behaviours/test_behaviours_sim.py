@@ -13,9 +13,9 @@ import pytest
 
 from omnizen.sim.simulator import Simulator
 from omnizen.stack.behaviours.bug2 import REACHED, UNREACHABLE, Bug2
-from omnizen.stack.behaviours.closed_loop import run_closed_loop
 from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.evaluation.closed_loop import run_closed_loop
 
 ROBOT = load_robot()
 

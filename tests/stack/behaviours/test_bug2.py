@@ -20,7 +20,7 @@ from omnizen.stack.behaviours.bug2 import (
     Bug2Params,
 )
 from omnizen.stack.behaviours.limits import Twist
-from omnizen.stack.errors import ConfigError
+from omnizen.stack.runtime.errors import ConfigError
 
 from .synthetic import ROBOT, Arena, drive, world
 

@@ -10,9 +10,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from omnizen.stack.behaviours.limits import Twist, TwistLimiter, TwistLimits
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.kinematics import OmniKinematics
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.runtime.errors import ConfigError
 
 ROBOT = load_robot()
 speeds = st.floats(-5.0, 5.0, allow_nan=False, allow_subnormal=False)

@@ -8,13 +8,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from omnizen.stack import msgs
 from omnizen.stack.behaviours.bug2_node import Bug2Node
 from omnizen.stack.behaviours.wallfollow_node import WallFollowNode
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.node import Node
-from omnizen.stack.robot import load_robot
-from omnizen.stack.testing import isolated_transport
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.node import Node
+from omnizen.stack.runtime.testing import isolated_transport
 
 ROBOT = load_robot()
 

@@ -14,7 +14,7 @@ from omnizen.stack.behaviours.ranges import (
     first_contact,
     free_distance,
 )
-from omnizen.stack.robot import load_robot
+from omnizen.stack.core.robot import load_robot
 
 ROBOT = load_robot()
 NO_IR = (np.full(6, ROBOT.ir.max_range), np.zeros(6, dtype=bool))

@@ -9,8 +9,8 @@ import pytest
 
 from omnizen.stack.behaviours.limits import Twist
 from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.geometry import wrap_angle
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.runtime.errors import ConfigError
 
 from .synthetic import ROBOT, Arena, drive, world
 

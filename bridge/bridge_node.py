@@ -1,0 +1,256 @@
+"""The ROS 2 bridge node: omnizen topics appear as a ROS 2 node speaking rmw_zenoh.
+
+Out to ROS (by default, see configs/bridge.toml): /odom, /tf (odom->base_link, map->odom,
+wheel links), /tf_static and /robot_description (from the robot description, latched),
+/joint_states, /sonar_i, /ir_i, /scan, /map (latched), /plan, /pose, /clock. In from ROS:
+/cmd_vel (Twist and TwistStamped) -> cmd/twist, /goal_pose -> goal, /initialpose ->
+localization/initialpose (a PoseEstimate for the localizer).
+
+Run it: `python -m omnizen.stack.runtime.noderun omnizen.bridge.bridge_node:BridgeNode` or from a group
+(configs/ros.toml). Parameters choose the config file, the robot file and override the
+domain and the ROS-side session.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import zenoh
+
+from omnizen.bridge import convert
+from omnizen.bridge.config import BridgeConfig, Route, SessionConfig, load_bridge
+from omnizen.bridge.participant import RosParticipant, RosPublisher
+from omnizen.bridge.rmw_zenoh import NodeInfo, fully_qualified_name
+from omnizen.bridge.urdf import fixed_joints, robot_urdf, wheel_joints
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.node import Node, TypedPublisher
+from omnizen.stack.runtime.transport import TransportConfig, open_session
+
+ROUTER_LISTEN = "tcp/127.0.0.1:7447"
+PEER_LISTEN = "tcp/127.0.0.1:0"
+
+
+class SourceSelector:
+    """Priority among redundant sources of one route (e.g. state/pose over odom/wheel).
+
+    A message from source i is forwarded unless a higher-priority source (lower index) was
+    seen less than `timeout` seconds ago; so the fused estimate wins while it runs and raw
+    odometry takes over when it stops.
+    """
+
+    def __init__(self, count: int, timeout: float) -> None:
+        self.timeout = timeout
+        self.last_seen: list[float | None] = [None] * count
+
+    def accept(self, index: int, now: float) -> bool:
+        self.last_seen[index] = now
+        return not any(
+            t is not None and now - t < self.timeout for t in self.last_seen[:index]
+        )
+
+
+def ros_session_config(session: SessionConfig) -> TransportConfig:
+    """The Zenoh config of a separate ROS-side session (peer or router mode)."""
+    default_listen = ROUTER_LISTEN if session.mode == "router" else PEER_LISTEN
+    return TransportConfig(connect=list(session.connect), listen=list(session.listen) or [default_listen],
+                           mode=session.mode)
+
+
+class BridgeNode(Node):
+    """omnizen <-> ROS 2 over rmw_zenoh's wire format. See the module docstring."""
+
+    def __init__(self, name: str = "bridge", **kw: Any) -> None:
+        super().__init__(name, **kw)
+        path = self.declare_param("config", "", "bridge TOML ('' = the shipped configs/bridge.toml)")
+        robot = self.declare_param("robot", "", "robot TOML ('' = the shipped configs/robot.toml)")
+        domain = self.declare_param("domain_id", -1, "ROS domain; -1: $ROS_DOMAIN_ID, else the config's")
+        mode = self.declare_param("zenoh_mode", "", "ROS-side session: shared | peer | router ('' = config)")
+        connect = self.declare_param("zenoh_connect", [], "ROS-side endpoints to connect to (peer mode)", list)
+        listen = self.declare_param("zenoh_listen", [], "ROS-side endpoints to listen on (router mode)", list)
+        self.cfg = _with_overrides(load_bridge(path or None), domain, mode, connect, listen)
+        self.spec = load_robot(robot or None)
+
+        self._own_session: zenoh.Session | None = None
+        if self.cfg.session.mode == "shared":
+            ros_session = self.session
+        else:
+            self._own_session = open_session(ros_session_config(self.cfg.session).zenoh_config())
+            ros_session = self._own_session
+        cfg = self.cfg
+        self.ros = RosParticipant(
+            ros_session, NodeInfo(cfg.node_name, cfg.namespace, cfg.domain_id, cfg.enclave),
+            legacy_attachment=cfg.legacy_attachment,
+        )
+        self.frames = cfg.frames
+        self.urdf = robot_urdf(self.spec, self.frames)
+        self._wheels = wheel_joints(self.spec, self.frames)
+        self._ros_pubs: dict[str, RosPublisher] = {}
+        self._omnizen_pubs: dict[str, TypedPublisher[Any]] = {}
+        self._handlers: dict[str, list[Callable[[Any], None]]] = {}
+        self._statics: list[Callable[[], None]] = []
+        self._next_goal_id = 1
+        self.inbound_errors = 0
+        for route in cfg.out_routes():
+            self._wire_out(route)
+        for route in cfg.in_routes():
+            self._wire_in(route)
+        self.log.info("bridge up", ros_node=self.ros.entity.token, domain=cfg.domain_id,
+                      session=cfg.session.mode, routes=len(cfg.routes))
+
+    # ------------------------------------------------------------------ omnizen -> ROS
+    def _ros_publisher(self, route: Route, name: str) -> RosPublisher:
+        """One ROS publisher per topic name, shared by the routes feeding it."""
+        full = fully_qualified_name(name, self.cfg.namespace)
+        if full not in self._ros_pubs:
+            self._ros_pubs[full] = self.ros.publisher(full, convert.OUT_KINDS[route.kind].ros_type, route.qos)
+        return self._ros_pubs[full]
+
+    def _wire_out(self, route: Route) -> None:
+        kind = convert.OUT_KINDS[route.kind]
+        if kind.per_sensor:
+            ring = self.spec.sonar if kind.per_sensor == "sonar" else self.spec.ir
+            pubs = [self._ros_publisher(route, n) for n in route.ros_names(ring.count)]
+            pattern = route.frame or (self.frames.sonar if kind.per_sensor == "sonar" else self.frames.ir)
+            frames = [pattern.replace("{i}", str(i + 1)) for i in range(ring.count)]
+            radiation = convert.Range.ULTRASOUND if kind.per_sensor == "sonar" else convert.Range.INFRARED
+            fov = float(route.options.get("field_of_view", 0.0))
+
+            def ranges(msg: msgs.Ranges) -> None:
+                for i in range(min(len(pubs), len(msg.ranges))):
+                    pubs[i].publish(convert.range_to_ros(msg, i, frames[i], radiation, fov))
+
+            self._subscribe_sources(route, ranges)
+            return
+        pub = self._ros_publisher(route, route.ros)
+        if route.kind == "tf_static":
+            joints = fixed_joints(self.spec, self.frames)
+            self._statics.append(lambda: pub.publish(convert.static_tf(joints, self.now())))
+            return
+        if route.kind == "robot_description":
+            self._statics.append(lambda: pub.publish(convert.robot_description(self.urdf)))
+            return
+        build = self._builder(route)
+        self._subscribe_sources(route, lambda msg: pub.publish(build(msg)))
+
+    def _builder(self, route: Route) -> Callable[[Any], Any]:
+        f = self.frames
+        names = [j.name for j in self._wheels]
+        scan_time = self.spec.lidar.period
+        builders: dict[str, Callable[[Any], Any]] = {
+            "odometry": lambda m: convert.odometry_to_ros(m, f),
+            "odom_tf": lambda m: convert.odometry_to_tf(m, f),
+            "map_tf": lambda m: convert.map_to_odom_tf(m, f),
+            "wheel_tf": lambda m: convert.wheel_tf(m, self._wheels),
+            "joint_states": lambda m: convert.joint_states_to_ros(m, names),
+            "scan": lambda m: convert.scan_to_ros(m, f.laser, scan_time),
+            "map": lambda m: convert.grid_to_ros(m, f),
+            "plan": lambda m: convert.path_to_ros(m, f),
+            "pose": lambda m: convert.pose_estimate_to_ros(m, f),
+            "clock": convert.clock_to_ros,
+        }
+        return builders[route.kind]
+
+    def _subscribe_sources(self, route: Route, forward: Callable[[Any], None]) -> None:
+        msg_type = convert.OUT_KINDS[route.kind].omnizen_type
+        if len(route.topics) == 1:
+            self._on_topic(route.topics[0], msg_type, forward)
+            return
+        selector = SourceSelector(len(route.topics), self.cfg.source_timeout)
+        for index, topic in enumerate(route.topics):
+            def on_msg(msg: Any, index: int = index) -> None:
+                if selector.accept(index, self.now()):
+                    forward(msg)
+
+            self._on_topic(topic, msg_type, on_msg)
+
+    def _on_topic(self, topic: str, msg_type: Any, handler: Callable[[Any], None]) -> None:
+        """Subscribe once per omnizen topic and fan each message out to every route using it."""
+        if topic not in self._handlers:
+            handlers: list[Callable[[Any], None]] = []
+            self._handlers[topic] = handlers
+
+            def fan_out(msg: Any) -> None:
+                failure: Exception | None = None
+                for h in handlers:
+                    try:
+                        h(msg)
+                    except Exception as exc:  # one bad route must not starve the others
+                        failure = failure or exc
+                if failure is not None:
+                    raise failure
+
+            self.subscribe(topic, fan_out, msg_type)
+        self._handlers[topic].append(handler)
+
+    # ------------------------------------------------------------------ ROS -> omnizen
+    def _wire_in(self, route: Route) -> None:
+        kind = convert.IN_KINDS[route.kind]
+        topic = route.topics[0]
+        if topic not in self._omnizen_pubs:  # /cmd_vel as Twist and TwistStamped share cmd/twist
+            self._omnizen_pubs[topic] = self.publisher(topic, kind.omnizen_type)
+        out = self._omnizen_pubs[topic]
+        to_omnizen = self._reader(route)
+
+        def on_ros(ros_msg: Any) -> None:  # on a Zenoh thread: convert here, publish on ours
+            msg = to_omnizen(ros_msg)
+            self.call_soon(lambda: out.publish(msg))
+
+        self.ros.subscription(fully_qualified_name(route.ros, self.cfg.namespace), kind.ros_type,
+                              route.qos, on_ros, self._on_inbound_error)
+
+    def _reader(self, route: Route) -> Callable[[Any], msgs.Message]:
+        f = self.frames
+        if route.kind == "twist":
+            return lambda r: convert.twist_from_ros(r, "base_link")
+        if route.kind == "twist_stamped":
+            return lambda r: convert.twist_stamped_from_ros(r, "base_link")
+        if route.kind == "goal":
+            return lambda r: convert.goal_from_ros(r, self._goal_id(), f)
+        return lambda r: convert.initialpose_from_ros(r, f)
+
+    def _goal_id(self) -> int:
+        gid, self._next_goal_id = self._next_goal_id, self._next_goal_id + 1
+        return gid
+
+    def _on_inbound_error(self, exc: Exception) -> None:
+        self.inbound_errors += 1
+        self.call_soon(lambda: self.log.warning("dropped a ROS message", error=str(exc),
+                                                total=self.inbound_errors))
+
+    # ------------------------------------------------------------------ lifecycle
+    def on_start(self) -> None:
+        for publish_static in self._statics:
+            publish_static()
+
+    def on_shutdown(self) -> None:
+        self.ros.close()
+        if self._own_session is not None:
+            with contextlib.suppress(Exception):
+                self._own_session.close()
+
+
+def _with_overrides(cfg: BridgeConfig, domain: int, mode: str, connect: list[Any],
+                    listen: list[Any]) -> BridgeConfig:
+    """Apply node parameters (and $ROS_DOMAIN_ID) over the file's values."""
+    if domain < 0 and os.environ.get("ROS_DOMAIN_ID", "").strip():
+        try:
+            domain = int(os.environ["ROS_DOMAIN_ID"])
+        except ValueError:
+            raise ConfigError(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']!r} is not an integer") from None
+    if domain > 232:
+        raise ConfigError(f"bridge: domain_id {domain} outside 0..232")
+    if mode and mode not in ("shared", "peer", "router"):
+        raise ConfigError(f"bridge: zenoh_mode must be shared, peer or router, got {mode!r}")
+    session = replace(
+        cfg.session,
+        mode=mode or cfg.session.mode,
+        connect=tuple(str(c) for c in connect) or cfg.session.connect,
+        listen=tuple(str(c) for c in listen) or cfg.session.listen,
+    )
+    return replace(cfg, domain_id=domain if domain >= 0 else cfg.domain_id, session=session)

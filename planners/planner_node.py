@@ -1,0 +1,189 @@
+"""The planner node: goals on the current map → `plan/path`; re-plans when the path is blocked.
+
+    goal, map, state/pose (or state/pose_map), behaviour/status → plan/path, status/<name>
+
+- A new `goal` is planned at once (or as soon as a map and a pose have arrived). A goal with
+  command "stop" drops the goal and publishes an empty path, which stops the follower.
+- "No path" publishes an empty path for that goal_id (the follower then reports outcome
+  no_path on behaviour/status) and a `status/<name>` warning carrying the reason.
+- Each new `map` is checked against the current path from the robot onward; if the robot's
+  footprint would now hit an obstacle, or a path planned with the preferred margin has lost
+  more than the safety margin's worth of it (`Planner.path_blocked`), it re-plans. It also re-plans (at most every
+  `replan_period`) while the follower reports it is blocked by a close range reading.
+- The follower's `reached` (same goal_id) ends the goal.
+
+The maths is `omnizen.planners.planner.Planner`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig
+from omnizen.planners.planner import ALGORITHMS, Planner, PlannerConfig
+from omnizen.planners.rrtstar import RRTStarConfig
+from omnizen.stack.behaviours.frontier import despeckle
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.estimation.pose_source import declare_pose_topic, subscribe_pose
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.node import Node
+
+FOLLOWER_BEHAVIOUR = "follow_path"
+
+
+class PlannerNode(Node):
+    """Plans collision-free paths to goals with RRT* (OMPL) or A* on the latest map."""
+
+    def __init__(self, name: str = "planner", **kw: Any) -> None:
+        super().__init__(name, **kw)
+        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
+        algorithm = self.declare_param("algorithm", "rrtstar", f"one of {ALGORITHMS}")
+        margin = self.declare_param("safety_margin", 0.05, "m of clearance beyond the robot radius")
+        preferred = self.declare_param(
+            "preferred_margin", NODE_PREFERRED_MARGIN, "m of clearance kept where the map leaves room (<= safety_margin: off)"
+        )
+        unknown_is_free = self.declare_param("unknown_is_free", False, "plan through unknown cells")
+        self.despeckle_width = self.declare_param(
+            "despeckle_width", 0, "cells; unknown specks narrower than this count as free (0: off)"
+        )
+        budget = self.declare_param("time_budget", 1.0, "s per planning query")
+        self.pose_topic = declare_pose_topic(self)
+        self.replan_period = self.declare_param(
+            "replan_period", 2.0, "s between re-plans while blocked"
+        )
+        if algorithm not in ALGORITHMS:
+            raise ConfigError(
+                f"node '{name}': algorithm {algorithm!r}: expected one of {ALGORITHMS}"
+            )
+        if margin < 0 or not budget > 0 or not self.replan_period > 0:
+            raise ConfigError(
+                f"node '{name}': need safety_margin >= 0, time_budget > 0, replan_period > 0"
+            )
+        robot = load_robot(robot_path or None)
+        self.planner = Planner(
+            PlannerConfig(
+                algorithm=algorithm,
+                time_budget=budget,
+                inflation=InflationConfig(
+                    robot_radius=robot.chassis_radius,
+                    safety_margin=margin,
+                    preferred_margin=preferred,
+                    unknown_is_free=unknown_is_free,
+                ),
+                rrtstar=RRTStarConfig(time_budget=budget),
+            )
+        )
+        self.grid: GridMap | None = None
+        self.pose: np.ndarray | None = None
+        self.goal: msgs.Goal | None = None
+        self.path = np.zeros((0, 3))
+        self.path_margin: float | None = None  # the clearance `path` was planned with
+        self._last_plan = -math.inf
+        self.plans = 0
+        self.failures = 0
+
+        self.path_pub = self.publisher("plan/path", frame="map")
+        self.status_pub = self.publisher(f"status/{name}", msgs.Status)
+        self.subscribe("goal", self.on_goal)
+        self.subscribe("map", self.on_map)
+        subscribe_pose(self, self.pose_topic, self.on_pose)
+        self.subscribe("behaviour/status", self.on_status)
+
+    # -- inputs ------------------------------------------------------------------------------
+    def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
+        first = self.pose is None
+        self.pose = np.asarray(msg.pose, dtype=np.float64).copy()
+        if first and self.goal is not None and len(self.path) == 0:
+            self.replan("pose arrived")
+
+    def on_map(self, msg: msgs.OccupancyGrid) -> None:
+        grid = GridMap.from_msg(msg)
+        if self.despeckle_width > 1:
+            grid = despeckle(grid, self.despeckle_width)
+        self.grid = grid
+        self.planner.set_map(grid)
+        if self.goal is None:
+            return
+        if len(self.path) == 0:
+            self.replan("map arrived")
+        elif self.planner.path_blocked(self.path, self._progress_index(), self.path_margin):
+            self.replan("path blocked by the new map")
+
+    def on_goal(self, msg: msgs.Goal) -> None:
+        if msg.command == "stop":
+            stopped = self.goal
+            self.goal = None
+            self.path = np.zeros((0, 3))
+            self.path_pub.publish(
+                msgs.Path(poses=self.path, goal_id=stopped.goal_id if stopped else msg.goal_id)
+            )
+            return
+        if msg.repeats(self.goal):
+            return  # the same goal sent again: its path stands (re-planning is the map's business)
+        self.goal = msg
+        self.path = np.zeros((0, 3))
+        self.replan("new goal")
+
+    def on_status(self, msg: msgs.BehaviourStatus) -> None:
+        if (
+            self.goal is None
+            or msg.behaviour != FOLLOWER_BEHAVIOUR
+            or msg.goal_id != self.goal.goal_id
+        ):
+            return
+        if msg.outcome == "reached":
+            self.goal = None
+        elif msg.state == "blocked" and self.now() - self._last_plan >= self.replan_period:
+            self.replan("follower blocked")
+
+    # -- planning ----------------------------------------------------------------------------
+    def _progress_index(self) -> int:
+        """Index of the path vertex the robot is nearest to (only the path ahead is checked)."""
+        if self.pose is None or len(self.path) < 2:
+            return 0
+        d = np.hypot(*(self.path[:, :2] - self.pose[:2]).T)
+        return max(int(np.argmin(d)) - 1, 0)
+
+    def replan(self, why: str) -> None:
+        if self.goal is None or self.grid is None or self.pose is None:
+            return
+        goal = self.goal
+        self._last_plan = self.now()
+        res = self.planner.plan(self.pose, (goal.x, goal.y, goal.yaw))
+        self.plans += 1
+        if res.ok:
+            self.path = res.poses
+            self.path_margin = float(res.details["margin"])
+            self.log.info(
+                "planned",
+                why=why,
+                by=res.algorithm,
+                length=round(res.length, 3),
+                margin=res.details.get("margin"),
+                time=round(res.elapsed, 3),
+            )
+            self.path_pub.publish(msgs.Path(poses=res.poses, goal_id=goal.goal_id))
+            self._status(
+                "ok", f"path to goal {goal.goal_id}: {res.length:.2f} m by {res.algorithm}"
+            )
+        else:
+            self.failures += 1
+            self.path = np.zeros((0, 3))
+            self.log.warning("no path", why=why, reason=res.message)
+            self.path_pub.publish(msgs.Path(poses=self.path, goal_id=goal.goal_id))
+            self._status("warn", f"goal {goal.goal_id}: {res.message}")
+
+    def _status(self, level: str, message: str) -> None:
+        self.status_pub.publish(
+            msgs.Status(
+                node=self.name,
+                level=level,
+                message=message,
+                counters={"plans": float(self.plans), "failures": float(self.failures)},
+            )
+        )

@@ -1,0 +1,207 @@
+"""The simulator node: owns time, steps the Simulator, publishes clock, sensors and truth.
+
+Inputs:  cmd/wheels (WheelSpeeds).
+Outputs: clock, sensors/{encoders,sonar,ir,compass,gps,scan}, sim/truth, sim/contacts, each
+         at its sensor's own rate in sim time, stamped with the reading's sim time.
+
+Pacing (`speed`): a number N runs N× real time; "max" (or 0) runs as fast as it can. At any
+speed the sim never runs away from the control loop in other processes: once a cmd/wheels
+stream exists and was heard within `stream_timeout` wall seconds, stepping pauses while the
+newest command's stamp lags sim time by more than `max_control_lag` (0.1 s). With
+`start_on` (a topic, e.g. "goal") sim time stays at 0 until that topic's first message, so a
+run starts at a known instant: movers are where the world file puts them, whatever the time
+the other processes took to start (the scenario runner uses it). Controllers
+stamp a command with the data time it was computed for (the pose's stamp, kept through the
+kinematics node), so the lag is the whole chain's: sensors → fusion → behaviour → wheels,
+and "max" means as fast as the slowest link keeps up. A sim with no
+controller (or whose controller died) runs freely. Deadman: wheels are zeroed when
+cmd/wheels has been silent for `deadman` s of sim time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from omnizen.sim.sensors import (
+    CompassReading,
+    ContactReading,
+    EncoderReading,
+    GpsReading,
+    RangeReading,
+    Reading,
+    ScanReading,
+    TruthReading,
+)
+from omnizen.sim.simulator import Simulator
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.node import Node
+
+# sensor name -> (topic, frame)
+TOPICS: dict[str, tuple[str, str]] = {
+    "encoders": ("sensors/encoders", "base_link"),
+    "sonar": ("sensors/sonar", "base_link"),
+    "ir": ("sensors/ir", "base_link"),
+    "compass": ("sensors/compass", "base_link"),
+    "gps": ("sensors/gps", "map"),
+    "scan": ("sensors/scan", "laser"),
+    "truth": ("sim/truth", "map"),
+    "contacts": ("sim/contacts", "map"),
+}
+
+
+def to_message(reading: Reading) -> msgs.Message:
+    """The omnizen message carrying a sensor reading (header filled in by the publisher)."""
+    if isinstance(reading, RangeReading):
+        return msgs.Ranges(ranges=reading.ranges, valid=reading.valid, yaw=reading.yaw,
+                           min_range=reading.min_range, max_range=reading.max_range, cone=reading.cone)
+    if isinstance(reading, EncoderReading):
+        return msgs.Encoders(angles=reading.angles, speeds=reading.speeds)
+    if isinstance(reading, CompassReading):
+        return msgs.Compass(yaw=reading.yaw, variance=reading.variance)
+    if isinstance(reading, GpsReading):
+        return msgs.Gps(x=reading.x, y=reading.y, covariance=reading.covariance)
+    if isinstance(reading, ScanReading):
+        return msgs.LaserScan(angle_min=reading.angle_min, angle_increment=reading.angle_increment,
+                              range_min=reading.range_min, range_max=reading.range_max,
+                              ranges=reading.ranges.astype(np.float32))
+    if isinstance(reading, TruthReading):
+        return msgs.Truth(pose=reading.pose, twist=reading.twist)
+    if isinstance(reading, ContactReading):
+        return msgs.Contacts(active=reading.active, events=reading.events, points=reading.points,
+                             clearance=reading.clearance)
+    raise TypeError(f"no message for {type(reading).__name__}")
+
+
+def parse_speed(value: Any) -> float:
+    """'max' or 0 → inf (as fast as possible); a positive number → that factor."""
+    if isinstance(value, str) and value.strip().lower() == "max":
+        return math.inf
+    if isinstance(value, int | float) and not isinstance(value, bool) and value >= 0 and math.isfinite(value):
+        return math.inf if value == 0 else float(value)
+    raise ConfigError(f"sim: parameter 'speed' = {value!r}: expected a positive number or \"max\"")
+
+
+class ControlGate:
+    """The throttle and deadman decisions, separated from time sources for testing.
+
+    `sim_time` is the simulator's; `wall` a monotonic wall clock (s).
+    """
+
+    def __init__(self, max_control_lag: float, stream_timeout: float, deadman: float) -> None:
+        self.max_control_lag, self.stream_timeout, self.deadman = max_control_lag, stream_timeout, deadman
+        self.last_stamp: float | None = None  # newest command's header stamp (sim s)
+        self.last_wall: float | None = None  # wall time it arrived
+        self.last_sim: float | None = None  # sim time it arrived
+
+    def command(self, stamp: float, sim_time: float, wall: float) -> None:
+        self.last_stamp = stamp if self.last_stamp is None else max(stamp, self.last_stamp)
+        self.last_wall, self.last_sim = wall, sim_time
+
+    def must_wait(self, sim_time: float, wall: float) -> bool:
+        """True while a live controller lags sim time by more than max_control_lag."""
+        if self.last_stamp is None or self.last_wall is None or wall - self.last_wall > self.stream_timeout:
+            return False
+        return sim_time - self.last_stamp > self.max_control_lag
+
+    def expired(self, sim_time: float) -> bool:
+        """True when commands have been silent for `deadman` sim seconds (or never came)."""
+        return self.last_sim is None or sim_time - self.last_sim > self.deadman
+
+
+class SimNode(Node):
+    """MuJoCo simulator node (see the module docstring)."""
+
+    def __init__(self, name: str = "sim", **kw: Any) -> None:
+        super().__init__(name, **kw)
+        world = self.declare_param("world", "maze", "shipped world name or world file path")
+        robot = self.declare_param("robot", "", "robot.toml path ('' = the shipped one)")
+        seed = self.declare_param("seed", 0, "noise seed")
+        lidar = self.declare_param("lidar", False, "simulate the optional 360° lidar")
+        wheel_model = self.declare_param("wheel_model", "capsule", "capsule | rollers")
+        self.speed = parse_speed(self.declare_param("speed", 1.0, "N× real time, or \"max\"", kind=object))
+        self.chunk = self.declare_param("step", 0.01, "sim seconds advanced per loop iteration")
+        self.start_on = self.declare_param(
+            "start_on", "", "topic whose first message starts sim time (e.g. goal); '' = at once")
+        self.gate = ControlGate(
+            self.declare_param("max_control_lag", 0.1, "sim s a live controller may lag before the sim waits"),
+            self.declare_param("stream_timeout", 0.5, "wall s after which a silent controller is ignored"),
+            self.declare_param("deadman", 0.5, "sim s of cmd/wheels silence before the wheels stop"),
+        )
+        self.sim = Simulator(world, robot or None, seed=seed, lidar=lidar, wheel_model=wheel_model)
+        self.clock_pub = self.publisher("clock")
+        self.pubs = {name: self.publisher(topic, frame=frame) for name, (topic, frame) in TOPICS.items()
+                     if name in self.sim.suite.by_name}
+        self.subscribe("cmd/wheels", self.on_wheels)
+        self.running = not self.start_on
+        if self.start_on:
+            try:
+                self.subscribe(self.start_on, self.on_start_signal)
+            except (KeyError, ValueError) as exc:
+                raise ConfigError(f"sim: start_on = {self.start_on!r}: {exc}") from exc
+        self.stalled = 0.0  # wall seconds spent waiting for the controller
+        self.log.info("simulator ready", world=self.sim.world.name, speed=self.speed, lidar=self.sim.lidar)
+
+    def on_start_signal(self, msg: msgs.Message) -> None:
+        if not self.running:
+            self.running = True
+            self.log.info("sim time starts", on=self.start_on)
+
+    def on_wheels(self, msg: msgs.WheelSpeeds) -> None:
+        self.gate.command(msg.header.stamp, self.sim.time, time.monotonic())
+        self.sim.set_wheel_speeds(msg.speeds)
+
+    def publish_readings(self, readings: list[tuple[str, Reading]]) -> None:
+        for name, reading in readings:
+            pub = self.pubs.get(name)
+            if pub is not None:
+                pub.publish(to_message(reading), stamp=reading.stamp)
+
+    def publish_clock(self) -> None:
+        t = self.sim.time
+        self.drive_clock(t)
+        self.clock_pub.publish(msgs.Clock(time=t), stamp=t)
+
+    def advance(self) -> None:
+        """One loop iteration's worth of simulation, with the deadman applied first."""
+        if self.gate.expired(self.sim.time) and np.any(self.sim.wheel_setpoints() != 0.0):
+            self.sim.set_wheel_speeds(np.zeros(3))
+            self.log.info("cmd/wheels silent: wheels stopped", sim_time=round(self.sim.time, 3))
+        self.publish_readings(self.sim.step(self.chunk))
+        self.publish_clock()
+
+    def spin(self, until: Any = None) -> None:
+        """Step, publish and serve subscriptions until shutdown (paced by `speed`)."""
+        self.params.check_unknown()
+        self.on_start()
+        self.publish_readings(list(self.sim.sensors().items()))
+        self.publish_clock()
+        wall0, sim0 = time.monotonic(), self.sim.time
+        last_clock = wall0
+        while not self.shutting_down and not (until and until()):
+            if not self.running:  # held at the start: a run begins at a known instant
+                self.spin_once(0.05)
+                if time.monotonic() - last_clock > 0.5:  # for nodes that join late
+                    self.publish_clock()
+                    last_clock = time.monotonic()
+                wall0, sim0 = time.monotonic(), self.sim.time
+                continue
+            self.spin_once(0.0)
+            now = time.monotonic()
+            if self.gate.must_wait(self.sim.time, now):
+                self.spin_once(0.001)  # wakes as soon as a command arrives
+                self.stalled += time.monotonic() - now
+                wall0, sim0 = time.monotonic(), self.sim.time  # pacing restarts after a stall
+                continue
+            if math.isfinite(self.speed):
+                ahead = wall0 + (self.sim.time - sim0) / self.speed - now
+                if ahead > 0:
+                    self.spin_once(min(ahead, 0.01))
+                    continue
+                if ahead < -0.25:  # too slow to keep up: don't burst to catch up
+                    wall0, sim0 = now, self.sim.time
+            self.advance()

@@ -1,0 +1,1 @@
+"""omnizen.stack.core: shared algorithm foundations (geometry, robot, kinematics, grid maps); no Zenoh."""

@@ -1,0 +1,1 @@
+"""omnizen.stack.estimation: pose estimation (EKF fusion, Monte Carlo localisation) and pose feeds."""

@@ -1,0 +1,171 @@
+"""The fusion node: wheel encoders + compass + GPS → `state/pose` (EKF, frame `odom`).
+
+    sensors/encoders → predict   cumulative wheel angles; each increment is one EKF prediction
+    sensors/compass  → update    heading, with the variance the message carries
+    sensors/gps      → update    x, y with the message's covariance (when `use_gps`)
+    state/pose       ← encoders  Odometry: pose, twist, 3×3 covariances; child base_link. It is
+                                 also the odom → base_link transform. Sent after the encoder
+                                 reading that completes each 1/`rate` s of sensor time, so the
+                                 rate holds (in sim time) even when the process lags.
+    status/<name>    ← 1 Hz      accepted / rejected / forced update counters
+
+Start-up: the pose starts at the origin of `odom`, with the heading of the first compass
+reading (and the position of the first GPS fix when GPS is fused), waiting at most
+`init_wait` seconds for them; until then nothing is published. With GPS fused, `odom` is the
+GPS frame (as robot_localization's odom instance with absolute positions): it no longer drifts,
+but it may jump by a fix's correction. The maths lives in `omnizen.stack.estimation.fusion`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from omnizen.stack.core.geometry import FloatArray
+from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.estimation.fusion import EKFParams, PoseEKF
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.clock import DataRate
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.node import Node
+
+ODOM_FRAME = "odom"
+BASE_FRAME = "base_link"
+
+
+class FusionNode(Node):
+    """EKF pose fusion; see the module docstring."""
+
+    def __init__(self, name: str = "fusion", **kw: Any) -> None:
+        super().__init__(name, **kw)
+        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
+        self.rate = self.declare_param("rate", 50.0, "Hz, state/pose output rate")
+        self.use_compass = self.declare_param("use_compass", True, "fuse sensors/compass")
+        self.use_gps = self.declare_param("use_gps", True, "fuse sensors/gps")
+        self.init_wait = self.declare_param(
+            "init_wait", 0.5, "s to wait for a first compass/GPS reading to set the start pose"
+        )
+        spec = load_robot(robot_path or None)
+        defaults = EKFParams.from_robot(spec)
+        overrides = {
+            key: self.declare_param(key, 0.0, f"{doc}; 0: {getattr(defaults, key):.3g} (robot)")
+            for key, doc in (
+                ("slip_variance", "rad² wheel-angle variance per rad turned"),
+                ("floor_variance_rate", "rad²/s wheel-angle variance floor"),
+                ("compass_variance", "rad², for readings without a variance"),
+                ("gps_variance", "m² per axis, for fixes without a covariance"),
+            )
+        }
+        gate = self.declare_param("gate_probability", defaults.gate_probability, "χ² gate quantile")
+        reset_after = self.declare_param(
+            "gate_reset_after", defaults.gate_reset_after, "rejections in a row that open the gate"
+        )
+        if not (self.rate > 0 and self.init_wait >= 0):
+            raise ConfigError(f"node '{name}': rate must be > 0 and init_wait >= 0")
+        params = EKFParams.from_robot(
+            spec,
+            gate_probability=gate,
+            gate_reset_after=reset_after,
+            **{k: v for k, v in overrides.items() if v > 0},
+        )
+        self.ekf = PoseEKF(params, OmniKinematics.from_robot(spec))
+
+        self._angles: FloatArray | None = None  # last cumulative wheel angles
+        self._stamp = math.nan  # stamp of the last encoder reading
+        self._first_stamp = math.nan
+        self._init_yaw: float | None = None
+        self._init_xy: FloatArray | None = None
+        self._publish_rate = DataRate(self.rate)  # state/pose on the encoders' time grid
+        self.initialized = False
+        self.encoder_restarts = 0
+
+        self.pose_pub = self.publisher("state/pose", frame=ODOM_FRAME)
+        self.status_pub = self.publisher(f"status/{name}", msgs.Status)
+        self.subscribe("sensors/encoders", self.on_encoders)
+        if self.use_compass:
+            self.subscribe("sensors/compass", self.on_compass)
+        if self.use_gps:
+            self.subscribe("sensors/gps", self.on_gps)
+        self.timer(1.0, self.on_status)
+
+    # -- inputs ----------------------------------------------------------------------------
+
+    def on_encoders(self, msg: msgs.Encoders) -> None:
+        stamp, angles = msg.header.stamp, np.asarray(msg.angles, dtype=np.float64)
+        if self._angles is None or not stamp >= self._stamp:
+            if self._angles is not None:  # the clock went back: a simulator reset
+                self.encoder_restarts += 1
+                self.initialized = False
+                self._init_yaw = self._init_xy = None
+            self._angles, self._stamp, self._first_stamp = angles, stamp, stamp
+            self._publish_rate.reset()
+            return
+        if not self.initialized:
+            self._try_initialize(stamp)
+        if self.initialized and stamp > self._stamp:
+            self.ekf.predict_wheels(angles - self._angles, stamp - self._stamp)
+        self._angles, self._stamp = angles, stamp
+        if self.initialized and self._publish_rate.due(stamp):
+            self.publish_state()
+
+    def on_compass(self, msg: msgs.Compass) -> None:
+        if not self.initialized:
+            self._init_yaw = msg.yaw
+            return
+        self.ekf.update_compass(msg.yaw, msg.variance)
+
+    def on_gps(self, msg: msgs.Gps) -> None:
+        if not self.initialized:
+            self._init_xy = np.array([msg.x, msg.y])
+            return
+        self.ekf.update_gps([msg.x, msg.y], msg.covariance)
+
+    def _try_initialize(self, stamp: float) -> None:
+        have_all = (self._init_yaw is not None or not self.use_compass) and (
+            self._init_xy is not None or not self.use_gps
+        )
+        if not (have_all or stamp - self._first_stamp >= self.init_wait):
+            return
+        xy = self._init_xy if self._init_xy is not None else np.zeros(2)
+        yaw = self._init_yaw if self._init_yaw is not None else 0.0
+        cov = np.diag(np.square(self.ekf.params.initial_pose_std))
+        if self._init_xy is not None:
+            cov[:2, :2] = np.eye(2) * self.ekf.params.gps_variance
+        if self._init_yaw is not None:
+            cov[2, 2] = self.ekf.params.compass_variance
+        self.ekf.reset((xy[0], xy[1], yaw), cov)
+        self.initialized = True
+        self.log.info("initialized", x=float(xy[0]), y=float(xy[1]), yaw=float(yaw))
+
+    # -- outputs ---------------------------------------------------------------------------
+
+    def state_message(self) -> msgs.Odometry:
+        return msgs.Odometry(
+            child_frame=BASE_FRAME,
+            pose=self.ekf.pose,
+            twist=self.ekf.twist,
+            pose_covariance=self.ekf.covariance,
+            twist_covariance=self.ekf.twist_covariance,
+        )
+
+    def publish_state(self) -> None:
+        self.pose_pub.publish(self.state_message(), stamp=self._stamp)
+
+    def on_status(self) -> None:
+        counters: dict[str, float] = {
+            "predictions": self.ekf.predictions,
+            "rejected_predictions": self.ekf.rejected_predictions,
+            "encoder_restarts": self.encoder_restarts,
+        }
+        for sensor, st in self.ekf.stats.items():
+            counters[f"{sensor}_accepted"] = st.accepted
+            counters[f"{sensor}_rejected"] = st.rejected
+            counters[f"{sensor}_forced"] = st.forced
+        level = "ok" if self.initialized else "warn"
+        text = "tracking" if self.initialized else "waiting for sensors"
+        self.status_pub.publish(
+            msgs.Status(node=self.name, level=level, message=text, counters=counters)
+        )

@@ -1,0 +1,566 @@
+"""The scenario runner: one behaviour, one simulated world, real processes, one result.
+
+It launches `configs/<behaviour>.toml` (the sim group plus the behaviour's nodes) through
+the supervisor, sends the goal, watches `behaviour/status`, `sim/truth`, `sim/contacts` and
+the stack's own pose estimate, and reports what happened. Ground truth is only read here, to
+score the run: the stack never sees it.
+
+Frames: the fusion node starts its `odom` frame at the world's start pose (parameter
+`initial_pose`), so odom and world coincide at t = 0 and goals are given in world
+coordinates. `pose_rmse_m` measures how far the estimate drifted from truth over the run.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+import numpy as np
+import zenoh
+import zenoh.ext as zext
+
+from omnizen.stack.core.robot import config_path, load_robot
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError, DecodeError
+from omnizen.stack.runtime.group import GroupConfig, load_group
+from omnizen.stack.runtime.introspect import open_session, token_alive
+from omnizen.stack.runtime.node import endpoint_token_key, topic_key
+from omnizen.stack.runtime.supervisor import Supervisor
+from omnizen.stack.runtime.transport import TransportConfig
+
+if TYPE_CHECKING:
+    from omnizen.planners.clearance import InflationConfig
+
+BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore")
+SUCCESS = {"reached"}
+# behaviour -> (the node that must be alive before the run starts, the `behaviour` field of
+# the status that ends the run, the nodes that act on the runner's goal, whose subscriptions
+# the first goal must find: none when the runner sends no goal)
+MAIN_STATUS: dict[str, tuple[str, str, tuple[str, ...]]] = {
+    "bug2": ("bug2", "bug2", ("bug2",)),
+    "wallfollow": ("wallfollow", "wallfollow", ("wallfollow",)),
+    "plan": ("follower", "follow_path", ("planner", "follower")),
+    "explore": ("explore", "explore", ()),
+}
+
+
+@dataclass
+class ScenarioOptions:
+    world: str
+    behaviour: str = "bug2"
+    goal: tuple[float, float] | None = None
+    speed: float | str = "max"
+    # Bug2 through the maze takes one of two routes, set by which wall it latches onto at its
+    # last hit: ~35 m (~150 s sim) or ~98 m (~360 s), the latter in 4 of 10 runs through
+    # processes. The limit must let the long one finish.
+    max_sim_time: float = 600.0
+    seed: int = 0
+    map_file: str | None = None
+    wall_timeout: float = 600.0
+    save_map: str | None = None  # write the last `map` as map_server files NAME.yaml/.pgm
+    lidar: bool = False
+    laps: int = 0  # wallfollow: end after this many laps round the first boundary (no goal)
+    group_file: str | None = None  # default configs/<behaviour>.toml
+    extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+@dataclass
+class ScenarioResult:
+    world: str
+    behaviour: str
+    reached: bool
+    outcome: str
+    sim_time_s: float
+    wall_time_s: float
+    path_length_m: float
+    collisions: int
+    min_clearance_m: float
+    final_pose: list[float]
+    goal: list[float] | None
+    pose_rmse_m: float
+    goal_reachable: bool | None
+    shortest_path_m: float | None
+    hit_points: list[list[float]]
+    leave_points: list[list[float]]
+    seed: int
+    message: str = ""
+    map_agreement: dict[str, float] | None = None  # explore: built map vs world (map_agreement)
+    # sim time at which the runner last sent the goal before the behaviour acknowledged it
+    # (the run's t = 0; sim time starts with the first send)
+    sim_time_before_goal_s: float = 0.0
+    # where each collision began: the world contact point (x, y), or the robot's if none came
+    collision_points: list[list[float]] = field(default_factory=list)
+    min_clearance_at: list[float] | None = None  # the robot's (x, y) at its closest approach
+
+    @property
+    def success(self) -> bool:
+        """Exit-code verdict: goal reached, or an unreachable goal correctly reported."""
+        if self.reached:
+            return True
+        return self.outcome == "unreachable" and self.goal_reachable is False
+
+    def summary(self) -> str:
+        verdict = "OK" if self.success else "FAILED"
+        return (f"{verdict}: {self.behaviour} in {self.world}: {self.outcome or 'no outcome'} after "
+                f"{self.sim_time_s:.1f} s sim ({self.wall_time_s:.1f} s wall), path {self.path_length_m:.2f} m, "
+                f"{self.collisions} collisions, min clearance {self.min_clearance_m:.3f} m, "
+                f"pose RMSE {self.pose_rmse_m:.3f} m")
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
+
+
+class Recorder:
+    """Everything the runner watches, gathered from Zenoh threads."""
+
+    def __init__(self, session: zenoh.Session, ns: str, behaviour: str) -> None:
+        self.behaviour = behaviour
+        self.lock = threading.Lock()
+        self.truth: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
+        self.estimate: list[tuple[float, float, float]] = []  # t, x, y
+        self.status: msgs.BehaviourStatus | None = None
+        self.contacts: msgs.Contacts | None = None
+        self.collision_points: list[list[float]] = []  # where each contact event began
+        self.min_clearance_at: list[float] | None = None  # the robot's (x, y) then
+        self.min_clearance = math.inf
+        self.sim_time = 0.0
+        self.path: np.ndarray | None = None
+        self.map: msgs.OccupancyGrid | None = None
+        self.bad_payloads = 0
+        self._subs: list[Any] = [
+            session.declare_subscriber(topic_key(ns, topic), self._handler(kind, handler))
+            for topic, kind, handler in (
+                ("sim/truth", msgs.Truth, self._on_truth),
+                ("state/pose", msgs.Odometry, self._on_pose),
+                ("behaviour/status", msgs.BehaviourStatus, self._on_status),
+                ("sim/contacts", msgs.Contacts, self._on_contacts),
+                ("clock", msgs.Clock, self._on_clock),
+                ("plan/path", msgs.Path, self._on_path),
+            )
+        ]
+        self._subs.append(zext.declare_advanced_subscriber(
+            session, topic_key(ns, "map"), self._handler(msgs.OccupancyGrid, self._on_map),
+            history=zext.HistoryConfig(detect_late_publishers=True)))
+
+    def _handler(self, kind: type[msgs.Message], fn: Any) -> Any:
+        def on_sample(sample: zenoh.Sample) -> None:
+            try:
+                msg = kind.decode(sample.payload.to_bytes())
+            except DecodeError:
+                self.bad_payloads += 1
+                return
+            with self.lock:
+                fn(msg)
+        return on_sample
+
+    def _on_truth(self, m: msgs.Truth) -> None:
+        self.truth.append((m.header.stamp, *m.pose.tolist()))
+
+    def _on_pose(self, m: msgs.Odometry) -> None:
+        self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
+
+    def _on_status(self, m: msgs.BehaviourStatus) -> None:
+        if m.behaviour == self.behaviour:
+            self.status = m
+
+    def _on_map(self, m: msgs.OccupancyGrid) -> None:
+        self.map = m
+
+    def _on_contacts(self, m: msgs.Contacts) -> None:
+        events_before = self.contacts.events if self.contacts is not None else 0
+        if m.events > events_before:
+            where = [round(float(v), 3) for v in m.points[0]] if len(m.points) else self._robot_xy()
+            self.collision_points.append(where or [math.nan, math.nan])
+        self.contacts = m
+        if m.clearance < self.min_clearance:
+            self.min_clearance = m.clearance
+            self.min_clearance_at = self._robot_xy()
+
+    def _robot_xy(self) -> list[float] | None:
+        """The robot's latest true (x, y), to the mm; None before any truth arrived."""
+        return [round(v, 3) for v in self.truth[-1][1:3]] if self.truth else None
+
+    def _on_clock(self, m: msgs.Clock) -> None:
+        self.sim_time = max(self.sim_time, m.time)
+
+    def _on_path(self, m: msgs.Path) -> None:
+        self.path = m.poses.copy()
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+
+
+def path_length(xy: np.ndarray) -> float:
+    if len(xy) < 2:
+        return 0.0
+    return float(np.hypot(*np.diff(xy, axis=0).T).sum())
+
+
+def pose_rmse(truth: np.ndarray, estimate: np.ndarray) -> float:
+    """RMS position error of the estimate against truth interpolated at the estimate's stamps."""
+    if len(truth) < 2 or len(estimate) == 0:
+        return math.nan
+    t = estimate[:, 0]
+    inside = (t >= truth[0, 0]) & (t <= truth[-1, 0])
+    if not inside.any():
+        return math.nan
+    t = t[inside]
+    tx = np.interp(t, truth[:, 0], truth[:, 1])
+    ty = np.interp(t, truth[:, 0], truth[:, 2])
+    return float(np.sqrt(np.mean((estimate[inside, 1] - tx) ** 2 + (estimate[inside, 2] - ty) ** 2)))
+
+
+def map_agreement(world: Any, grid: msgs.OccupancyGrid, free_below: int = 25,
+                  occupied_above: int = 65, band: float = 0.10,
+                  inflation: InflationConfig | None = None) -> dict[str, float]:
+    """How well a built map matches the world, scored on the world rasterised at the map's
+    resolution:
+
+    - `free`: share of the reachable free space (free cells connected to the start) that the
+      map reads free, leaving out a `band` (m) along the walls, where a 15° sonar cone cannot
+      place a wall to better than a couple of cells;
+    - `free_strict`: the same with no band;
+    - `free_centre`: share of the cells the robot's centre can reach (the world inflated by
+      `inflation`, default the robot's radius + 0.05 m; connected to the start) read free:
+      the space a frontier explorer drives through, so what it can be sure to map;
+    - `false_obstacles`: share of those cells read occupied;
+    - `walls`: share of the occupied cells bordering the reachable space with a cell read
+      occupied within one cell of them (the cone again);
+    - `walls_strict`: the share read occupied on the cell itself.
+
+    Unknown counts as wrong everywhere. benchmarks/bench_explore.py scores its runs with this.
+    """
+    from scipy import ndimage
+
+    from omnizen.planners.clearance import ClearanceMap, InflationConfig
+    from omnizen.stack.core.gridmap import GridMap
+
+    built = GridMap.from_msg(grid)
+    truth = world.occupancy(built.resolution)
+    start_rc = tuple(int(v) for v in truth.cell_of(world.start[:2]))
+    reachable = _connected(~truth.grid, start_rc)
+    if inflation is None:
+        inflation = InflationConfig(robot_radius=load_robot().chassis_radius)
+    centre = _connected(ClearanceMap(truth.to_gridmap(), inflation).traversable, start_rc)
+    border = ndimage.binary_dilation(reachable, structure=np.ones((3, 3), bool)) & truth.grid
+    clear = ndimage.distance_transform_edt(~truth.grid) * built.resolution > band + 1e-9
+    gx, gy = truth.cell_centers()
+    rows, cols = built.world_to_cell(gx, gy)
+    inside = built.in_bounds(rows, cols)
+    # (dilated on the built map: a wall a cell off may lie beyond the world's raster)
+    near_built = ndimage.binary_dilation(built.data > occupied_above, structure=np.ones((3, 3), bool))
+    value = np.full(truth.grid.shape, -1, dtype=np.int16)
+    value[inside] = built.data[rows[inside], cols[inside]]
+    near_occupied = np.zeros(truth.grid.shape, dtype=bool)
+    near_occupied[inside] = near_built[rows[inside], cols[inside]]
+    known_free = (value >= 0) & (value < free_below)
+    occupied = value > occupied_above
+
+    def share(cells: np.ndarray, good: np.ndarray) -> float:
+        return float((cells & good).sum() / max(1, cells.sum()))
+
+    return {"free": share(reachable & clear, known_free), "free_strict": share(reachable, known_free),
+            "free_centre": share(centre, known_free), "false_obstacles": share(centre, occupied),
+            "walls": share(border, near_occupied), "walls_strict": share(border, occupied)}
+
+
+def _connected(cells: np.ndarray, start_rc: tuple[int, ...]) -> np.ndarray:
+    """The cells 4-connected to `start_rc` (none if the start is not among them). A* moves
+    diagonally only where it could go round by the two orthogonal cells: the same sets."""
+    from scipy import ndimage
+
+    labels, _ = ndimage.label(cells)
+    return labels == labels[start_rc] if labels[start_rc] else np.zeros_like(cells, dtype=bool)
+
+
+def reference_path(world: Any, start: tuple[float, float], goal: tuple[float, float]) -> tuple[bool, float | None]:
+    """Is the goal reachable for the robot's footprint, and how long is the shortest path?"""
+    from omnizen.planners.planner import Planner, PlannerConfig
+
+    planner = Planner(PlannerConfig(algorithm="astar", fallback_to_astar=False))
+    planner.set_map(world.occupancy(0.05).to_gridmap())
+    result = planner.plan(np.array(start), np.array(goal), algorithm="astar")
+    return result.ok, (result.length if result.ok else None)
+
+
+def load_world_bounds(world_path: Path) -> tuple[float, float, float, float]:
+    from omnizen.sim.world import load_world
+
+    return load_world(world_path).bounds()
+
+
+def sends_goal(opts: ScenarioOptions) -> bool:
+    """Whether the runner gives the behaviour a goal (a wall-follow lap run starts by itself)."""
+    return bool(MAIN_STATUS[opts.behaviour][2]) and not opts.laps
+
+
+def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, float, float]) -> GroupConfig:
+    group_file = Path(opts.group_file) if opts.group_file else config_path(f"{opts.behaviour}.toml")
+    if not group_file.exists():
+        raise ConfigError(f"no group file for behaviour '{opts.behaviour}' ({group_file})")
+    overrides: dict[str, dict[str, Any]] = {
+        "sim": {"world": str(world_path), "speed": opts.speed, "seed": opts.seed, "lidar": opts.lidar,
+                # Sim time starts with the goal: the same seed gives the same run (where the
+                # world's movers are when the robot sets off), however long start-up took.
+                "start_on": "goal" if sends_goal(opts) else ""},
+    }
+    if opts.laps:
+        overrides["wallfollow"] = {"autostart": True, "laps": opts.laps}
+    group = load_group(group_file)
+    if "map_server" in group.nodes:
+        overrides["map_server"] = {"file": opts.map_file, "world": ""} if opts.map_file else {"world": str(world_path)}
+    if "mapper" in group.nodes:
+        xmin, ymin, xmax, ymax = load_world_bounds(world_path)
+        overrides["mapper"] = {"origin_x": xmin - 1.0, "origin_y": ymin - 1.0,
+                               "width": xmax - xmin + 2.0, "height": ymax - ymin + 2.0}
+    for node, params in opts.extra_params.items():
+        overrides.setdefault(node, {}).update(params)
+    return load_group(group_file, overrides)
+
+
+class LogTail(io.TextIOBase):
+    """Where the group's log lines go: an optional file, and the last lines kept to explain a
+    failure."""
+
+    def __init__(self, file: IO[str] | None, keep: int = 40) -> None:
+        self.file = file
+        self.lines: deque[str] = deque(maxlen=keep)
+
+    def write(self, text: str) -> int:
+        if self.file is not None:
+            self.file.write(text)
+        self.lines.extend(line for line in text.splitlines() if line.strip())
+        return len(text)
+
+    def flush(self) -> None:
+        if self.file is not None:
+            self.file.flush()
+
+    def isatty(self) -> bool:
+        return False
+
+    def tail(self) -> str:
+        return "\n".join(self.lines)
+
+
+class ScenarioRunner:
+    """Runs one scenario end to end. `run()` returns the result; `progress` gets status lines."""
+
+    def __init__(self, opts: ScenarioOptions, transport: TransportConfig | None = None,
+                 namespace: str | None = None, progress: IO[str] | None = None,
+                 log: IO[str] | None = None) -> None:
+        from omnizen.sim.world import load_world, resolve_world
+
+        if opts.behaviour not in BEHAVIOURS:
+            raise ConfigError(f"--behaviour {opts.behaviour!r}: expected one of {list(BEHAVIOURS)}")
+        self.opts = opts
+        self.world_path = resolve_world(opts.world)
+        self.world = load_world(self.world_path)
+        self.main_node, self.status_name, self.goal_takers = MAIN_STATUS[opts.behaviour]
+        if opts.laps and (opts.behaviour != "wallfollow" or opts.goal is not None or opts.laps < 0):
+            raise ConfigError("--laps N (N > 0) goes with --behaviour wallfollow and no --goal")
+        self.sends_goal = sends_goal(opts)
+        goal = (opts.goal or self.world.goal) if self.sends_goal else None
+        if goal is None and opts.behaviour in ("bug2", "plan"):
+            raise ConfigError(f"{self.world_path}: the world has no [goal]; pass --goal X,Y")
+        self.goal = goal
+        self.transport = transport or TransportConfig.from_env()
+        self.group = build_group(opts, self.world_path, self.world.start)
+        if namespace:
+            self.group.namespace = namespace
+        self.progress = progress
+        self.log = log
+        self.sim_start = 0.0  # sim time when the behaviour took the goal: the run's t = 0
+
+    def _check_namespace_free(self) -> None:
+        """Refuse to start a second simulated robot on a namespace that already has nodes: the
+        two groups' topics would mix (two simulators on one `sim/truth`)."""
+        from omnizen.stack.runtime.introspect import list_nodes
+        from omnizen.stack.runtime.transport import tcp_endpoint_open
+
+        if not self.transport.connect or not tcp_endpoint_open(self.transport.connect[0]):
+            return  # no router yet: nothing can be running through it
+        with open_session(self.transport) as session:
+            alive = list_nodes(session, self.group.namespace, timeout=0.5)
+        if alive:
+            raise ConfigError(f"namespace '{self.group.namespace}' already has live nodes ({', '.join(alive)}); "
+                              "stop that group or pass --ns NAME")
+
+    def _takes_goals(self, session: zenoh.Session) -> bool:
+        """Whether the nodes that act on the goal have announced their `goal` subscriptions.
+
+        A node is alive before its constructor has subscribed; a first goal sent then would
+        start sim time (the simulator's `start_on`) and reach only the simulator, and the
+        run would begin with the robot idle while the resent goal is on its way."""
+        if not self.sends_goal:
+            return True
+        return all(
+            token_alive(session, endpoint_token_key(self.group.namespace, "sub", name, msgs.Goal.TYPE, "goal"), 0.5)
+            for name in self.goal_takers)
+
+    def _send_goal(self, session: zenoh.Session, goal_id: int) -> None:
+        if self.goal is None:
+            return
+        msg = msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=goal_id)
+        msg.header.frame = "odom"
+        session.put(topic_key(self.group.namespace, "goal"), msg.encode())
+
+    def _progress(self, rec: Recorder, wall: float) -> None:
+        if self.progress is None:
+            return
+        st = rec.status
+        d = f"{st.distance_to_goal:6.2f} m" if st and math.isfinite(st.distance_to_goal) else "   -   "
+        state = f"{st.behaviour}:{st.state}" if st else "starting"
+        line = f"  sim {rec.sim_time - self.sim_start:7.1f} s  wall {wall:6.1f} s  to goal {d}  {state:<32}"
+        if self.progress.isatty():
+            self.progress.write("\r" + line)
+        else:
+            self.progress.write(line + "\n")
+        self.progress.flush()
+
+    def run(self) -> ScenarioResult:
+        opts = self.opts
+        logs = LogTail(self.log)
+        sup = Supervisor(self.group, self.transport, out=logs, colour=False)
+        t0 = time.monotonic()
+        goal_id = 1
+        self._check_namespace_free()
+        try:
+            sup.start()
+            sup.supervise_in_background()
+            with open_session(sup.transport) as session:
+                rec = Recorder(session, self.group.namespace, self.status_name)
+                deadline = time.monotonic() + 60.0
+                while not (sup.wait_alive([self.main_node], 0.5) and self._takes_goals(session)):
+                    if sup.exit_code or time.monotonic() > deadline:
+                        raise RuntimeError(f"the {self.main_node} node never came up; the group's last "
+                                           f"log lines:\n{logs.tail()}")
+                last_goal, last_progress = -math.inf, 0.0
+                outcome = ""
+                while True:
+                    wall = time.monotonic() - t0
+                    with rec.lock:
+                        st = rec.status
+                    acknowledged = st is not None and (st.goal_id == goal_id or not self.sends_goal)
+                    if not acknowledged and wall - last_goal > 0.5:
+                        self._send_goal(session, goal_id)
+                        last_goal = wall
+                        self.sim_start = rec.sim_time
+                    if acknowledged and st is not None and st.outcome:
+                        outcome = st.outcome
+                        break
+                    if rec.sim_time - self.sim_start >= opts.max_sim_time:
+                        outcome = "timed_out"
+                        break
+                    if wall > opts.wall_timeout or sup.exit_code:
+                        outcome = "aborted"
+                        break
+                    if wall - last_progress > (0.5 if self.progress and self.progress.isatty() else 5.0):
+                        self._progress(rec, wall)
+                        last_progress = wall
+                    time.sleep(0.02)
+                if outcome in ("timed_out", "aborted"):
+                    stop = msgs.Goal(command="stop", goal_id=goal_id + 1)
+                    session.put(topic_key(self.group.namespace, "goal"), stop.encode())
+                time.sleep(0.1)
+                if opts.save_map:
+                    self._save_map(rec)
+                rec.close()
+                if self.progress:
+                    self.progress.write("\n")
+        finally:
+            sup.stop()
+        return self._result(rec, outcome, time.monotonic() - t0)
+
+    def _save_map(self, rec: Recorder) -> None:
+        from omnizen.stack.core.gridmap import GridMap
+        from omnizen.stack.core.mapio import save_map
+
+        assert self.opts.save_map is not None
+        with rec.lock:
+            grid = rec.map
+        if grid is None:
+            raise RuntimeError("--save-map: no map was published during the run")
+        self.saved_map = save_map(GridMap.from_msg(grid), Path(self.opts.save_map).with_suffix(".yaml"))
+
+    def _result(self, rec: Recorder, outcome: str, wall: float) -> ScenarioResult:
+        truth = np.asarray(rec.truth, dtype=float).reshape(-1, 4)
+        est = np.asarray(rec.estimate, dtype=float).reshape(-1, 3)
+        truth = truth[truth[:, 0] >= self.sim_start]  # the run starts when the goal is taken
+        est = est[est[:, 0] >= self.sim_start]
+        final = truth[-1, 1:].tolist() if len(truth) else list(self.world.start)
+        goal = list(self.goal) if self.goal else None
+        reachable, shortest = (reference_path(self.world, self.world.start[:2], self.goal)
+                               if self.goal else (None, None))
+        st = rec.status
+        scores = (map_agreement(self.world, rec.map)
+                  if rec.map is not None and self.opts.behaviour == "explore" else None)
+        reached = outcome == "reached" and goal is not None and math.dist(final[:2], goal) < 0.5
+        self.truth_xy = truth[:, 1:3]
+        self.estimate_xy = est[:, 1:3]
+        self.planned_path = rec.path
+        return ScenarioResult(
+            world=self.world.name,
+            behaviour=self.opts.behaviour,
+            reached=reached if self.goal else outcome in SUCCESS,
+            outcome=outcome,
+            sim_time_s=round(rec.sim_time - self.sim_start, 3),
+            wall_time_s=round(wall, 3),
+            path_length_m=round(path_length(truth[:, 1:3]), 3),
+            collisions=int(rec.contacts.events) if rec.contacts else 0,
+            min_clearance_m=round(rec.min_clearance, 4),
+            final_pose=[round(v, 4) for v in final],
+            goal=goal,
+            pose_rmse_m=round(pose_rmse(truth, est), 4),
+            goal_reachable=reachable,
+            shortest_path_m=None if shortest is None else round(shortest, 3),
+            hit_points=st.hit_points.tolist() if st is not None else [],
+            leave_points=st.leave_points.tolist() if st is not None else [],
+            seed=self.opts.seed,
+            message=st.message if st is not None else "",
+            sim_time_before_goal_s=self.sim_start,
+            collision_points=list(rec.collision_points),
+            min_clearance_at=rec.min_clearance_at,
+            map_agreement=None if scores is None else {k: round(v, 4) for k, v in scores.items()},
+        )
+
+    def plot(self, result: ScenarioResult, out: str | Path) -> Path:
+        """Top-down picture: world, M-line, trajectory (truth and estimate), hit/leave, goal,
+        collisions and the closest approach."""
+        import matplotlib.pyplot as plt
+
+        from omnizen.sim import plot
+
+        fig, ax = plot.new_figure(self.world)
+        plot.plot_world(self.world, ax, goal=self.goal)
+        if self.goal and self.opts.behaviour == "bug2":
+            plot.plot_mline(ax, self.world.start, self.goal)
+        if self.planned_path is not None and len(self.planned_path):
+            plot.plot_path(ax, self.planned_path[:, :2])
+        if len(self.estimate_xy):
+            plot.plot_trajectory(ax, self.estimate_xy, label="estimate (fused)", color="#ff7f0e", lw=1.0, ls="--")
+        plot.plot_trajectory(ax, self.truth_xy, label="trajectory (truth)", color="#1f77b4")
+        if result.hit_points:
+            plot.plot_points(ax, result.hit_points, "hit")
+        if result.leave_points:
+            plot.plot_points(ax, result.leave_points, "leave")
+        if result.collision_points:
+            plot.plot_points(ax, result.collision_points, "collision")
+        if result.min_clearance_at is not None:
+            plot.plot_points(ax, result.min_clearance_at, "closest")
+        plot.plot_robot(ax, result.final_pose)
+        ax.set_title(f"{result.behaviour} in {result.world}: {result.outcome}, "
+                     f"{result.path_length_m:.1f} m, {result.sim_time_s:.0f} s sim")
+        ax.legend(loc="best", fontsize=7, framealpha=0.8)
+        out = Path(out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(out, dpi=110)
+        plt.close(fig)
+        return out

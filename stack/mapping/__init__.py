@@ -1,0 +1,1 @@
+"""omnizen.stack.mapping: occupancy mapping and the map server."""

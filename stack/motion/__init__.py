@@ -1,0 +1,1 @@
+"""omnizen.stack.motion: wheel kinematics node and the path follower."""

@@ -1,0 +1,1 @@
+"""omnizen.stack.runtime: the node runtime (messages, nodes, transport, supervisor); no algorithms."""

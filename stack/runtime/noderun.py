@@ -1,0 +1,147 @@
+"""Run one node class as a process: `python -m omnizen.stack.runtime.noderun pkg.module:Class [options]`.
+
+This is what the supervisor starts for each `[nodes.X]` entry (and what a user can run by
+hand). It builds the node from its parameters, spins it, and shuts it down cleanly on
+SIGINT/SIGTERM; a shutdown that takes more than SHUTDOWN_DEADLINE_S is ended by SIGALRM.
+A configuration error exits with code 2 and one clear line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.node import DEFAULT_NAMESPACE, Node
+from omnizen.stack.runtime.params import parse_overrides
+from omnizen.stack.runtime.transport import TransportConfig
+
+EXIT_CONFIG = 2
+
+
+def load_class(spec: str) -> type[Node]:
+    """'omnizen.sim.sim_node:SimNode' -> the class; ConfigError if it cannot be found."""
+    module_name, _, attr = spec.partition(":")
+    if not attr:
+        raise ConfigError(f"node class {spec!r}: expected 'package.module:ClassName'")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ConfigError(f"node class {spec!r}: cannot import {module_name}: {exc}") from exc
+    cls = getattr(module, attr, None)
+    if not (isinstance(cls, type) and issubclass(cls, Node)):
+        raise ConfigError(f"node class {spec!r}: {module_name} has no Node subclass '{attr}'")
+    return cls
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="omnizen node run", description=__doc__)
+    p.add_argument("cls", help="package.module:ClassName of the node")
+    p.add_argument("--name", help="node name (default: the class's default)")
+    p.add_argument("--ns", default=os.environ.get("OMNIZEN_NS", DEFAULT_NAMESPACE), help="namespace")
+    p.add_argument("--params-json", default="{}", help="parameters as one JSON object")
+    p.add_argument("--param", "-p", action="append", default=[], metavar="KEY=VALUE",
+                   help="parameter override (TOML value syntax), repeatable")
+    p.add_argument("--use-sim-time", action="store_true",
+                   default=os.environ.get("OMNIZEN_USE_SIM_TIME") == "1",
+                   help="follow {ns}/clock instead of wall time")
+    p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to, repeatable")
+    p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on, repeatable")
+    p.add_argument("--zenoh-config", help="a Zenoh JSON5 config file")
+    return p
+
+
+# After SIGINT/SIGTERM a node has this long to shut down cleanly before the kernel ends it.
+# A supervisor escalates to SIGKILL itself; this covers a node whose supervisor is gone
+# (killed: its children get SIGTERM through PR_SET_PDEATHSIG) and nobody is left to.
+SHUTDOWN_DEADLINE_S = 3
+# Set by the supervisor to its pid: a node whose parent is no longer that pid shuts down,
+# in case the death signal was lost (a SIGTERM that lands between fork and exec is taken by
+# the supervisor's own handler, copied into the child, and never acted on).
+SUPERVISOR_PID_ENV = "OMNIZEN_SUPERVISOR_PID"
+
+
+class Shutdown:
+    """Ends a node: a clean shutdown first, then the kernel after SHUTDOWN_DEADLINE_S."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.armed = False
+
+    def request(self, *_signal: object) -> None:
+        """A signal handler (and safe from other threads): shut down, with a deadline."""
+        self.node.request_shutdown()
+        if not self.armed:
+            self.armed = True
+            # SIGALRM's default action ends the process in the kernel, whatever its threads
+            # are doing: no Python needs to run, so a shutdown hung in a C call ends too.
+            signal.alarm(SHUTDOWN_DEADLINE_S)
+
+    def supervisor_gone(self) -> None:
+        self.node.log.warning("supervisor gone: shutting down")
+        self.request()
+
+
+def watch_parent(pid: int, on_gone: Callable[[], None], period: float = 0.2) -> threading.Thread:
+    """Call `on_gone()` (from a daemon thread) once this process's parent is no longer `pid`."""
+
+    def watch() -> None:
+        while os.getppid() == pid:
+            time.sleep(period)
+        on_gone()
+
+    thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
+    thread.start()
+    return thread
+
+
+def make_node(args: argparse.Namespace) -> Node:
+    cls = load_class(args.cls)
+    try:
+        params: dict[str, Any] = json.loads(args.params_json)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"--params-json: invalid JSON: {exc}") from exc
+    params.update(parse_overrides(args.param))
+    transport = TransportConfig.from_env().with_overrides(args.connect, args.listen, args.zenoh_config)
+    kwargs: dict[str, Any] = {"ns": args.ns, "params": params, "transport": transport,
+                              "use_sim_time": args.use_sim_time}
+    if args.name:
+        kwargs["name"] = args.name
+    return cls(**kwargs)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        node = make_node(args)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+
+    shutdown = Shutdown(node)
+    signal.signal(signal.SIGALRM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, shutdown.request)
+    signal.signal(signal.SIGTERM, shutdown.request)
+    supervisor = os.environ.get(SUPERVISOR_PID_ENV, "")
+    if supervisor.isdigit() and int(supervisor) == os.getppid():
+        watch_parent(int(supervisor), shutdown.supervisor_gone)
+    try:
+        node.spin()
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
+    finally:
+        node.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

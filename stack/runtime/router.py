@@ -1,0 +1,39 @@
+"""A Zenoh router for one machine: `omnizen router [--listen tcp/127.0.0.1:7447]`.
+
+Peers connect to it to find each other (gossip); their data then flows peer to peer. It
+plays the part of ROS 2's `rmw_zenohd`, so either one serves a group.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+from omnizen.stack.runtime.transport import DEFAULT_ROUTER, TransportConfig, open_session
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="omnizen router", description=__doc__)
+    p.add_argument("--listen", action="append", help=f"endpoint(s) to listen on (default {DEFAULT_ROUTER})")
+    p.add_argument("--zenoh-config", help="a Zenoh JSON5 config file")
+    args = p.parse_args(argv)
+    tc = TransportConfig(connect=[], listen=args.listen or [DEFAULT_ROUTER],
+                         config_file=args.zenoh_config, mode="router")
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        session = open_session(tc.zenoh_config())
+    except Exception as exc:
+        print(f"error: cannot start router on {tc.listen}: {exc}", file=sys.stderr)
+        return 1
+    print(f"router {session.info.zid()} listening on {', '.join(tc.listen)}", file=sys.stderr, flush=True)
+    stop.wait()
+    session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -16,7 +16,7 @@ help:
 	@echo "make demo    - set up and run the main job (Bug2 through the maze, headless)"
 	@echo "make test    - set up and run the whole test suite"
 	@echo "make bench   - run the benchmarks, results in benchmarks/results/"
-	@echo "make lint    - ruff + mypy"
+	@echo "make lint    - ruff + mypy + import contracts (lint-imports)"
 	@echo "make firmware- build the Arduino Mega firmware (avr-gcc)"
 
 $(STAMP): pyproject.toml
@@ -54,6 +54,7 @@ bench: setup system-deps firmware
 lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/mypy stack sim drivers planners bridge
+	$(BIN)/lint-imports
 
 # The Mega 2560 firmware (avr-gcc) and the simavr harness the firmware-in-the-loop tests use.
 firmware:

@@ -25,8 +25,9 @@ import numpy as np
 
 from omnizen.planners.astar import astar_grid
 from omnizen.sim.maze import maze_world
+from omnizen.sim.shapes import Box
 from omnizen.sim.simulator import Simulator
-from omnizen.sim.world import Box, Cylinder, Wall, World
+from omnizen.sim.world import Cylinder, Wall, World
 from omnizen.stack.behaviours.bug2 import REACHED, Bug2, Bug2Params
 from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
 from omnizen.stack.core.robot import load_robot

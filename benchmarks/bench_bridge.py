@@ -83,7 +83,7 @@ def ros_stamp(ros_type: str):  # noqa: ANN201
 
 def cpu_cost(msg: msgs.Message, ros_type: str, n: int = 300) -> float:
     """Median µs of the bridge's own work for one message: msgpack decode, convert, CDR encode."""
-    from omnizen.bridge.config import Frames
+    from omnizen.bridge.frames import Frames
 
     frames = Frames()
     build = {

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from omnizen.bridge.convert import IN_KINDS, OUT_KINDS  # the kinds live with their code
+from omnizen.bridge.frames import Frames
 from omnizen.bridge.rmw_zenoh import QoS, normalise_namespace
 from omnizen.stack.core.robot import config_path
 from omnizen.stack.runtime.configfile import read_toml
@@ -21,25 +23,6 @@ from omnizen.stack.runtime.errors import ConfigError
 
 DEFAULT_BRIDGE = "bridge.toml"
 SESSION_MODES = ("shared", "peer", "router")
-
-
-@dataclass(frozen=True)
-class Frames:
-    """ROS frame names (REP-105 defaults). `{i}` is the 1-based sensor or wheel index."""
-
-    map: str = "map"
-    odom: str = "odom"
-    base: str = "base_link"
-    laser: str = "laser"
-    sonar: str = "sonar_{i}"
-    ir: str = "ir_{i}"
-    wheel_link: str = "wheel_{i}_link"
-    wheel_joint: str = "wheel_{i}_joint"
-    camera: str = "camera_link"
-
-    def rename(self, frame: str) -> str:
-        """An omnizen frame name as the ROS side calls it (map, odom, base_link may be renamed)."""
-        return {"map": self.map, "odom": self.odom, "base_link": self.base}.get(frame, frame)
 
 
 @dataclass(frozen=True)
@@ -164,8 +147,6 @@ def _route(direction: str, n: int, t: Any, where: str) -> Route:
 
 def parse_bridge(doc: dict[str, Any], source: str = "<bridge>") -> BridgeConfig:
     """Build a BridgeConfig from a parsed TOML document; raises ConfigError with the place."""
-    from omnizen.bridge.convert import IN_KINDS, OUT_KINDS  # the kinds live with their code
-
     unknown = set(doc) - {"ros", "zenoh", "frames", "out", "in"}
     if unknown:
         raise ConfigError(f"{source}: unknown table(s) {sorted(unknown)}")
@@ -229,8 +210,6 @@ def parse_bridge(doc: dict[str, Any], source: str = "<bridge>") -> BridgeConfig:
 
 def _check_shared_topics(cfg: BridgeConfig) -> None:
     """Routes feeding one ROS topic must carry one type with one QoS."""
-    from omnizen.bridge.convert import OUT_KINDS
-
     seen: dict[str, Route] = {}
     for r in cfg.out_routes():
         first = seen.setdefault(r.ros, r)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
 
-from omnizen.bridge.config import Frames
+from omnizen.bridge.frames import Frames
 from omnizen.bridge.urdf import Joint
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import DecodeError

@@ -17,12 +17,9 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
+from omnizen.bridge.frames import Frames
 from omnizen.stack.core.robot import RobotSpec
-
-if TYPE_CHECKING:
-    from omnizen.bridge.config import Frames
 
 
 @dataclass(frozen=True)
@@ -54,8 +51,6 @@ SENSOR_BOX = (0.02, 0.04, 0.02)  # m, a drawing of a sonar / IR head
 
 
 def _frames(frames: Frames | None) -> Frames:
-    from omnizen.bridge.config import Frames
-
     return frames or Frames()
 
 

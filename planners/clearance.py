@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy import ndimage
 from scipy.ndimage import distance_transform_edt
 
 from omnizen.stack.core.gridmap import FREE_THRESHOLD, OCCUPIED_THRESHOLD, GridMap
@@ -210,3 +211,32 @@ class ClearanceMap:
         corners_c = np.array([0, self.grid.cols, 0, self.grid.cols], dtype=np.float64) - 0.5
         x, y = self.grid.cell_to_world(corners_r, corners_c)
         return float(x.min()), float(y.min()), float(x.max()), float(y.max())
+
+
+def wide_unknown(grid: GridMap, occupied: int, free: int, min_width: int) -> BoolArray:
+    """Unknown cells, without the patches narrower than min_width cells (with min_width > 1)."""
+    unknown = grid.unknown_mask(occupied, free)
+    if min_width > 1:
+        unknown = ndimage.binary_opening(
+            unknown, structure=np.ones((min_width, min_width), dtype=bool)
+        )
+    return unknown
+
+
+def despeckle(
+    grid: GridMap,
+    min_unknown_width: int = 3,
+    occupied: int = OCCUPIED_THRESHOLD,
+    free: int = FREE_THRESHOLD,
+) -> GridMap:
+    """A copy of `grid` where unknown patches narrower than min_unknown_width cells are free.
+
+    Far from the robot, diverging rays leave unobserved cells between them; planning with
+    unknown-as-obstacle would see that speckle as a wall. Only non-occupied cells change.
+    """
+    speckle = grid.unknown_mask(occupied, free) & ~wide_unknown(
+        grid, occupied, free, min_unknown_width
+    )
+    out = grid.copy()
+    out.data[speckle & ~grid.occupied_mask(occupied)] = 0
+    return out

@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig
+from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig, despeckle
 from omnizen.planners.planner import ALGORITHMS, Planner, PlannerConfig
 from omnizen.planners.rrtstar import RRTStarConfig
-from omnizen.stack.behaviours.frontier import despeckle
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.robot import load_robot
 from omnizen.stack.estimation.pose_source import declare_pose_topic, subscribe_pose

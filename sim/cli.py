@@ -11,6 +11,9 @@ import json
 import sys
 from pathlib import Path
 
+from omnizen.sim.maze import maze_world
+from omnizen.sim.world import dump_world, load_world, resolve_world, shipped_worlds
+from omnizen.stack.runtime import noderun
 from omnizen.stack.runtime.errors import ConfigError
 
 
@@ -24,9 +27,6 @@ def _size(text: str) -> tuple[int, int]:
 
 def main_world(argv: list[str] | None = None) -> int:
     """`omnizen world maze|list|show|plot`."""
-    from omnizen.sim.maze import maze_world
-    from omnizen.sim.world import dump_world, load_world, resolve_world, shipped_worlds
-
     ap = argparse.ArgumentParser(prog="omnizen world", description="world files")
     sub = ap.add_subparsers(dest="verb", required=True)
     m = sub.add_parser("maze", help="generate a seeded maze world file")
@@ -98,8 +98,6 @@ def main_sim(argv: list[str] | None = None) -> int:
     r.add_argument("--wheel-model", choices=("capsule", "rollers"), default="capsule")
     args = ap.parse_args(argv)
     if args.verb == "run":
-        from omnizen.stack.runtime import noderun
-
         try:
             speed: float | str = float(args.speed)
         except ValueError:

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from omnizen.sim.world import DEFAULT_HEIGHT, Box
+from omnizen.sim.shapes import DEFAULT_HEIGHT, Box
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import load_map
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 if "mujoco" not in sys.modules:
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -21,10 +20,8 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 
 from omnizen.sim.model import GROUP_DECOR  # noqa: E402
+from omnizen.sim.simulator import Simulator  # noqa: E402
 from omnizen.sim.world import World  # noqa: E402
-
-if TYPE_CHECKING:
-    from omnizen.sim.simulator import Simulator
 
 VIEWS = ("top", "perspective")
 
@@ -79,8 +76,6 @@ def render_world(world: str | Path | World, out: str | Path, width: int = 960, h
                  view: str = "perspective", wheel_model: str = "capsule") -> Path:
     """Render a world with the robot at its start pose to a PNG file."""
     from PIL import Image
-
-    from omnizen.sim.simulator import Simulator
 
     sim = Simulator(world, wheel_model=wheel_model)
     Image.fromarray(render_frame(sim, width, height, view)).save(out)

@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from omnizen.sim.mapimage import map_boxes
+from omnizen.sim.shapes import DEFAULT_HEIGHT, Box
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.robot import config_path
 from omnizen.stack.runtime.configfile import read_toml
@@ -26,25 +28,7 @@ from omnizen.stack.runtime.errors import ConfigError
 FloatArray = npt.NDArray[np.float64]
 
 DEFAULT_WALL_THICKNESS = 0.05
-DEFAULT_HEIGHT = 0.3
 MOVER_SHAPES = ("cylinder", "box")
-
-
-@dataclass(frozen=True)
-class Box:
-    """An upright box: centre (x, y), full extents (sx, sy) along its own axes, yaw (rad)."""
-
-    center: tuple[float, float]
-    size: tuple[float, float]
-    yaw: float = 0.0
-    height: float = DEFAULT_HEIGHT
-
-    def corners(self) -> FloatArray:
-        """The 4 footprint corners, counter-clockwise, shape (4, 2)."""
-        hx, hy = 0.5 * self.size[0], 0.5 * self.size[1]
-        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
-        c, s = math.cos(self.yaw), math.sin(self.yaw)
-        return local @ np.array([[c, s], [-s, c]]) + np.asarray(self.center)
 
 
 @dataclass(frozen=True)
@@ -425,8 +409,6 @@ def parse_world(doc: dict[str, Any], source: str = "<world>", base_dir: Path | N
         )
     image, image_boxes = None, ()
     if "image" in doc:
-        from omnizen.sim.mapimage import map_boxes
-
         im = _Reader(doc["image"], source, "[image]")
         im.check_keys({"map", "height"})
         image = im.string("map")

@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import ndimage
 
-from omnizen.planners.clearance import ClearanceMap, InflationConfig
+from omnizen.planners.clearance import ClearanceMap, InflationConfig, despeckle, wide_unknown
 from omnizen.planners.gridgraph import cost_to_come
 from omnizen.stack.core.gridmap import FREE_THRESHOLD, OCCUPIED_THRESHOLD, GridMap
 
@@ -76,15 +76,6 @@ class ExplorationStep:
         return self.frontiers[0] if self.frontiers else None
 
 
-def _wide_unknown(grid: GridMap, occupied: int, free: int, min_width: int) -> BoolArray:
-    unknown = grid.unknown_mask(occupied, free)
-    if min_width > 1:
-        unknown = ndimage.binary_opening(
-            unknown, structure=np.ones((min_width, min_width), dtype=bool)
-        )
-    return unknown
-
-
 def frontier_mask(
     grid: GridMap,
     occupied: int = OCCUPIED_THRESHOLD,
@@ -96,27 +87,8 @@ def frontier_mask(
     With min_unknown_width > 1, unknown patches narrower than that many cells (the speckle
     left between diverging rays or sonar arcs) are ignored: there is nothing to explore there.
     """
-    unknown = _wide_unknown(grid, occupied, free, min_unknown_width)
+    unknown = wide_unknown(grid, occupied, free, min_unknown_width)
     return grid.free_mask(free) & ndimage.binary_dilation(unknown, structure=_FOUR)
-
-
-def despeckle(
-    grid: GridMap,
-    min_unknown_width: int = 3,
-    occupied: int = OCCUPIED_THRESHOLD,
-    free: int = FREE_THRESHOLD,
-) -> GridMap:
-    """A copy of `grid` where unknown patches narrower than min_unknown_width cells are free.
-
-    Far from the robot, diverging rays leave unobserved cells between them; planning with
-    unknown-as-obstacle would see that speckle as a wall. Only non-occupied cells change.
-    """
-    speckle = grid.unknown_mask(occupied, free) & ~_wide_unknown(
-        grid, occupied, free, min_unknown_width
-    )
-    out = grid.copy()
-    out.data[speckle & ~grid.occupied_mask(occupied)] = 0
-    return out
 
 
 class FrontierExplorer:

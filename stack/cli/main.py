@@ -8,7 +8,22 @@ import os
 import sys
 from collections.abc import Callable
 
+from omnizen.stack.runtime import noderun
 from omnizen.stack.runtime.errors import ConfigError, DecodeError, OmnizenError
+from omnizen.stack.runtime.group import load_group
+from omnizen.stack.runtime.introspect import (
+    build_message,
+    echo,
+    format_topics,
+    hz,
+    list_nodes,
+    list_topics,
+    open_session,
+    publish,
+)
+from omnizen.stack.runtime.params import parse_overrides
+from omnizen.stack.runtime.supervisor import Supervisor
+from omnizen.stack.runtime.transport import TransportConfig
 
 # Nouns implemented in other packages: noun -> (module, function taking argv).
 DELEGATED: dict[str, tuple[str, str, str]] = {
@@ -27,16 +42,10 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
 
 def _transport(args: argparse.Namespace):  # noqa: ANN202 - small local helper
-    from omnizen.stack.runtime.transport import TransportConfig
-
     return TransportConfig.from_env().with_overrides(connect=args.connect)
 
 
 def cmd_launch(args: argparse.Namespace) -> int:
-    from omnizen.stack.runtime.group import load_group
-    from omnizen.stack.runtime.params import parse_overrides
-    from omnizen.stack.runtime.supervisor import Supervisor
-
     overrides: dict[str, dict[str, object]] = {}
     for item in args.param:
         node, sep, rest = item.partition(".")
@@ -51,8 +60,6 @@ def cmd_launch(args: argparse.Namespace) -> int:
 
 
 def cmd_node_list(args: argparse.Namespace) -> int:
-    from omnizen.stack.runtime.introspect import list_nodes, open_session
-
     with open_session(_transport(args)) as s:
         names = list_nodes(s, args.ns, args.timeout)
     print("\n".join(names) if names else "(no nodes)")
@@ -60,22 +67,16 @@ def cmd_node_list(args: argparse.Namespace) -> int:
 
 
 def cmd_node_run(args: argparse.Namespace) -> int:
-    from omnizen.stack.runtime import noderun
-
     return noderun.main(args.rest)
 
 
 def cmd_topic_list(args: argparse.Namespace) -> int:
-    from omnizen.stack.runtime.introspect import format_topics, list_topics, open_session
-
     with open_session(_transport(args)) as s:
         print(format_topics(list_topics(s, args.ns, args.timeout)))
     return 0
 
 
 def cmd_topic_echo(args: argparse.Namespace) -> int:
-    from omnizen.stack.runtime.introspect import echo, open_session
-
     with open_session(_transport(args)) as s:
         n = echo(s, args.ns, args.topic, once=args.once, count=args.count, as_json=args.json,
                  timeout=args.timeout)
@@ -83,16 +84,12 @@ def cmd_topic_echo(args: argparse.Namespace) -> int:
 
 
 def cmd_topic_hz(args: argparse.Namespace) -> int:
-    from omnizen.stack.runtime.introspect import hz, open_session
-
     with open_session(_transport(args)) as s:
         stats = hz(s, args.ns, args.topic, window=args.window, duration=args.duration)
     return 0 if stats else 1
 
 
 def cmd_topic_pub(args: argparse.Namespace) -> int:
-    from omnizen.stack.runtime.introspect import build_message, open_session, publish
-
     msg = build_message(args.topic, args.json)
     with open_session(_transport(args)) as s:
         publish(s, args.ns, args.topic, msg, rate=args.rate, count=args.count if args.rate else max(args.count, 1))

@@ -17,8 +17,10 @@ from types import FrameType
 
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import MODES, save_map
+from omnizen.stack.mapping.map_server_node import MapServerNode
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import OmnizenError
+from omnizen.stack.runtime.node import Node
 from omnizen.stack.runtime.transport import TransportConfig
 
 
@@ -50,8 +52,6 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def save(args: argparse.Namespace, transport: TransportConfig) -> int:
-    from omnizen.stack.runtime.node import Node
-
     got: list[msgs.OccupancyGrid] = []
     with Node("map_saver", ns=args.ns, transport=transport) as node:
         node.subscribe("map", got.append)
@@ -74,8 +74,6 @@ def save(args: argparse.Namespace, transport: TransportConfig) -> int:
 
 
 def serve(args: argparse.Namespace, transport: TransportConfig) -> int:
-    from omnizen.stack.mapping.map_server_node import MapServerNode
-
     node = MapServerNode(
         ns=args.ns,
         transport=transport,

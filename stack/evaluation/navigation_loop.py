@@ -21,8 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from omnizen.planners.clearance import despeckle
 from omnizen.planners.planner import Planner, PlannerConfig
-from omnizen.stack.behaviours.frontier import FrontierConfig, FrontierExplorer, despeckle
+from omnizen.stack.behaviours.frontier import FrontierConfig, FrontierExplorer
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.kinematics import OmniKinematics

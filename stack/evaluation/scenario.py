@@ -19,23 +19,25 @@ import time
 from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any
+from typing import IO, Any
 
 import numpy as np
 import zenoh
 import zenoh.ext as zext
 
+from omnizen.planners.clearance import ClearanceMap, InflationConfig
+from omnizen.planners.planner import Planner, PlannerConfig
+from omnizen.sim.world import load_world, resolve_world
+from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.mapio import save_map
 from omnizen.stack.core.robot import config_path, load_robot
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError, DecodeError
 from omnizen.stack.runtime.group import GroupConfig, load_group
-from omnizen.stack.runtime.introspect import open_session, token_alive
+from omnizen.stack.runtime.introspect import list_nodes, open_session, token_alive
 from omnizen.stack.runtime.node import endpoint_token_key, topic_key
 from omnizen.stack.runtime.supervisor import Supervisor
-from omnizen.stack.runtime.transport import TransportConfig
-
-if TYPE_CHECKING:
-    from omnizen.planners.clearance import InflationConfig
+from omnizen.stack.runtime.transport import TransportConfig, tcp_endpoint_open
 
 BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore")
 SUCCESS = {"reached"}
@@ -239,9 +241,6 @@ def map_agreement(world: Any, grid: msgs.OccupancyGrid, free_below: int = 25,
     """
     from scipy import ndimage
 
-    from omnizen.planners.clearance import ClearanceMap, InflationConfig
-    from omnizen.stack.core.gridmap import GridMap
-
     built = GridMap.from_msg(grid)
     truth = world.occupancy(built.resolution)
     start_rc = tuple(int(v) for v in truth.cell_of(world.start[:2]))
@@ -282,8 +281,6 @@ def _connected(cells: np.ndarray, start_rc: tuple[int, ...]) -> np.ndarray:
 
 def reference_path(world: Any, start: tuple[float, float], goal: tuple[float, float]) -> tuple[bool, float | None]:
     """Is the goal reachable for the robot's footprint, and how long is the shortest path?"""
-    from omnizen.planners.planner import Planner, PlannerConfig
-
     planner = Planner(PlannerConfig(algorithm="astar", fallback_to_astar=False))
     planner.set_map(world.occupancy(0.05).to_gridmap())
     result = planner.plan(np.array(start), np.array(goal), algorithm="astar")
@@ -291,8 +288,6 @@ def reference_path(world: Any, start: tuple[float, float], goal: tuple[float, fl
 
 
 def load_world_bounds(world_path: Path) -> tuple[float, float, float, float]:
-    from omnizen.sim.world import load_world
-
     return load_world(world_path).bounds()
 
 
@@ -356,8 +351,6 @@ class ScenarioRunner:
     def __init__(self, opts: ScenarioOptions, transport: TransportConfig | None = None,
                  namespace: str | None = None, progress: IO[str] | None = None,
                  log: IO[str] | None = None) -> None:
-        from omnizen.sim.world import load_world, resolve_world
-
         if opts.behaviour not in BEHAVIOURS:
             raise ConfigError(f"--behaviour {opts.behaviour!r}: expected one of {list(BEHAVIOURS)}")
         self.opts = opts
@@ -382,9 +375,6 @@ class ScenarioRunner:
     def _check_namespace_free(self) -> None:
         """Refuse to start a second simulated robot on a namespace that already has nodes: the
         two groups' topics would mix (two simulators on one `sim/truth`)."""
-        from omnizen.stack.runtime.introspect import list_nodes
-        from omnizen.stack.runtime.transport import tcp_endpoint_open
-
         if not self.transport.connect or not tcp_endpoint_open(self.transport.connect[0]):
             return  # no router yet: nothing can be running through it
         with open_session(self.transport) as session:
@@ -480,9 +470,6 @@ class ScenarioRunner:
         return self._result(rec, outcome, time.monotonic() - t0)
 
     def _save_map(self, rec: Recorder) -> None:
-        from omnizen.stack.core.gridmap import GridMap
-        from omnizen.stack.core.mapio import save_map
-
         assert self.opts.save_map is not None
         with rec.lock:
             grid = rec.map

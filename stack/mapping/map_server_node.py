@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from omnizen.sim.world import load_world
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import load_map
 from omnizen.stack.runtime.errors import ConfigError
@@ -18,8 +19,6 @@ from omnizen.stack.runtime.node import Node
 
 def world_map(world: str, resolution: float) -> GridMap:
     """The static obstacles of a world file as a trinary GridMap (via the simulator's raster)."""
-    from omnizen.sim.world import load_world
-
     return load_world(world).occupancy(resolution).to_gridmap()
 
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from omnizen.bridge import convert as cv
-from omnizen.bridge.config import Frames
+from omnizen.bridge.frames import Frames
 from omnizen.bridge.urdf import fixed_joints, robot_urdf, wheel_joints
 from omnizen.stack.core.robot import load_robot
 from omnizen.stack.runtime import msgs

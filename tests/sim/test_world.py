@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
+from omnizen.sim.shapes import Box
 from omnizen.sim.world import (
-    Box,
     Mover,
     dump_world,
     load_world,

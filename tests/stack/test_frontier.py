@@ -2,14 +2,13 @@ import math
 
 import numpy as np
 
-from omnizen.planners.clearance import InflationConfig
+from omnizen.planners.clearance import InflationConfig, despeckle
 from omnizen.planners.gridgraph import cost_to_come
 from omnizen.planners.planner import Planner, PlannerConfig
 from omnizen.planners.synthetic import add_box, walled_box
 from omnizen.stack.behaviours.frontier import (
     FrontierConfig,
     FrontierExplorer,
-    despeckle,
     frontier_mask,
 )
 from omnizen.stack.core.gridmap import GridMap

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
-from omnizen.sim.world import Box, Cylinder, Wall, World
+from omnizen.sim.shapes import Box
+from omnizen.sim.world import Cylinder, Wall, World
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.kinematics import integrate_twist
 from omnizen.stack.core.robot import load_robot

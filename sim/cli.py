@@ -11,7 +11,10 @@ import json
 import sys
 from pathlib import Path
 
-from omnizen.stack.errors import ConfigError
+from omnizen.sim.maze import maze_world
+from omnizen.sim.world import dump_world, load_world, resolve_world, shipped_worlds
+from omnizen.stack.runtime import noderun
+from omnizen.stack.runtime.errors import ConfigError
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -24,9 +27,6 @@ def _size(text: str) -> tuple[int, int]:
 
 def main_world(argv: list[str] | None = None) -> int:
     """`omnizen world maze|list|show|plot`."""
-    from omnizen.sim.maze import maze_world
-    from omnizen.sim.world import dump_world, load_world, resolve_world, shipped_worlds
-
     ap = argparse.ArgumentParser(prog="omnizen world", description="world files")
     sub = ap.add_subparsers(dest="verb", required=True)
     m = sub.add_parser("maze", help="generate a seeded maze world file")
@@ -98,15 +98,13 @@ def main_sim(argv: list[str] | None = None) -> int:
     r.add_argument("--wheel-model", choices=("capsule", "rollers"), default="capsule")
     args = ap.parse_args(argv)
     if args.verb == "run":
-        from omnizen.stack import noderun
-
         try:
             speed: float | str = float(args.speed)
         except ValueError:
             speed = args.speed  # "max", or an error the node reports
         params = {"world": args.world, "speed": speed, "seed": args.seed, "lidar": args.lidar,
                   "wheel_model": args.wheel_model}
-        node_argv = ["omnizen.sim.node:SimNode", "--params-json", json.dumps(params)]
+        node_argv = ["omnizen.sim.sim_node:SimNode", "--params-json", json.dumps(params)]
         node_argv += ["--ns", args.ns] if args.ns else []
         for item in args.param:
             node_argv += ["--param", item]

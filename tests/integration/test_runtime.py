@@ -14,11 +14,11 @@ import time
 import pytest
 import zenoh
 
-from omnizen.stack import msgs
-from omnizen.stack.introspect import open_session
-from omnizen.stack.node import node_token_key, topic_key
-from omnizen.stack.noderun import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV
-from omnizen.stack.transport import tcp_endpoint_open
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.introspect import open_session
+from omnizen.stack.runtime.node import node_token_key, topic_key
+from omnizen.stack.runtime.noderun import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV
+from omnizen.stack.runtime.transport import tcp_endpoint_open
 
 from .conftest import REPO, pid_alive, process_state
 
@@ -152,10 +152,10 @@ def test_a_node_whose_shutdown_hangs_is_ended_by_its_deadline(network, launch) -
 def test_a_node_shuts_down_when_its_supervisor_is_gone_even_without_a_death_signal(network) -> None:
     # A shell stands in for a supervisor whose death signal was lost: it sets no
     # PR_SET_PDEATHSIG, so killing it sends the node nothing.
-    router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.router", "--listen", *network.transport.connect],
+    router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.runtime.router", "--listen", *network.transport.connect],
                               env=network.env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     shell = subprocess.Popen(
-        ["sh", "-c", f'{SUPERVISOR_PID_ENV}=$$ "$0" -m omnizen.stack.noderun tests.nodes:Relay --ns {network.ns} '
+        ["sh", "-c", f'{SUPERVISOR_PID_ENV}=$$ "$0" -m omnizen.stack.runtime.noderun tests.nodes:Relay --ns {network.ns} '
                      '& echo $!; wait', sys.executable],
         env=network.env, cwd=REPO, stdout=subprocess.PIPE, text=True,
     )
@@ -183,7 +183,7 @@ def test_a_router_shuts_down_when_its_supervisor_is_gone_even_without_a_death_si
     # As for a node above: a shell stands in for a supervisor whose death signal was lost
     # (it landed between fork and exec), so killing it sends the router nothing.
     shell = subprocess.Popen(
-        ["sh", "-c", f'{SUPERVISOR_PID_ENV}=$$ "$0" -m omnizen.stack.router --listen {network.transport.connect[0]} '
+        ["sh", "-c", f'{SUPERVISOR_PID_ENV}=$$ "$0" -m omnizen.stack.runtime.router --listen {network.transport.connect[0]} '
                      '& echo $!; wait', sys.executable],
         env=network.env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
     )
@@ -210,7 +210,7 @@ def test_a_router_shuts_down_when_its_supervisor_is_gone_even_without_a_death_si
 # The router's session.close() never returns: what a router stuck in its shutdown does.
 HANGING_CLOSE_ROUTER = """
 import sys, time
-import omnizen.stack.router as router
+import omnizen.stack.runtime.router as router
 
 class HangingClose:
     def __init__(self, session):

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from omnizen.planners.clearance import ClearanceMap, InflationConfig
-from omnizen.planners.node import PlannerNode
 from omnizen.planners.planner import Planner, PlannerConfig
+from omnizen.planners.planner_node import PlannerNode
 from omnizen.planners.rrtstar import REPRODUCIBLE_ITERATIONS, RRTStarConfig, plan_rrtstar
 from omnizen.planners.synthetic import random_obstacle_map
-from omnizen.stack.errors import ConfigError
-from omnizen.stack.testing import isolated_transport
+from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.testing import isolated_transport
 
 START, GOAL = (1.0, 1.0), (9.0, 9.0)
 ITERATIONS = 400
@@ -25,9 +25,12 @@ MAP_SEED = 3
 # Run in a fresh interpreter: the raw RRT* path and the facade's path, hashed.
 _CHILD = f"""
 import hashlib
-from omnizen.planners.clearance import ClearanceMap, InflationConfig
-from omnizen.planners.planner import Planner, PlannerConfig
-from omnizen.planners.rrtstar import RRTStarConfig, plan_rrtstar
+from omnizen.planners.clearance import ClearanceMap
+from omnizen.planners.clearance import InflationConfig
+from omnizen.planners.planner import Planner
+from omnizen.planners.planner import PlannerConfig
+from omnizen.planners.rrtstar import RRTStarConfig
+from omnizen.planners.rrtstar import plan_rrtstar
 from omnizen.planners.synthetic import random_obstacle_map
 grid = random_obstacle_map({MAP_SEED})
 cfg = RRTStarConfig(iterations={ITERATIONS}, seed=int(__import__("sys").argv[1]))

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from omnizen.stack import msgs
-from omnizen.stack.bus import MemoryNetwork
-from omnizen.stack.node import Node
-from omnizen.stack.scenario import ScenarioObserver
+from omnizen.stack.evaluation.scenario import ScenarioObserver
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.bus import MemoryNetwork
+from omnizen.stack.runtime.node import Node
 
 
 def make_pair() -> tuple[ScenarioObserver, Node]:

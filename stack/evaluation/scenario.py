@@ -35,6 +35,7 @@ from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.group import GroupConfig, load_group
 from omnizen.stack.runtime.inprocess import InProcessGroup
 from omnizen.stack.runtime.introspect import list_nodes, open_session, token_alive
+from omnizen.stack.runtime.lockstep import member_prefix
 from omnizen.stack.runtime.node import Node, endpoint_token_key
 from omnizen.stack.runtime.supervisor import Supervisor
 from omnizen.stack.runtime.transport import TransportConfig, tcp_endpoint_open
@@ -124,16 +125,20 @@ class ScenarioResult:
 
 
 class ScenarioObserver(Node):
-    """The runner's node: it gives the goal and records what the run did, in sim time.
+    """The runner's node: it gives the goal and records what the run did, by sim time.
 
-    It takes part in the run like any node (in lockstep too), so what it records is cut at
-    the sim time the run ended: the outcome's stamp, or `max_sim_time` after the start.
-    Nothing after that counts, so a lockstep run's result does not depend on how long the
-    runner took to notice the end. Ground truth is read only here, to score the run.
+    It records stamped messages as they come, outside the lockstep rounds (the rounds do not
+    wait for an observer), and the result is cut at the sim time the run ended: the stamp of
+    the outcome, or `max_sim_time` after the start. So a lockstep run's result does not
+    depend on how long the runner took to notice the end. In a lockstep group it sends the
+    goal once the simulator has taken in every node named in `wait_for` (so the goal is
+    handled at sim time 0, in the same round, however the group started); free-running, it
+    sends it again until the behaviour acknowledges it. Ground truth is read only here.
     """
 
     def __init__(self, behaviour: str, goal: tuple[float, float] | None, max_sim_time: float,
-                 name: str = "scenario", **kw: Any) -> None:
+                 wait_for: set[str] | frozenset[str] = frozenset(), name: str = "scenario",
+                 **kw: Any) -> None:
         super().__init__(name, **kw)
         self.behaviour = behaviour
         self.goal = goal
@@ -142,45 +147,52 @@ class ScenarioObserver(Node):
         self.lock = threading.Lock()  # the runner's thread reads what the callbacks write
         self.truth: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
         self.estimate: list[tuple[float, float, float]] = []  # t, x, y
+        self.contacts: list[msgs.Contacts] = []
+        self.maps: list[msgs.OccupancyGrid] = []
+        self.paths: list[msgs.Path] = []
         self.status: msgs.BehaviourStatus | None = None
-        self.contacts: msgs.Contacts | None = None
-        self.collision_points: list[list[float]] = []  # where each contact event began
-        self.min_clearance_at: list[float] | None = None  # the robot's (x, y) then
-        self.min_clearance = math.inf
-        self.sim_time = 0.0
-        self.path: np.ndarray | None = None
-        self.map: msgs.OccupancyGrid | None = None
-        # Set by the runner once the nodes that take the goal listen for it.
-        self.ready = threading.Event()
+        self.sim_time = 0.0  # the newest stamp heard
+        self.ready = threading.Event()  # set by the runner once the goal takers listen
         self.sim_start: float | None = None if goal is not None else 0.0  # the run's t = 0
         self.outcome = ""
         self.end_time = math.inf  # sim time the run ended
         self.finished = threading.Event()
         self._goal_sent_wall = -math.inf
+        self._wait_for = set(wait_for)
+        self._members: set[str] = set()
         self.goal_pub = self.publisher("goal")
-        self.subscribe("sim/truth", self._on_truth)
-        self.subscribe("state/pose", self._on_pose)
-        self.subscribe("behaviour/status", self._on_status)
-        self.subscribe("sim/contacts", self._on_contacts)
-        self.subscribe("clock", self._on_clock)
-        self.subscribe("plan/path", self._on_path)
-        self.subscribe("map", self._on_map)
+        for topic, handler in (("sim/truth", self._on_truth), ("state/pose", self._on_pose),
+                               ("behaviour/status", self._on_status), ("sim/contacts", self._on_contacts),
+                               ("plan/path", self._on_path), ("map", self._on_map)):
+            self.subscribe(topic, handler, in_lockstep=False)
+        if self.lockstep is not None:
+            self.bus.watch_tokens(member_prefix(self.ns) + "**", self._on_member)
+        else:
+            self.subscribe("clock", self._on_clock)
 
     # ------------------------------------------------------------------ the goal
-    def _send_goal(self) -> None:
-        """Send the goal (again, through processes, until the behaviour acknowledges it: a
-        lockstep run delivers it once, at sim time 0)."""
+    def _on_member(self, key: str, alive: bool) -> None:
+        name = key[len(member_prefix(self.ns)):].partition("/")[0]
+        with self.lock:
+            (self._members.add if alive else self._members.discard)(name)
+        self.call_soon(self.send_goal)
+
+    def send_goal(self) -> None:
+        """Send the goal if it is time: once in lockstep, when every node takes part; else
+        every 0.5 s wall until the behaviour acknowledges it."""
         if self.goal is None or not self.ready.is_set() or self.acknowledged:
             return
-        if self.lockstep is not None and self.sim_start is not None:
-            return
-        if time.monotonic() - self._goal_sent_wall < 0.5:
+        if self.lockstep is not None:
+            with self.lock:
+                if self.sim_start is not None or not self._wait_for <= self._members:
+                    return
+        elif time.monotonic() - self._goal_sent_wall < 0.5:
             return
         msg = msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=self.goal_id)
         msg.header.frame = "odom"
         self.goal_pub.publish(msg)
         self._goal_sent_wall = time.monotonic()
-        self.sim_start = self.sim_time
+        self.sim_start = self.now()
 
     @property
     def acknowledged(self) -> bool:
@@ -197,59 +209,98 @@ class ScenarioObserver(Node):
             self.finished.set()
 
     # ------------------------------------------------------------------ records
+    def _heard(self, t: float) -> None:
+        """Sim time `t` was heard: the run times out `max_sim_time` after its start."""
+        self.sim_time = max(self.sim_time, t)
+        if self.sim_start is not None and t - self.sim_start >= self.max_sim_time:
+            self._finish("timed_out", self.sim_start + self.max_sim_time)
+
     def _on_clock(self, m: msgs.Clock) -> None:
-        if self.finished.is_set():
-            return
-        with self.lock:
-            self.sim_time = max(self.sim_time, m.time)
-        self._send_goal()
-        if self.sim_start is not None and m.time - self.sim_start >= self.max_sim_time:
-            self._finish("timed_out", m.time)
+        self._heard(m.time)
+        self.send_goal()
 
     def _on_truth(self, m: msgs.Truth) -> None:
-        if not self.finished.is_set():
-            with self.lock:
-                self.truth.append((m.header.stamp, *m.pose.tolist()))
+        with self.lock:
+            self.truth.append((m.header.stamp, *m.pose.tolist()))
+        self._heard(m.header.stamp)
 
     def _on_pose(self, m: msgs.Odometry) -> None:
-        if not self.finished.is_set():
-            with self.lock:
-                self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
+        with self.lock:
+            self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
 
     def _on_status(self, m: msgs.BehaviourStatus) -> None:
         if m.behaviour != self.behaviour or self.finished.is_set():
             return
-        with self.lock:
-            self.status = m
+        self.status = m
         if self.acknowledged and m.outcome:
             self._finish(m.outcome, m.header.stamp)
 
     def _on_map(self, m: msgs.OccupancyGrid) -> None:
-        if not self.finished.is_set():
-            with self.lock:
-                self.map = m
+        with self.lock:
+            self.maps.append(m)
 
     def _on_contacts(self, m: msgs.Contacts) -> None:
-        if self.finished.is_set():
-            return
         with self.lock:
-            events_before = self.contacts.events if self.contacts is not None else 0
-            if m.events > events_before:
-                where = [round(float(v), 3) for v in m.points[0]] if len(m.points) else self._robot_xy()
-                self.collision_points.append(where or [math.nan, math.nan])
-            self.contacts = m
-            if m.clearance < self.min_clearance:
-                self.min_clearance = m.clearance
-                self.min_clearance_at = self._robot_xy()
-
-    def _robot_xy(self) -> list[float] | None:
-        """The robot's latest true (x, y), to the mm; None before any truth arrived."""
-        return [round(v, 3) for v in self.truth[-1][1:3]] if self.truth else None
+            self.contacts.append(m)
 
     def _on_path(self, m: msgs.Path) -> None:
-        if not self.finished.is_set():
-            with self.lock:
-                self.path = m.poses.copy()
+        with self.lock:
+            self.paths.append(m)
+
+    # ------------------------------------------------------------------ the run, cut at its end
+    def record(self) -> RunRecord:
+        """What happened from the start to the end of the run (sim time), in stamp order."""
+        start = self.sim_start or 0.0
+        end = self.end_time if math.isfinite(self.end_time) else self.sim_time
+
+        def during(items: list[Any]) -> list[Any]:
+            return sorted((m for m in items if start <= m.header.stamp <= end), key=lambda m: m.header.stamp)
+
+        with self.lock:
+            truth = np.asarray(sorted(self.truth), dtype=float).reshape(-1, 4)
+            est = np.asarray(sorted(self.estimate), dtype=float).reshape(-1, 3)
+            contacts, maps, paths = during(self.contacts), during(self.maps), during(self.paths)
+        truth = truth[(truth[:, 0] >= start) & (truth[:, 0] <= end)]
+        est = est[(est[:, 0] >= start) & (est[:, 0] <= end)]
+        return RunRecord(start, end, truth, est, contacts, maps[-1] if maps else None,
+                         paths[-1].poses.copy() if paths else None)
+
+
+@dataclass
+class RunRecord:
+    """A run as the observer saw it, from its start to its end (sim time)."""
+
+    start: float
+    end: float
+    truth: np.ndarray  # rows t, x, y, yaw
+    estimate: np.ndarray  # rows t, x, y
+    contacts: list[msgs.Contacts]
+    map: msgs.OccupancyGrid | None
+    path: np.ndarray | None
+
+    def robot_xy(self, t: float) -> list[float] | None:
+        """The robot's true (x, y) at the last truth sample up to `t`, to the mm."""
+        k = int(np.searchsorted(self.truth[:, 0], t, side="right")) - 1
+        return [round(float(v), 3) for v in self.truth[k, 1:3]] if k >= 0 else None
+
+    def collisions(self) -> tuple[int, list[list[float]]]:
+        """How many contacts began, and where: the world contact point, or the robot's position."""
+        points: list[list[float]] = []
+        before = 0
+        for m in self.contacts:
+            if m.events > before:
+                where = [round(float(v), 3) for v in m.points[0]] if len(m.points) else self.robot_xy(m.header.stamp)
+                points.append(where or [math.nan, math.nan])
+            before = max(before, m.events)
+        return (int(self.contacts[-1].events) if self.contacts else 0), points
+
+    def closest_approach(self) -> tuple[float, list[float] | None]:
+        """The smallest clearance to the world, and where the robot was then (the first time)."""
+        best, at = math.inf, None
+        for m in self.contacts:
+            if m.clearance < best:
+                best, at = m.clearance, self.robot_xy(m.header.stamp)
+        return best, at
 
 
 def path_length(xy: np.ndarray) -> float:
@@ -463,7 +514,8 @@ class ScenarioRunner:
 
     def _observer(self, **kw: Any) -> ScenarioObserver:
         return ScenarioObserver(self.status_name, self.goal, self.opts.max_sim_time, ns=self.group.namespace,
-                                use_sim_time=True, lockstep=self.group.lockstep, **kw)
+                                use_sim_time=True, lockstep=self.group.lockstep,
+                                wait_for=set(self.group.nodes), **kw)
 
     def _progress(self, obs: ScenarioObserver, wall: float) -> None:
         if self.progress is None:
@@ -511,11 +563,11 @@ class ScenarioRunner:
                     raise RuntimeError(f"the {self.main_node} node never came up; the group's last "
                                        f"log lines:\n{logs.tail()}")
             obs.ready.set()
+            obs.call_soon(obs.send_goal)
             outcome = ""
             while not obs.finished.wait(0.02):
                 wall = time.monotonic() - t0
-                if not self.group.lockstep:
-                    obs.call_soon(obs._send_goal)  # resent until acknowledged
+                obs.call_soon(obs.send_goal)  # (free-running: resent until acknowledged)
                 if wall > self.opts.wall_timeout or sup.exit_code:
                     outcome = "aborted"
                     break
@@ -541,7 +593,7 @@ class ScenarioRunner:
         try:
             obs = self._observer(bus=group.bus())
             group.add(obs)
-            obs.ready.set()
+            obs.ready.set()  # in-process, every node listens once built
             aborted = False
 
             def done() -> bool:
@@ -567,36 +619,33 @@ class ScenarioRunner:
         self.saved_map = save_map(GridMap.from_msg(grid), Path(self.opts.save_map).with_suffix(".yaml"))
 
     def _result(self, obs: ScenarioObserver, outcome: str, wall: float) -> ScenarioResult:
-        with obs.lock:
-            truth = np.asarray(obs.truth, dtype=float).reshape(-1, 4)
-            est = np.asarray(obs.estimate, dtype=float).reshape(-1, 3)
-        sim_start = obs.sim_start or 0.0
-        end = obs.end_time if math.isfinite(obs.end_time) else obs.sim_time
-        truth = truth[(truth[:, 0] >= sim_start) & (truth[:, 0] <= end)]  # the run: goal to outcome
-        est = est[(est[:, 0] >= sim_start) & (est[:, 0] <= end)]
+        run = obs.record()
+        truth, est = run.truth, run.estimate
         if self.opts.save_map:
-            self._save_map(obs.map)
+            self._save_map(run.map)
         final = truth[-1, 1:].tolist() if len(truth) else list(self.world.start)
         goal = list(self.goal) if self.goal else None
         reachable, shortest = (reference_path(self.world, self.world.start[:2], self.goal)
                                if self.goal else (None, None))
         st = obs.status
-        scores = (map_agreement(self.world, obs.map)
-                  if obs.map is not None and self.opts.behaviour == "explore" else None)
+        scores = (map_agreement(self.world, run.map)
+                  if run.map is not None and self.opts.behaviour == "explore" else None)
         reached = outcome == "reached" and goal is not None and math.dist(final[:2], goal) < 0.5
+        collisions, collision_points = run.collisions()
+        min_clearance, min_clearance_at = run.closest_approach()
         self.truth_xy = truth[:, 1:3]
         self.estimate_xy = est[:, 1:3]
-        self.planned_path = obs.path
+        self.planned_path = run.path
         return ScenarioResult(
             world=self.world.name,
             behaviour=self.opts.behaviour,
             reached=reached if self.goal else outcome in SUCCESS,
             outcome=outcome,
-            sim_time_s=round(end - sim_start, 3),
+            sim_time_s=round(run.end - run.start, 3),
             wall_time_s=round(wall, 3),
             path_length_m=round(path_length(truth[:, 1:3]), 3),
-            collisions=int(obs.contacts.events) if obs.contacts else 0,
-            min_clearance_m=round(obs.min_clearance, 4),
+            collisions=collisions,
+            min_clearance_m=round(min_clearance, 4),
             final_pose=[round(v, 4) for v in final],
             goal=goal,
             pose_rmse_m=round(pose_rmse(truth, est), 4),
@@ -606,9 +655,9 @@ class ScenarioRunner:
             leave_points=st.leave_points.tolist() if st is not None else [],
             seed=self.opts.seed,
             message=st.message if st is not None else "",
-            sim_time_before_goal_s=sim_start,
-            collision_points=list(obs.collision_points),
-            min_clearance_at=obs.min_clearance_at,
+            sim_time_before_goal_s=run.start,
+            collision_points=collision_points,
+            min_clearance_at=min_clearance_at,
             map_agreement=None if scores is None else {k: round(v, 4) for k, v in scores.items()},
             lockstep=self.group.lockstep,
             in_process=self.opts.in_process,

@@ -49,9 +49,11 @@ class Bus(Protocol):
     #: True when a put reaches its subscribers before it returns, on the caller's thread.
     synchronous: bool
 
-    def publisher(self, key: str, *, latched: bool = False, block: bool = False) -> BusPublisher:
+    def publisher(self, key: str, *, latched: bool = False, block: bool = False,
+                  express: bool = False) -> BusPublisher:
         """A publisher on `key`. `latched`: late subscribers get the last sample. `block`: a full
-        queue waits instead of dropping (lockstep runs must lose nothing)."""
+        queue waits instead of dropping (lockstep runs must lose nothing). `express`: sent at
+        once, never batched with others (the lockstep protocol's small control messages)."""
         ...
 
     def subscribe(self, key: str, on_sample: OnSample, *, latched: bool = False) -> Declaration:
@@ -102,14 +104,15 @@ class ZenohBus:
         close_before_exit(session.close)
         return bus
 
-    def publisher(self, key: str, *, latched: bool = False, block: bool = False) -> BusPublisher:
+    def publisher(self, key: str, *, latched: bool = False, block: bool = False,
+                  express: bool = False) -> BusPublisher:
         congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         if latched:
             pub: Any = zext.declare_advanced_publisher(
                 self.session, key, cache=zext.CacheConfig(max_samples=1), publisher_detection=True,
-                congestion_control=congestion)
+                congestion_control=congestion, express=express)
         else:
-            pub = self.session.declare_publisher(key, congestion_control=congestion)
+            pub = self.session.declare_publisher(key, congestion_control=congestion, express=express)
         return _ZenohPublisher(pub)
 
     def subscribe(self, key: str, on_sample: OnSample, *, latched: bool = False) -> Declaration:
@@ -271,7 +274,8 @@ class MemoryBus:
         self.network = network or MemoryNetwork()
         self._declared: list[Declaration] = []
 
-    def publisher(self, key: str, *, latched: bool = False, block: bool = False) -> BusPublisher:
+    def publisher(self, key: str, *, latched: bool = False, block: bool = False,
+                  express: bool = False) -> BusPublisher:
         return _MemoryPublisher(self.network, key, latched)
 
     def subscribe(self, key: str, on_sample: OnSample, *, latched: bool = False) -> Declaration:

@@ -175,7 +175,7 @@ class LockstepPort:
     def open(self, on_go: Callable[[bytes, bytes | None], None]) -> None:
         """Declare the go subscription, the report publisher and the membership token."""
         self.bus.subscribe(go_key(self.ns, self.pid), on_go)
-        self._report_pub = self.bus.publisher(report_key(self.ns, self.pid), block=True)
+        self._report_pub = self.bus.publisher(report_key(self.ns, self.pid), block=True, express=True)
         self._token = self.bus.token(peer_prefix(self.ns) + self.pid)
 
     def add_subscription(self, topic: str) -> None:
@@ -248,6 +248,11 @@ class LockstepPort:
         report = Report(self.pid, "done", go.step, go.round, dict(self.sent), self._next_due, self.subs)
         self._send(report)
         return report
+
+    def has_all(self, go: Go) -> bool:
+        """Whether every message `go` names has arrived (so the round will not wait)."""
+        with self._cond:
+            return all(self._received.get((topic, pid), 0) >= seq for topic, pid, seq in go.expect)
 
     def _take(self, expect: dict[Key, int], cover: dict[Key, int]) -> list[_Item]:
         """The round's messages, in canonical order, once every expected one is here."""
@@ -489,10 +494,13 @@ class LockstepCoordinator:
     def _go_pub(self, pid: str) -> BusPublisher:
         pub = self._go_pubs.get(pid)
         if pub is None:
-            pub = self._go_pubs[pid] = self.bus.publisher(go_key(self.ns, pid), block=True)
+            pub = self._go_pubs[pid] = self.bus.publisher(go_key(self.ns, pid), block=True, express=True)
         return pub
 
     def close(self) -> None:
+        if self.step:
+            self.log.info("lockstep: done", steps=self.step, rounds=self.rounds_run,
+                          rounds_per_step=round(self.rounds_run / self.step, 2))
         for pid in list(self._members):
             self._leave(pid)
         for d in self._decls:

@@ -232,16 +232,20 @@ class Node(metaclass=_ClosesOnFailedInit):
         msg_type: type[M] | None = None,
         *,
         latched: bool | None = None,
+        in_lockstep: bool = True,
     ) -> None:
         """Call `callback(msg)` on the executor thread for each valid message on the topic.
 
         Invalid payloads are counted per topic, logged (rate-limited) and dropped.
+        `in_lockstep=False`: in a lockstep group, take the messages as they come instead of in
+        the rounds (for an observer that only records, stamps and all: the rounds do not wait
+        for it).
         """
         kind: Any = msg_type or msgs.topic_type(topic)
         key = topic_key(self.ns, topic)
         decode = msgs.decoder(kind)
         dispatch = self._dispatch
-        port = self.lockstep
+        port = self.lockstep if in_lockstep else None
 
         def on_sample(payload: bytes, attachment: bytes | None) -> None:
             try:
@@ -275,7 +279,11 @@ class Node(metaclass=_ClosesOnFailedInit):
         return t
 
     def call_soon(self, callback: Callable[[], None]) -> None:
-        """Run `callback()` on the executor thread (safe from any thread)."""
+        """Run `callback()` on the executor thread (safe from any thread). On a synchronous bus
+        (in memory: one thread for every node) it runs at once."""
+        if self.bus.synchronous:
+            self._run_callback(callback)
+            return
         with self._backlog_lock:
             self._backlog += 1
             self._queue.put((lambda _msg: callback(), None))
@@ -316,11 +324,16 @@ class Node(metaclass=_ClosesOnFailedInit):
         except Exception as exc:
             self.log.error("lockstep: malformed go", error=str(exc))
             return
-        assert self.lockstep is not None
+        port = self.lockstep
+        assert port is not None
         if self.bus.synchronous:
-            self.lockstep.run_round(go)
-        else:
-            self.call_soon(lambda: self.lockstep.run_round(go) if self.lockstep else None)
+            port.run_round(go)
+        elif port.has_all(go):
+            # Everything it names is here: run it at once if the executor is idle (as
+            # `_dispatch` does for messages), saving a thread wake-up per round.
+            self._dispatch(port.run_round, go)
+        else:  # wait for the rest on the executor, not on a Zenoh thread
+            self.call_soon(lambda: port.run_round(go))
 
     # ------------------------------------------------------------------ errors
     def _count_decode_error(self, topic: str, exc: DecodeError) -> None:

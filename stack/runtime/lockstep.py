@@ -50,6 +50,8 @@ import msgpack
 from omnizen.stack.runtime.bus import Bus, BusPublisher
 
 DEFAULT_TIMEOUT = 10.0  # wall s a node may take for one round before the step goes on without it
+# A timer due within this of now is due: periods add up in floating point (0.1 + 0.05 > 0.15).
+TIMER_SLACK = 1e-9
 MAX_ROUNDS = 200  # per step: a feedback loop with no delay in it must not spin for ever
 # A folder: each node writes there what it handled in each round (<name>.trace), to compare runs.
 TRACE_ENV = "OMNIZEN_LOCKSTEP_TRACE"
@@ -164,7 +166,6 @@ class LockstepPort:
         self._cond = threading.Condition()
         self._inbox: list[_Item] = []
         self._received: dict[Key, int] = {}  # the newest seq heard per (topic, publisher)
-        self._handled: dict[Key, int] = {}  # the newest seq handled: drops a sample seen twice
         self._next_due = math.inf
         self._report_pub: BusPublisher | None = None
         self._token: Any = None
@@ -198,11 +199,13 @@ class LockstepPort:
         name = pid.partition("/")[0]
         item = _Item(float(msg.header.stamp), topic, name, int(msg.header.seq), pid, callback, msg)
         with self._cond:
-            self._inbox.append(item)
             if pid:
                 key = (topic, pid)
-                if item.seq > self._received.get(key, 0):
-                    self._received[key] = item.seq
+                if item.seq <= self._received.get(key, 0):
+                    return  # a latched sample heard twice (history and live): a publisher's
+                    # samples arrive in order, so an old seq is a repeat
+                self._received[key] = item.seq
+            self._inbox.append(item)
             self._cond.notify_all()
 
     def published(self, topic: str, seq: int) -> None:
@@ -228,11 +231,6 @@ class LockstepPort:
         self.in_round = True
         try:
             for item in items:
-                key = (item.topic, item.pid)
-                if item.pid:
-                    if item.seq <= self._handled.get(key, 0):
-                        continue  # a latched sample heard twice (history and live)
-                    self._handled[key] = item.seq
                 if self._trace is not None:
                     self._trace.write(f"{go.time:.3f} {go.round} {item.topic} {item.publisher} {item.seq} "
                                       f"{item.stamp!r} {zlib.crc32(item.msg.encode()):08x}\n")
@@ -449,7 +447,7 @@ class LockstepCoordinator:
                 gos: dict[str, Go] = {}
                 for pid, m in self._members.items():
                     expect = self._expectations(m)
-                    fire = rnd == 0 and (m.arm_timers or (timers and m.next_due <= t + 1e-9))
+                    fire = rnd == 0 and (m.arm_timers or (timers and m.next_due <= t + TIMER_SLACK))
                     if not expect and not fire and not m.baseline:
                         continue
                     gos[pid] = Go(self.step, rnd, t, expect, m.baseline, timers=fire)

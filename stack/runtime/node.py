@@ -44,7 +44,7 @@ from omnizen.stack.runtime.bus import Bus, ZenohBus
 from omnizen.stack.runtime.clock import Clock
 from omnizen.stack.runtime.errors import DecodeError
 from omnizen.stack.runtime.exit_hooks import close_before_exit
-from omnizen.stack.runtime.lockstep import Go, LockstepPort
+from omnizen.stack.runtime.lockstep import TIMER_SLACK, Go, LockstepPort
 from omnizen.stack.runtime.log import NodeLogger, RateLimited
 from omnizen.stack.runtime.params import Params
 from omnizen.stack.runtime.transport import TransportConfig
@@ -406,7 +406,7 @@ class Node(metaclass=_ClosesOnFailedInit):
         for t in self._timers:
             if not t.armed:
                 t.next_due, t.armed = now + t.period, True
-            elif now >= t.next_due:
+            elif now >= t.next_due - TIMER_SLACK:
                 self._run_callback(t.callback)
                 # Skip missed periods rather than bursting to catch up.
                 t.next_due += t.period * max(1, int((now - t.next_due) // t.period) + 1)

@@ -56,6 +56,10 @@ def cmd_launch(args: argparse.Namespace) -> int:
     namespace = args.ns or os.environ.get("OMNIZEN_NS")
     if namespace:
         group.namespace = namespace
+    if args.lockstep:
+        if not group.use_sim_time:
+            raise ConfigError(f"{args.group}: --lockstep needs a sim group (use_sim_time = true)")
+        group.lockstep = True
     return Supervisor(group, _transport(args), grace=args.grace, log_dir=args.log_dir).run()
 
 
@@ -107,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--log-dir", help="folder for per-node log files")
     launch.add_argument("--ns", default=None, help="override the group's namespace (or OMNIZEN_NS)")
     launch.add_argument("--connect", action="append", help="router endpoint")
+    launch.add_argument("--lockstep", action="store_true",
+                        help="sim time waits for every node (reproducible; see docs/architecture.md)")
     launch.set_defaults(func=cmd_launch)
 
     node = nouns.add_parser("node", help="list or run nodes")

@@ -156,6 +156,8 @@ class SimNode(Node):
         self.lockstep_wait_for: list[str] = self.declare_param(
             "lockstep_wait_for", [], "lockstep: nodes that must take part before sim time starts")
         self.stalled = 0.0  # wall seconds spent waiting for the controller
+        self.control_lags: list[float] = []
+        self._last_command_stamp = -math.inf
         self.coordinator: LockstepCoordinator | None = None
         self.log.info("simulator ready", world=self.sim.world.name, speed=self.speed, lidar=self.sim.lidar)
 
@@ -167,6 +169,25 @@ class SimNode(Node):
     def on_wheels(self, msg: msgs.WheelSpeeds) -> None:
         self.gate.command(msg.header.stamp, self.sim.time, time.monotonic())
         self.sim.set_wheel_speeds(msg.speeds)
+        # How old, in sim time, the data behind a new command is when it takes effect (a
+        # command repeated with the same stamp, the kinematics node's refresh, is not new).
+        if msg.header.stamp > self._last_command_stamp:
+            self._last_command_stamp = msg.header.stamp
+            self.control_lags.append(self.sim.time - msg.header.stamp)
+
+    def control_lag(self) -> dict[str, float]:
+        """Sim seconds from the data a wheel command was computed on to its taking effect:
+        median, 95th percentile and max over the run (empty before any command)."""
+        if not self.control_lags:
+            return {}
+        lags = np.asarray(self.control_lags)
+        return {"median": float(np.median(lags)), "p95": float(np.percentile(lags, 95)), "max": float(lags.max())}
+
+    def on_shutdown(self) -> None:
+        lag = self.control_lag()
+        if lag:
+            self.log.info("control lag (sim s, data to wheels)", **{k: round(v, 4) for k, v in lag.items()},
+                          commands=len(self.control_lags))
 
     def publish_readings(self, readings: list[tuple[str, Reading]]) -> None:
         for name, reading in readings:

@@ -26,7 +26,7 @@ from omnizen.bridge.config import BridgeConfig, Route, SessionConfig, load_bridg
 from omnizen.bridge.participant import RosParticipant, RosPublisher
 from omnizen.bridge.rmw_zenoh import NodeInfo, fully_qualified_name
 from omnizen.bridge.urdf import fixed_joints, robot_urdf, wheel_joints
-from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.node import Node, TypedPublisher
@@ -68,13 +68,12 @@ class BridgeNode(Node):
     def __init__(self, name: str = "bridge", **kw: Any) -> None:
         super().__init__(name, **kw)
         path = self.declare_param("config", "", "bridge TOML ('' = the shipped configs/bridge.toml)")
-        robot = self.declare_param("robot", "", "robot TOML ('' = the shipped configs/robot.toml)")
         domain = self.declare_param("domain_id", -1, "ROS domain; -1: $ROS_DOMAIN_ID, else the config's")
         mode = self.declare_param("zenoh_mode", "", "ROS-side session: shared | peer | router ('' = config)")
         connect = self.declare_param("zenoh_connect", [], "ROS-side endpoints to connect to (peer mode)", list)
         listen = self.declare_param("zenoh_listen", [], "ROS-side endpoints to listen on (router mode)", list)
         self.cfg = _with_overrides(load_bridge(path or None), domain, mode, connect, listen)
-        self.spec = load_robot(robot or None)
+        self.spec = declare_robot(self)
 
         self._own_session: zenoh.Session | None = None
         if self.cfg.session.mode == "shared":

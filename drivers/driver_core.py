@@ -29,6 +29,7 @@ from omnizen.drivers.ir_model import IrModel
 from omnizen.drivers.protocol import DecoderStats, Frame, FrameDecoder, ProtocolSpec, seq_gap
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.robot import RobotSpec
+from omnizen.stack.runtime.params import param
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -47,7 +48,7 @@ class DriverConfig:
     handshake_retry: float = 0.2  # HELLO resend period while handshaking
     link_timeout: float = 0.5  # streaming with nothing received for this long: link lost
     reopen_after: float = 2.0  # handshaking without an answer for this long: reopen the port
-    deadman: float = 0.5  # no wheel command for this long: STOP, no more motion
+    deadman: float = param(0.5, "s of cmd/wheels silence before STOP (no more motion)")
     setpoint_period: float = 0.05  # resend the current setpoint (firmware watchdog is 250 ms)
     setpoint_min_interval: float = 0.01  # at most this often on command bursts
     ping_period: float = 1.0

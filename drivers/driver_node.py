@@ -33,7 +33,7 @@ from omnizen.drivers.driver_core import (
 from omnizen.drivers.ir_model import IrModel
 from omnizen.drivers.protocol import load_spec
 from omnizen.drivers.serial_driver import SerialLink
-from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.node import Node
 
@@ -45,19 +45,17 @@ class DriverNode(Node):
         super().__init__(name, **kw)
         port = self.declare_param("port", "/dev/ttyACM0", "serial device, pty or pyserial URL")
         baud = self.declare_param("baud", 0, "baud rate (0: the protocol's default, 115200)")
-        robot_path = self.declare_param("robot", "", "robot.toml path ('' = the shipped one)")
-        deadman = self.declare_param("deadman", 0.5, "s of cmd/wheels silence before STOP")
-        ir_k = self.declare_param("ir_k", IrModel.k, "IR calibration: volts = k / (d + d0), V·m")
-        ir_d0 = self.declare_param("ir_d0", IrModel.d0, "IR calibration offset d0, m")
+        self.robot = declare_robot(self)
+        config = self.declare_params(DriverConfig)
+        ir_model = self.declare_params(IrModel, prefix="ir_")
         status_period = self.declare_param("status_period", 1.0, "s between status/<name> reports")
-        self.robot = load_robot(robot_path or None)
         self.spec = load_spec(self.robot)
         variance = self.declare_param(
             "compass_variance", self.robot.compass_noise_std**2, "rad², reported with each heading"
         )
         self.compass_variance = float(variance)
         self.core = DriverCore(
-            self.spec, self.robot, DriverConfig(deadman=float(deadman)), IrModel(k=float(ir_k), d0=float(ir_d0))
+            self.spec, self.robot, config, ir_model
         )
         self.link = SerialLink(self.core, str(port), int(baud) or None, on_reading=self._from_link)
         self.encoders = self.publisher("sensors/encoders", frame="base_link")

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from omnizen.stack.runtime.params import param
+
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -19,8 +21,8 @@ FloatArray = npt.NDArray[np.float64]
 class IrModel:
     """v = k / (d + d0) volts at distance d (m), read by an ADC with `adc_max` at `vref`."""
 
-    k: float = 0.27  # V·m
-    d0: float = 0.0174  # m
+    k: float = param(0.27, "IR calibration: volts = k / (d + d0), V·m")
+    d0: float = param(0.0174, "IR calibration offset d0, m")
     vref: float = 5.0  # V at the ADC's full scale
     adc_max: int = 1023
 

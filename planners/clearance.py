@@ -30,6 +30,7 @@ from scipy import ndimage
 from scipy.ndimage import distance_transform_edt
 
 from omnizen.stack.core.gridmap import FREE_THRESHOLD, OCCUPIED_THRESHOLD, GridMap
+from omnizen.stack.runtime.params import param
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -44,11 +45,13 @@ class InflationConfig:
     """How the map is turned into free space for the robot's centre."""
 
     robot_radius: float = 0.25
-    safety_margin: float = 0.05  # m beyond the robot radius that every path keeps
-    # m beyond the robot radius that paths keep where the map leaves room (Planner); at or
-    # below safety_margin: off, paths hug the safety margin (the shortest ones)
-    preferred_margin: float = 0.0
-    unknown_is_free: bool = False
+    safety_margin: float = param(0.05, "m of clearance beyond the robot radius that every path keeps")
+    preferred_margin: float = param(
+        0.0,
+        "m of clearance beyond the robot radius kept where the map leaves room (Planner);"
+        " <= safety_margin: off, paths hug the safety margin (the shortest ones)",
+    )
+    unknown_is_free: bool = param(False, "plan (and reach frontiers) through unknown cells")
     occupied_threshold: int = OCCUPIED_THRESHOLD
     free_threshold: int = FREE_THRESHOLD
 

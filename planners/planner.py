@@ -34,6 +34,7 @@ from omnizen.planners.clearance import ClearanceMap, InflationConfig
 from omnizen.planners.rrtstar import RRTStarConfig, plan_rrtstar
 from omnizen.planners.smoothing import headings, path_length, smooth_path
 from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.runtime.params import param
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -42,11 +43,11 @@ ALGORITHMS = ("rrtstar", "astar")
 
 @dataclass(frozen=True)
 class PlannerConfig:
-    algorithm: str = "rrtstar"
-    # s for a whole query: RRT* gets what A* and smoothing leave. Not with rrtstar.iterations
-    # > 0: then RRT* runs that many iterations whatever the time (and with rrtstar.seed the
-    # query is reproducible: nothing else in a query reads the clock, smoothing included).
-    time_budget: float = 1.0
+    algorithm: str = param("rrtstar", f"one of {ALGORITHMS}")
+    # Not with rrtstar.iterations > 0: then RRT* runs that many iterations whatever the time
+    # (and with rrtstar.seed the query is reproducible: nothing else in a query reads the
+    # clock, smoothing included).
+    time_budget: float = param(1.0, "s per planning query: RRT* gets what A* and smoothing leave")
     smoothing_reserve: float = 0.2  # s kept back from RRT* for smoothing
     inflation: InflationConfig = field(default_factory=InflationConfig)
     rrtstar: RRTStarConfig = field(default_factory=RRTStarConfig)

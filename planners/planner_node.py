@@ -24,15 +24,16 @@ The maths is `omnizen.planners.planner.Planner`.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig, despeckle
-from omnizen.planners.planner import ALGORITHMS, Planner, PlannerConfig
+from omnizen.planners.planner import Planner, PlannerConfig
 from omnizen.planners.rrtstar import REPRODUCIBLE_ITERATIONS, RRTStarConfig
 from omnizen.stack.core.gridmap import GridMap
-from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.estimation.pose_source import declare_pose_topic, subscribe_pose
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
@@ -46,17 +47,14 @@ class PlannerNode(Node):
 
     def __init__(self, name: str = "planner", **kw: Any) -> None:
         super().__init__(name, **kw)
-        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
-        algorithm = self.declare_param("algorithm", "rrtstar", f"one of {ALGORITHMS}")
-        margin = self.declare_param("safety_margin", 0.05, "m of clearance beyond the robot radius")
-        preferred = self.declare_param(
-            "preferred_margin", NODE_PREFERRED_MARGIN, "m of clearance kept where the map leaves room (<= safety_margin: off)"
-        )
-        unknown_is_free = self.declare_param("unknown_is_free", False, "plan through unknown cells")
+        robot = declare_robot(self)
+        config = self.declare_params(PlannerConfig)
+        inflation = self.declare_params(InflationConfig, base=InflationConfig(
+            robot_radius=robot.chassis_radius, preferred_margin=NODE_PREFERRED_MARGIN
+        ))
         self.despeckle_width = self.declare_param(
             "despeckle_width", 0, "cells; unknown specks narrower than this count as free (0: off)"
         )
-        budget = self.declare_param("time_budget", 1.0, "s per planning query")
         seed = self.declare_param(
             "seed", -1, "RRT* random seed, restarted for every query; -1: OMPL's own (unseeded)"
         )
@@ -70,33 +68,17 @@ class PlannerNode(Node):
         self.replan_period = self.declare_param(
             "replan_period", 2.0, "s between re-plans while blocked"
         )
-        if algorithm not in ALGORITHMS:
-            raise ConfigError(
-                f"node '{name}': algorithm {algorithm!r}: expected one of {ALGORITHMS}"
-            )
-        if margin < 0 or not budget > 0 or not self.replan_period > 0 or iterations < 0:
+        if inflation.safety_margin < 0 or not config.time_budget > 0 or not self.replan_period > 0 or iterations < 0:
             raise ConfigError(
                 f"node '{name}': need safety_margin >= 0, time_budget > 0, replan_period > 0,"
                 " iterations >= 0"
             )
         if seed >= 0 and iterations == 0:  # a seed asks for reproducible paths: no wall time
             iterations = REPRODUCIBLE_ITERATIONS
-        robot = load_robot(robot_path or None)
-        self.planner = Planner(
-            PlannerConfig(
-                algorithm=algorithm,
-                time_budget=budget,
-                inflation=InflationConfig(
-                    robot_radius=robot.chassis_radius,
-                    safety_margin=margin,
-                    preferred_margin=preferred,
-                    unknown_is_free=unknown_is_free,
-                ),
-                rrtstar=RRTStarConfig(
-                    time_budget=budget, iterations=iterations, seed=seed if seed >= 0 else None
-                ),
-            )
+        rrtstar = RRTStarConfig(
+            time_budget=config.time_budget, iterations=iterations, seed=seed if seed >= 0 else None
         )
+        self.planner = Planner(replace(config, inflation=inflation, rrtstar=rrtstar))
         self.grid: GridMap | None = None
         self.pose: np.ndarray | None = None
         self.goal: msgs.Goal | None = None

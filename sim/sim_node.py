@@ -42,6 +42,7 @@ from omnizen.sim.sensors import (
     TruthReading,
 )
 from omnizen.sim.simulator import Simulator
+from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.lockstep import DEFAULT_TIMEOUT, LockstepCoordinator
@@ -127,7 +128,7 @@ class SimNode(Node):
     def __init__(self, name: str = "sim", **kw: Any) -> None:
         super().__init__(name, **kw)
         world = self.declare_param("world", "maze", "shipped world name or world file path")
-        robot = self.declare_param("robot", "", "robot.toml path ('' = the shipped one)")
+        robot = declare_robot(self)
         seed = self.declare_param("seed", 0, "noise seed")
         lidar = self.declare_param("lidar", False, "simulate the optional 360° lidar")
         wheel_model = self.declare_param("wheel_model", "capsule", "capsule | rollers")
@@ -140,7 +141,7 @@ class SimNode(Node):
             self.declare_param("stream_timeout", 0.5, "wall s after which a silent controller is ignored"),
             self.declare_param("deadman", 0.5, "sim s of cmd/wheels silence before the wheels stop"),
         )
-        self.sim = Simulator(world, robot or None, seed=seed, lidar=lidar, wheel_model=wheel_model)
+        self.sim = Simulator(world, robot, seed=seed, lidar=lidar, wheel_model=wheel_model)
         self.clock_pub = self.publisher("clock")
         self.pubs = {name: self.publisher(topic, frame=frame) for name, (topic, frame) in TOPICS.items()
                      if name in self.sim.suite.by_name}

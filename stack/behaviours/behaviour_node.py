@@ -21,7 +21,7 @@ import numpy as np
 
 from omnizen.stack.behaviours.limits import Twist, TwistLimits
 from omnizen.stack.behaviours.ranges import MemoryParams
-from omnizen.stack.behaviours.wallfollow import SIDES, WallFollowParams
+from omnizen.stack.behaviours.wallfollow import WallFollowParams
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.estimation.pose_driven_node import PoseDrivenNode
 from omnizen.stack.runtime import msgs
@@ -34,30 +34,9 @@ class BehaviourNode(PoseDrivenNode):
     def __init__(self, name: str, **kw: Any) -> None:
         super().__init__(name, **kw)
         self.status_rate = self.declare_param("status_rate", 2.0, "Hz, behaviour/status heartbeat")
-        lim, wf, mem = TwistLimits(), WallFollowParams(), MemoryParams()
-        try:
-            self.limits = TwistLimits(
-                max_speed=self.declare_param("max_speed", lim.max_speed, "m/s, planar speed limit"),
-                max_wz=self.declare_param("max_wz", lim.max_wz, "rad/s, turn rate limit"),
-                max_accel=self.declare_param("max_accel", lim.max_accel, "m/s², planar"),
-                max_alpha=self.declare_param("max_alpha", lim.max_alpha, "rad/s²"),
-            )
-            self.follow_params = WallFollowParams(
-                side=self.declare_param("side", wf.side, f"wall side, one of {SIDES}"),
-                clearance=self.declare_param("clearance", wf.clearance, "m, chassis-to-wall gap"),
-                speed=self.declare_param("speed", wf.speed, "m/s along walls"),
-                scan_rate=self.declare_param(
-                    "scan_rate", wf.scan_rate, "rad/s body spin sweeping the sensors; 0: face along"
-                ),
-            )
-            self.memory_params = MemoryParams(
-                max_age=self.declare_param("memory_age", mem.max_age, "s an echo is remembered"),
-                sensor_timeout=self.declare_param(
-                    "sensor_timeout", mem.sensor_timeout, "s without IR readings before stopping"
-                ),
-            )
-        except ConfigError as exc:
-            raise ConfigError(f"node '{name}': {exc}") from exc
+        self.limits = self.declare_params(TwistLimits)
+        self.follow_params = self.declare_params(WallFollowParams)
+        self.memory_params = self.declare_params(MemoryParams, rename={"max_age": "memory_age"})
         if not self.status_rate > 0:
             raise ConfigError(f"node '{name}': status_rate must be > 0")
 

@@ -47,6 +47,7 @@ from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.core.robot import RobotSpec
 from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.params import param
 
 IDLE = "idle"
 MOTION_TO_GOAL = "motion_to_goal"
@@ -63,15 +64,15 @@ ABORTED = "aborted"
 class Bug2Params:
     """Bug2 tuning. Gaps are between the chassis edge and an obstacle."""
 
-    goal_tolerance: float = 0.15  # m
-    timeout: float = 600.0  # s for one goal; 0: none
-    follow_timeout: float = 0.0  # s for one boundary walk; 0: none
-    speed: float = 0.3  # m/s along the M-line
+    goal_tolerance: float = param(0.15, "m")
+    timeout: float = param(600.0, "s per goal; 0: none")
+    follow_timeout: float = param(0.0, "s per boundary walk; 0: none")
+    speed: float = param(0.3, "m/s along the M-line")
     creep_speed: float = 0.05  # m/s: speed on reaching hit_gap from an obstacle
-    hit_gap: float = 0.3  # m: an obstacle this close ahead on the M-line is a hit
+    hit_gap: float = param(0.3, "m: an obstacle this close ahead on the M-line is a hit")
     side_gap: float = 0.1  # m: so is anything this close to the front half of the chassis
     pass_gap: float = 0.1  # m: obstacles beside the M-line are passed no closer than this
-    leave_angle: float = math.radians(80.0)  # rad: goal direction off the followed wall's, to leave
+    leave_angle: float = param(math.radians(80.0), "rad between goal and wall directions to leave")
     leave_margin: float = 0.1  # m: a leave point is at least this much closer than the hit
     mline_tolerance: float = 0.05  # m: on the M-line when this close (or when crossing it)
     # The boundary walk's loop-closure test (omnizen.stack.behaviours.loop_closure).
@@ -79,7 +80,7 @@ class Bug2Params:
     anchor_after: float = loop_closure.ANCHOR_AFTER
     loop_angle: float = loop_closure.LOOP_ANGLE
     static_time: float = 1.0  # s an obstacle ahead must stand still before it counts as a hit
-    hit_wait: float = 8.0  # s at most to wait for a moving obstacle to clear the M-line
+    hit_wait: float = param(8.0, "s at most to wait for a moving obstacle to clear the M-line")
     moved: float = 0.05  # m: the obstacle ahead moved when its nearest point shifts this much
     fresh_age: float = 0.3  # s: only echoes this recent tell whether the obstacle ahead moves
     k_cross: float = 1.5  # 1/s, pulls the robot back onto the M-line

@@ -23,7 +23,6 @@ from omnizen.stack.behaviours.ranges import ObstacleMemory
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.runtime import msgs
-from omnizen.stack.runtime.errors import ConfigError
 
 BEHAVIOUR = "bug2"
 
@@ -33,23 +32,7 @@ class Bug2Node(BehaviourNode):
 
     def __init__(self, name: str = "bug2", **kw: Any) -> None:
         super().__init__(name, **kw)
-        d = Bug2Params()
-        try:
-            params = Bug2Params(
-                goal_tolerance=self.declare_param("goal_tolerance", d.goal_tolerance, "m"),
-                timeout=self.declare_param("timeout", d.timeout, "s per goal; 0: none"),
-                follow_timeout=self.declare_param(
-                    "follow_timeout", d.follow_timeout, "s per boundary walk; 0: none"
-                ),
-                speed=self.declare_param("mline_speed", d.speed, "m/s along the M-line"),
-                hit_gap=self.declare_param("hit_gap", d.hit_gap, "m, gap that makes a hit"),
-                leave_angle=self.declare_param(
-                    "leave_angle", d.leave_angle, "rad between goal and wall directions to leave"
-                ),
-                hit_wait=self.declare_param("hit_wait", d.hit_wait, "s to wait for a mover"),
-            )
-        except ConfigError as exc:
-            raise ConfigError(f"node '{name}': {exc}") from exc
+        params = self.declare_params(Bug2Params, rename={"speed": "mline_speed"})
         memory = ObstacleMemory(self.robot, self.memory_params)
         self.bug = Bug2(self.robot, params, self.follow_params, self.limits, memory,
                         OmniKinematics.from_robot(self.robot))

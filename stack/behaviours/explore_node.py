@@ -20,6 +20,7 @@ When no reachable frontier is left it sends a stop goal and reports state "done"
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -27,7 +28,7 @@ import numpy as np
 from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig
 from omnizen.stack.behaviours.frontier import Frontier, FrontierConfig, FrontierExplorer
 from omnizen.stack.core.gridmap import GridMap
-from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.estimation.pose_source import declare_pose_topic, subscribe_pose
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
@@ -42,17 +43,16 @@ class ExploreNode(Node):
 
     def __init__(self, name: str = "explore", **kw: Any) -> None:
         super().__init__(name, **kw)
-        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
+        robot = declare_robot(self)
         self.period = self.declare_param("period", 1.0, "s between frontier updates")
         self.goal_timeout = self.declare_param(
             "goal_timeout", 60.0, "s before a target is given up"
         )
-        margin = self.declare_param("safety_margin", 0.05, "m of clearance beyond the robot radius")
-        preferred = self.declare_param(
-            "preferred_margin", NODE_PREFERRED_MARGIN, "m of clearance targets keep where there is room (as the planner's)"
-        )
-        min_size = self.declare_param("min_frontier_size", 6, "cells in the smallest frontier kept")
-        gain = self.declare_param("gain_weight", 0.0, "m of path traded per m of frontier length")
+        # the clearance targets keep is the planner's (set both alike)
+        inflation = self.declare_params(InflationConfig, base=InflationConfig(
+            robot_radius=robot.chassis_radius, preferred_margin=NODE_PREFERRED_MARGIN, unknown_is_free=True,
+        ))
+        frontier = self.declare_params(FrontierConfig, rename={"min_cluster_size": "min_frontier_size"})
         self.pose_topic = declare_pose_topic(self)
         self.goal_id_base = self.declare_param("goal_id_base", 1000, "first goal_id this node uses")
         self.look_rate = self.declare_param("look_rate", 0.8, "rad/s of the look-around turns")
@@ -66,20 +66,7 @@ class ExploreNode(Node):
         )
         if not self.period > 0 or not self.goal_timeout > 0:
             raise ConfigError(f"node '{name}': period and goal_timeout must be > 0")
-        through_unknown = self.declare_param(
-            "unknown_is_free", True, "frontiers are reachable through unknown cells (set as the planner's)"
-        )
-        robot = load_robot(robot_path or None)
-        self.explorer = FrontierExplorer(
-            FrontierConfig(
-                min_cluster_size=min_size,
-                gain_weight=gain,
-                inflation=InflationConfig(
-                    robot_radius=robot.chassis_radius, safety_margin=margin, preferred_margin=preferred,
-                    unknown_is_free=through_unknown,
-                ),
-            )
-        )
+        self.explorer = FrontierExplorer(replace(frontier, inflation=inflation))
         self.grid: GridMap | None = None
         self.pose: np.ndarray | None = None
         self.current: Frontier | None = None

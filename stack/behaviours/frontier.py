@@ -24,6 +24,7 @@ from scipy import ndimage
 from omnizen.planners.clearance import ClearanceMap, InflationConfig, despeckle, wide_unknown
 from omnizen.planners.gridgraph import cost_to_come
 from omnizen.stack.core.gridmap import FREE_THRESHOLD, OCCUPIED_THRESHOLD, GridMap
+from omnizen.stack.runtime.params import param
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -34,10 +35,10 @@ _EIGHT = ndimage.generate_binary_structure(2, 2)
 
 @dataclass(frozen=True)
 class FrontierConfig:
-    min_cluster_size: int = 6  # cells
+    min_cluster_size: int = param(6, "cells in the smallest frontier kept")
     reach_radius: float = 0.6  # m, how near a cluster its target must be
     view_distance: float = 0.35  # m from the cluster preferred for its target
-    gain_weight: float = 0.0  # m of path per m of frontier (0: nearest frontier first)
+    gain_weight: float = param(0.0, "m of path traded per m of frontier length (0: nearest first)")
     blacklist_radius: float = (
         0.15  # m: frontier cells this near a failed cluster's cells are ignored
     )

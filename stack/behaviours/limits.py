@@ -17,6 +17,7 @@ import numpy as np
 
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.params import param
 
 
 class Twist(NamedTuple):
@@ -39,10 +40,10 @@ STOP = Twist(0.0, 0.0, 0.0)
 class TwistLimits:
     """Bounds on a body twist. Accelerations apply to the change between two commands."""
 
-    max_speed: float = 0.3  # m/s, planar |v|
-    max_wz: float = 1.2  # rad/s
-    max_accel: float = 0.6  # m/s², planar, vector norm of dv/dt
-    max_alpha: float = 3.0  # rad/s²
+    max_speed: float = param(0.3, "m/s, planar speed limit (|v|)")
+    max_wz: float = param(1.2, "rad/s, turn rate limit")
+    max_accel: float = param(0.6, "m/s², planar (vector norm of dv/dt)")
+    max_alpha: float = param(3.0, "rad/s², turn acceleration limit")
 
     def __post_init__(self) -> None:
         for name in ("max_speed", "max_wz", "max_accel", "max_alpha"):

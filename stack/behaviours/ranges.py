@@ -32,6 +32,7 @@ import numpy.typing as npt
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.core.robot import RangeSensorSpec, RobotSpec
 from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.params import param
 
 BoolArray = npt.NDArray[np.bool_]
 
@@ -99,7 +100,7 @@ def to_odom(points: FloatArray, pose: npt.ArrayLike) -> FloatArray:
 class MemoryParams:
     """How long and how far obstacle points are kept, and how rays clear them."""
 
-    max_age: float = 10.0  # s
+    max_age: float = param(10.0, "s an echo is remembered")
     max_radius: float = 2.0  # m from the robot (IR points)
     sonar_radius: float = 4.5  # m from the robot (sonar points: the seek looks this far)
     capacity: int = 4000  # points; the oldest go first
@@ -109,7 +110,7 @@ class MemoryParams:
     carve_width: float = 0.03  # m: half-width of an IR ray's cleared strip
     no_echo_clears: tuple[str, ...] = ("ir",)  # rings whose "no echo" means free to max_range
     no_echo_age: float = 0.5  # s: "no echo" clears only points older than this
-    sensor_timeout: float = 0.5  # s without a reading before a ring counts as stale
+    sensor_timeout: float = param(0.5, "s without a reading before a ring counts as stale (no IR: stop)")
 
     def __post_init__(self) -> None:
         for name in ("max_age", "max_radius", "sonar_radius", "sensor_timeout"):

@@ -52,6 +52,7 @@ from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.core.robot import RobotSpec
 from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.params import param
 
 SIDES = ("right", "left")
 
@@ -60,9 +61,9 @@ SIDES = ("right", "left")
 class WallFollowParams:
     """Tuning of the wall follower. Distances are chassis-edge gaps unless said otherwise."""
 
-    side: str = "right"  # the wall is kept on this side (right: the right-hand rule)
-    clearance: float = 0.2  # m, set gap between the chassis and the wall
-    speed: float = 0.3  # m/s, cruise speed along the wall
+    side: str = param("right", f"wall side, one of {SIDES} (right: the right-hand rule)")
+    clearance: float = param(0.2, "m, set gap between the chassis and the wall")
+    speed: float = param(0.3, "m/s, cruise speed along walls")
     k_distance: float = 2.0  # 1/s, distance loop gain
     max_normal_speed: float = 0.2  # m/s, cap of the distance loop's output
     k_heading: float = 3.0  # 1/s, heading loop gain
@@ -76,7 +77,7 @@ class WallFollowParams:
     side_margin: float = 0.05  # m, added to the chassis radius for the swept corridor
     brake_accel: float = 0.4  # m/s², deceleration assumed by the speed limit
     heading_slowdown: float = 0.25  # speed fraction left when the heading is 180° off
-    scan_rate: float = 1.0  # rad/s: the body spins to sweep the blind strips (0: face along)
+    scan_rate: float = param(1.0, "rad/s body spin sweeping the sensors over the blind strips; 0: face along")
 
     def __post_init__(self) -> None:
         if self.side not in SIDES:

@@ -9,6 +9,7 @@ import sys
 from collections.abc import Callable
 
 from omnizen.stack.runtime import noderun
+from omnizen.stack.runtime.bus import MemoryBus
 from omnizen.stack.runtime.errors import ConfigError, DecodeError, OmnizenError
 from omnizen.stack.runtime.group import load_group
 from omnizen.stack.runtime.introspect import (
@@ -66,6 +67,17 @@ def cmd_node_list(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_node_params(args: argparse.Namespace) -> int:
+    """Build the node class on an in-memory bus and list the parameters it declares."""
+    cls = noderun.load_class(args.cls)
+    node = cls(params=parse_overrides(args.param), bus=MemoryBus())
+    try:
+        print(node.params.format())
+    finally:
+        node.close()
+    return 0
+
+
 def cmd_node_run(args: argparse.Namespace) -> int:
     return noderun.main(args.rest)
 
@@ -115,6 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(nl)
     nl.add_argument("--timeout", type=float, default=3.0)
     nl.set_defaults(func=cmd_node_list)
+    np_ = node_verbs.add_parser("params", help="a node class's parameters: type, default, doc")
+    np_.add_argument("cls", help="package.module:ClassName of the node")
+    np_.add_argument("--param", "-p", action="append", default=[], metavar="KEY=VALUE",
+                     help="parameter the node needs to build (e.g. a map file), repeatable")
+    np_.set_defaults(func=cmd_node_params)
     nr = node_verbs.add_parser("run", help="run one node class (see omnizen.stack.runtime.noderun)")
     nr.add_argument("rest", nargs=argparse.REMAINDER)
     nr.set_defaults(func=cmd_node_run)

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from omnizen.stack.runtime.configfile import read_toml
 from omnizen.stack.runtime.errors import ConfigError
@@ -242,3 +242,20 @@ def load_robot(path: str | Path | None = None) -> RobotSpec:
     """Load a robot description; None means the shipped `configs/robot.toml`."""
     p = Path(path) if path is not None else config_path(DEFAULT_ROBOT)
     return parse_robot(read_toml(p, "robot description"), str(p))
+
+
+class DeclaresParams(Protocol):
+    """What `declare_robot` needs of a node (omnizen.stack.runtime.node.Node)."""
+
+    def declare_param(self, name: str, default: Any, doc: str = "", kind: type | None = None) -> Any: ...
+
+
+ROBOT_PARAM = "robot"
+ROBOT_PARAM_DOC = "robot.toml path; empty: the shipped one"
+
+
+def declare_robot(node: DeclaresParams) -> RobotSpec:
+    """Declare the node's `robot` parameter (every node that needs the robot has it) and load
+    that robot description."""
+    path: str = node.declare_param(ROBOT_PARAM, "", ROBOT_PARAM_DOC)
+    return load_robot(path or None)

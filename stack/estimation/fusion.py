@@ -35,6 +35,7 @@ from omnizen.stack.core.geometry import FloatArray, compose, se2_exp, se2_exp_ja
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.core.robot import RobotSpec
 from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.params import param
 
 _YAW = 2
 _H_YAW = np.array([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])
@@ -45,12 +46,12 @@ _H_XY = np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0, 0.0, 0.0]
 class EKFParams:
     """Noise and gating parameters of PoseEKF. `from_robot` gives simulator-matched defaults."""
 
-    slip_variance: float = 1e-3  # rad² of wheel-angle error per rad turned (slip, scrub)
-    floor_variance_rate: float = 4e-4  # rad²/s per wheel, present even at standstill
-    compass_variance: float = 4e-4  # rad², used when a reading carries no variance (≤ 0)
-    gps_variance: float = 2.5e-3  # m² per axis, used when a fix carries no covariance
-    gate_probability: float = 0.999  # χ² quantile of the innovation gate
-    gate_reset_after: int = 20  # consecutive rejections after which the gate opens
+    slip_variance: float = param(1e-3, "rad² of wheel-angle variance per rad turned (slip, scrub)")
+    floor_variance_rate: float = param(4e-4, "rad²/s wheel-angle variance floor, even at standstill")
+    compass_variance: float = param(4e-4, "rad², for compass readings without a variance")
+    gps_variance: float = param(2.5e-3, "m² per axis, for GPS fixes without a covariance")
+    gate_probability: float = param(0.999, "χ² quantile of the innovation gate")
+    gate_reset_after: int = param(20, "rejections in a row that open the gate")
     initial_pose_std: tuple[float, float, float] = (1e-3, 1e-3, 1e-3)  # m, m, rad
     initial_twist_std: float = 0.1  # m/s and rad/s
 

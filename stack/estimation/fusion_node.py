@@ -25,7 +25,7 @@ import numpy as np
 
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.core.kinematics import OmniKinematics
-from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.estimation.fusion import EKFParams, PoseEKF
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.clock import DataRate
@@ -41,36 +41,17 @@ class FusionNode(Node):
 
     def __init__(self, name: str = "fusion", **kw: Any) -> None:
         super().__init__(name, **kw)
-        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
+        spec = declare_robot(self)
         self.rate = self.declare_param("rate", 50.0, "Hz, state/pose output rate")
         self.use_compass = self.declare_param("use_compass", True, "fuse sensors/compass")
         self.use_gps = self.declare_param("use_gps", True, "fuse sensors/gps")
         self.init_wait = self.declare_param(
             "init_wait", 0.5, "s to wait for a first compass/GPS reading to set the start pose"
         )
-        spec = load_robot(robot_path or None)
-        defaults = EKFParams.from_robot(spec)
-        overrides = {
-            key: self.declare_param(key, 0.0, f"{doc}; 0: {getattr(defaults, key):.3g} (robot)")
-            for key, doc in (
-                ("slip_variance", "rad² wheel-angle variance per rad turned"),
-                ("floor_variance_rate", "rad²/s wheel-angle variance floor"),
-                ("compass_variance", "rad², for readings without a variance"),
-                ("gps_variance", "m² per axis, for fixes without a covariance"),
-            )
-        }
-        gate = self.declare_param("gate_probability", defaults.gate_probability, "χ² gate quantile")
-        reset_after = self.declare_param(
-            "gate_reset_after", defaults.gate_reset_after, "rejections in a row that open the gate"
-        )
         if not (self.rate > 0 and self.init_wait >= 0):
             raise ConfigError(f"node '{name}': rate must be > 0 and init_wait >= 0")
-        params = EKFParams.from_robot(
-            spec,
-            gate_probability=gate,
-            gate_reset_after=reset_after,
-            **{k: v for k, v in overrides.items() if v > 0},
-        )
+        # defaults: the robot description's sensor models (EKFParams.from_robot)
+        params = self.declare_params(EKFParams, base=EKFParams.from_robot(spec))
         self.ekf = PoseEKF(params, OmniKinematics.from_robot(spec))
 
         self._angles: FloatArray | None = None  # last cumulative wheel angles

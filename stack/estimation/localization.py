@@ -45,6 +45,7 @@ from omnizen.stack.core.geometry import FloatArray, compose, inverse_pose, relat
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.estimation.likelihood import Beams, LikelihoodField
 from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.params import param
 
 _LOG_FOOTPRINT_PENALTY = math.log(1e-2)
 
@@ -53,19 +54,19 @@ _LOG_FOOTPRINT_PENALTY = math.log(1e-2)
 class MCLParams:
     """Particle filter parameters. Lengths in m, angles in rad."""
 
-    particles: int = 500  # tracking count (KLD lower bound when adaptive)
-    max_particles: int = 5000  # KLD upper bound, and the size of a relocalisation burst
-    global_particles: int = 20000  # uniform prior; the first resampling shrinks it
-    adaptive: bool = True
+    particles: int = param(500, "tracking particle count (KLD lower bound when adaptive)")
+    max_particles: int = param(5000, "KLD upper bound, and the size of a relocalisation burst")
+    global_particles: int = param(20000, "uniform prior size; the first resampling shrinks it")
+    adaptive: bool = param(True, "KLD-sampling of the particle count")
     alpha: tuple[float, float, float, float] = (0.01, 0.002, 0.01, 0.005)  # α1..α4, see module
     motion_floor: tuple[float, float] = (0.003, 0.003)  # std per applied increment (m, rad)
-    update_min_distance: float = 0.05
-    update_min_angle: float = 0.1
+    update_min_distance: float = param(0.05, "m moved before a filter update")
+    update_min_angle: float = param(0.1, "rad turned before a filter update")
     resample_ratio: float = 0.5
     alpha_slow: float = 0.001
     alpha_fast: float = 0.1
     inject_threshold: float = 0.05  # resample with injection once 1 - w_fast/w_slow exceeds it
-    clearance: float = 0.0  # robot footprint radius: no random poses closer to obstacles
+    clearance: float = param(0.0, "m, robot footprint radius: no particles this close to obstacles")
     kld_epsilon: float = 0.05
     kld_z: float = 2.33  # upper 1 - δ quantile of the standard normal (δ = 0.01)
     kld_bin: tuple[float, float] = (0.2, math.radians(10.0))

@@ -26,7 +26,7 @@ import numpy as np
 
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import load_map
-from omnizen.stack.core.robot import RobotSpec, load_robot
+from omnizen.stack.core.robot import RobotSpec, declare_robot
 from omnizen.stack.estimation.likelihood import BeamModel, Beams
 from omnizen.stack.estimation.localization import MCLParams, MonteCarloLocalizer, TimedLocalizer
 from omnizen.stack.runtime import msgs
@@ -55,7 +55,7 @@ class LocalizationNode(Node):
 
     def __init__(self, name: str = "localization", **kw: Any) -> None:
         super().__init__(name, **kw)
-        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
+        spec = declare_robot(self)
         map_file = self.declare_param("map_file", "", "map YAML; empty: subscribe to `map`")
         odom_topic = self.declare_param(
             "odom_topic", "odom/wheel", f"odometry: one of {ODOM_TOPICS}"
@@ -75,26 +75,10 @@ class LocalizationNode(Node):
         initial_std = self.declare_param(
             "initial_std", [0.1, 0.1, 0.1], "m, m, rad for init='pose'"
         )
-        d = MCLParams()
-        spec = load_robot(robot_path or None)
         seed = self.declare_param("seed", -1, "random seed; -1: from the OS")
-        params = MCLParams(
-            particles=self.declare_param("particles", d.particles, "tracking particle count"),
-            max_particles=self.declare_param("max_particles", d.max_particles, "KLD upper bound"),
-            global_particles=self.declare_param(
-                "global_particles", d.global_particles, "uniform prior size"
-            ),
-            adaptive=self.declare_param(
-                "adaptive", d.adaptive, "KLD-sampling of the particle count"
-            ),
-            update_min_distance=self.declare_param(
-                "update_min_distance", d.update_min_distance, "m"
-            ),
-            update_min_angle=self.declare_param("update_min_angle", d.update_min_angle, "rad"),
-            clearance=self.declare_param(
-                "clearance", 0.8 * spec.chassis_radius, "m: no particles this close to obstacles"
-            ),
-            seed=seed if seed >= 0 else None,
+        params = self.declare_params(  # the footprint clearance defaults to 0.8 robot radii
+            MCLParams,
+            base=MCLParams(clearance=0.8 * spec.chassis_radius, seed=seed if seed >= 0 else None),
         )
         if odom_topic not in ODOM_TOPICS:
             raise ConfigError(

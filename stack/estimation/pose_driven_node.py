@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from omnizen.stack.core.geometry import FloatArray
-from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.estimation.pose_history import PoseFeed
 from omnizen.stack.estimation.pose_source import PoseMessage, declare_pose_topic, subscribe_pose
 from omnizen.stack.runtime.clock import DataRate
@@ -31,13 +31,12 @@ class PoseDrivenNode(Node):
 
     def __init__(self, name: str, **kw: Any) -> None:
         super().__init__(name, **kw)
-        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
+        self.robot = declare_robot(self)
         self.rate = self.declare_param("rate", 20.0, "Hz, control rate")
         self.pose_topic = declare_pose_topic(self)
         self.pose_timeout = self.declare_param("pose_timeout", 0.5, "s; an older pose stops the robot")
         if not (self.rate > 0 and self.pose_timeout > 0):
             raise ConfigError(f"node '{name}': rate and pose_timeout must be > 0")
-        self.robot = load_robot(robot_path or None)
         self.poses = PoseFeed(self.pose_timeout)
         self._control_rate = DataRate(self.rate)
         self.twist_pub = self.publisher("cmd/twist", frame="base_link")

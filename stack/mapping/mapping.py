@@ -27,6 +27,7 @@ import numpy.typing as npt
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.gridmap import UNKNOWN, GridMap
 from omnizen.stack.core.robot import RangeSensorSpec
+from omnizen.stack.runtime.params import param
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -50,9 +51,9 @@ class SensorModel:
 
 @dataclass(frozen=True)
 class MapperConfig:
-    width: float = 20.0  # m
-    height: float = 20.0  # m
-    resolution: float = 0.05  # m
+    width: float = param(20.0, "m, map extent along x")
+    height: float = param(20.0, "m, map extent along y")
+    resolution: float = param(0.05, "m per cell")
     origin: tuple[float, float, float] = (-10.0, -10.0, 0.0)  # lower-left corner (x, y, yaw)
     l_min: float = -2.0
     l_max: float = 3.5
@@ -61,7 +62,7 @@ class MapperConfig:
     sonar: SensorModel = field(default_factory=lambda: SensorModel(0.8, -0.7, 0.10, "ignore"))
     ir: SensorModel = field(default_factory=SensorModel)
     lidar: SensorModel = field(default_factory=SensorModel)
-    no_echo_margin: float = 0.5  # m below max_range that a no-echo reading still clears
+    no_echo_margin: float = param(0.5, "m below max range that a no-echo reading still clears")
     footprint_l_free: float = -2.0  # log-odds per footprint clearing (the robot is standing there)
 
     def __post_init__(self) -> None:

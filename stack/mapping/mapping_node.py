@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.estimation.pose_history import PoseHistory
 from omnizen.stack.estimation.pose_source import declare_pose_topic, subscribe_pose
 from omnizen.stack.mapping.mapping import NO_ECHO_POLICIES, MapperConfig, OccupancyMapper
@@ -30,24 +30,18 @@ class MapperNode(Node):
 
     def __init__(self, name: str = "mapper", **kw: Any) -> None:
         super().__init__(name, **kw)
-        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
-        width = self.declare_param("width", 20.0, "m, map extent along x")
-        height = self.declare_param("height", 20.0, "m, map extent along y")
-        resolution = self.declare_param("resolution", 0.05, "m per cell")
-        origin_x = self.declare_param("origin_x", -10.0, "m, x of the map's lower-left corner")
-        origin_y = self.declare_param("origin_y", -10.0, "m, y of the map's lower-left corner")
-        defaults = MapperConfig()
+        self.robot = declare_robot(self)
+        declared = self.declare_params(MapperConfig)
+        origin_x = self.declare_param("origin_x", declared.origin[0], "m, x of the map's lower-left corner")
+        origin_y = self.declare_param("origin_y", declared.origin[1], "m, y of the map's lower-left corner")
         no_echo = {
             ring: self.declare_param(
                 f"no_echo_{ring}",
-                getattr(defaults, ring).no_echo,
+                getattr(declared, ring).no_echo,
                 f"{ring} readings without an echo: one of {NO_ECHO_POLICIES}",
             )
             for ring in ("sonar", "ir", "lidar")
         }
-        margin = self.declare_param(
-            "no_echo_margin", 0.5, "m below max range a no-echo reading clears"
-        )
         self.pose_topic = declare_pose_topic(self)
         self.publish_rate = self.declare_param(
             "publish_rate", 1.0, "Hz, map publishing when changed"
@@ -68,19 +62,15 @@ class MapperNode(Node):
         if not self.publish_rate > 0 or not self.max_pose_lag > 0:
             raise ConfigError(f"node '{name}': publish_rate and max_pose_lag must be > 0")
         try:
-            config = MapperConfig(
-                width=width,
-                height=height,
-                resolution=resolution,
+            config = replace(
+                declared,
                 origin=(origin_x, origin_y, 0.0),
-                sonar=replace(defaults.sonar, no_echo=no_echo["sonar"]),
-                ir=replace(defaults.ir, no_echo=no_echo["ir"]),
-                lidar=replace(defaults.lidar, no_echo=no_echo["lidar"]),
-                no_echo_margin=margin,
+                sonar=replace(declared.sonar, no_echo=no_echo["sonar"]),
+                ir=replace(declared.ir, no_echo=no_echo["ir"]),
+                lidar=replace(declared.lidar, no_echo=no_echo["lidar"]),
             )
         except ValueError as exc:
             raise ConfigError(f"node '{name}': {exc}") from exc
-        self.robot = load_robot(robot_path or None)
         self.mapper = OccupancyMapper(config)
         self.poses = PoseHistory(horizon=2.0, max_extrapolation=self.max_pose_lag)
         self._dirty = True

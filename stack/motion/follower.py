@@ -28,6 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.runtime.params import param
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -37,22 +38,22 @@ HEADING_MODES = ("tangent", "goal")
 
 @dataclass(frozen=True)
 class FollowerConfig:
-    lookahead: float = 0.4  # m: heading reference ahead on the path; final approach distance
+    lookahead: float = param(0.4, "m: heading reference ahead on the path; final approach distance")
     lead: float = 0.05  # m: the translation follows the tangent this far ahead of the robot
     cross_track_gain: float = 3.0  # 1/s: pull back onto the path
-    max_speed: float = 0.35  # m/s
-    max_accel: float = 0.6  # m/s²
-    max_yaw_rate: float = 1.5  # rad/s
+    max_speed: float = param(0.35, "m/s")
+    max_accel: float = param(0.6, "m/s²")
+    max_yaw_rate: float = param(1.5, "rad/s")
     max_yaw_accel: float = 4.0  # rad/s²
     yaw_gain: float = 2.5  # 1/s
     position_gain: float = 1.5  # 1/s, final approach
-    goal_tolerance: float = 0.05  # m
-    yaw_tolerance: float = 0.05  # rad
-    heading_mode: str = "tangent"
-    stop_distance: float = 0.2  # m of travel before contact at which an echo stops the robot
+    goal_tolerance: float = param(0.05, "m")
+    yaw_tolerance: float = param(0.05, "rad")
+    heading_mode: str = param("tangent", f"one of {HEADING_MODES}")
+    stop_distance: float = param(0.2, "m of travel to an echo in the way that stops the robot")
     robot_radius: float = 0.25  # m, the footprint that sweeps the corridor
     corridor_margin: float = 0.02  # m added to the corridor's half-width (< the planner's margin)
-    reading_max_age: float = 0.3  # s; older readings are ignored
+    reading_max_age: float = param(0.3, "s; older readings are ignored")
     min_moving_speed: float = 0.02  # m/s; below this the motion direction is the look-ahead
 
     def __post_init__(self) -> None:

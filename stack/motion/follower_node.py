@@ -20,14 +20,12 @@ from omnizen.stack.estimation.pose_driven_node import PoseDrivenNode
 from omnizen.stack.motion.follower import (
     BLOCKED,
     FOLLOWING,
-    HEADING_MODES,
     IDLE,
     REACHED,
     FollowerConfig,
     PathFollower,
 )
 from omnizen.stack.runtime import msgs
-from omnizen.stack.runtime.errors import ConfigError
 
 BEHAVIOUR = "follow_path"
 
@@ -37,30 +35,9 @@ class FollowerNode(PoseDrivenNode):
 
     def __init__(self, name: str = "follower", **kw: Any) -> None:
         super().__init__(name, **kw)
-        defaults = FollowerConfig()
-        try:
-            config = FollowerConfig(
-                robot_radius=self.robot.chassis_radius,
-                lookahead=self.declare_param("lookahead", defaults.lookahead, "m"),
-                max_speed=self.declare_param("max_speed", defaults.max_speed, "m/s"),
-                max_accel=self.declare_param("max_accel", defaults.max_accel, "m/s²"),
-                max_yaw_rate=self.declare_param("max_yaw_rate", defaults.max_yaw_rate, "rad/s"),
-                goal_tolerance=self.declare_param("goal_tolerance", defaults.goal_tolerance, "m"),
-                yaw_tolerance=self.declare_param("yaw_tolerance", defaults.yaw_tolerance, "rad"),
-                heading_mode=self.declare_param(
-                    "heading_mode", defaults.heading_mode, f"one of {HEADING_MODES}"
-                ),
-                stop_distance=self.declare_param(
-                    "stop_distance",
-                    defaults.stop_distance,
-                    "m of travel to an echo in the way that stops",
-                ),
-                reading_max_age=self.declare_param(
-                    "reading_max_age", defaults.reading_max_age, "s"
-                ),
-            )
-        except ValueError as exc:
-            raise ConfigError(f"node '{name}': {exc}") from exc
+        config = self.declare_params(
+            FollowerConfig, base=FollowerConfig(robot_radius=self.robot.chassis_radius)
+        )
         self.follower = PathFollower(config)
         self.goal_id = 0
         self.outcome = ""

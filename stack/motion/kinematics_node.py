@@ -17,7 +17,7 @@ import numpy as np
 
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.core.kinematics import OmniKinematics, WheelOdometry
-from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.node import Node
@@ -31,7 +31,7 @@ class KinematicsNode(Node):
 
     def __init__(self, name: str = "kinematics", **kw: Any) -> None:
         super().__init__(name, **kw)
-        robot_path = self.declare_param("robot", "", "robot.toml path; empty: the shipped one")
+        spec = declare_robot(self)
         self.rate = self.declare_param("rate", 50.0, "Hz, cmd/wheels output rate")
         self.deadman_timeout = self.declare_param(
             "deadman_timeout", 0.5, "s of cmd/twist silence (node clock) before sending zeros"
@@ -46,7 +46,6 @@ class KinematicsNode(Node):
                 f"node '{name}': rate and deadman_timeout must be > 0 and max_wheel_speed >= 0"
             )
 
-        spec = load_robot(robot_path or None)
         self.kin = OmniKinematics.from_robot(spec)
         self.wheel_limit = float(max_speed) if max_speed > 0 else spec.max_wheel_speed
         self.odometry = WheelOdometry(self.kin, slip_variance=slip, floor_variance_rate=floor)

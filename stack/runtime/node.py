@@ -50,6 +50,7 @@ from omnizen.stack.runtime.params import Params
 from omnizen.stack.runtime.transport import TransportConfig
 
 M = TypeVar("M", bound=msgs.Message)
+T = TypeVar("T")
 
 DEFAULT_NAMESPACE = "sbu"
 # Topics whose last value a late joiner must receive.
@@ -213,6 +214,12 @@ class Node(metaclass=_ClosesOnFailedInit):
     def declare_param(self, name: str, default: Any, doc: str = "", kind: type | None = None) -> Any:
         """Declare a parameter; returns the configured value or the default."""
         return self.params.declare(name, default, doc, kind)
+
+    def declare_params(self, cls: type[T], **kw: Any) -> T:
+        """Declare the `param` fields of config dataclass `cls`; returns the config built from
+        the defaults and the configured values (see `Params.declare_params` for `base`,
+        `only`, `skip`, `rename`, `prefix`)."""
+        return self.params.declare_params(cls, **kw)
 
     def publisher(
         self, topic: str, msg_type: type[M] | None = None, *, frame: str = "", latched: bool | None = None

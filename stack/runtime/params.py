@@ -2,15 +2,41 @@
 overridden on the command line (`--param key=value`, value in TOML syntax).
 
 Undeclared keys and wrong types are configuration errors naming the node and the key.
+
+An algorithm's parameters are written once, in its config dataclass: each tunable field is
+defined with `param(default, doc)`, and a node declares them all in one call,
+`Params.declare_params(Config)` (or `Node.declare_params`), which returns the config built
+from the defaults and the given values. Fields without a doc are not parameters.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
+import typing
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 from omnizen.stack.runtime.errors import ConfigError
+
+T = TypeVar("T")
+
+#: Field types a parameter can have (TOML values: float fields accept integers too).
+PARAM_KINDS: tuple[type, ...] = (bool, int, float, str)
+
+
+def param(default: Any, doc: str) -> Any:
+    """A config-dataclass field that nodes declare as a parameter: its default and its doc.
+
+        max_speed: float = param(0.3, "m/s, planar |v|")
+    """
+    return dataclasses.field(default=default, metadata={"doc": doc})
+
+
+def field_doc(f: dataclasses.Field[Any]) -> str:
+    """The doc of a field defined with `param`, else ''."""
+    return str(f.metadata.get("doc", ""))
 
 
 @dataclass(frozen=True)
@@ -52,6 +78,10 @@ def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
     )
 
 
+def _show(value: Any) -> str:
+    return f"{value:.6g}" if isinstance(value, float) else repr(value)
+
+
 class Params:
     """The values a node was given, checked against what it declares."""
 
@@ -71,6 +101,56 @@ class Params:
         self._values[name] = value
         return value
 
+    def declare_params(
+        self,
+        cls: type[T],
+        *,
+        base: T | None = None,
+        only: Collection[str] | None = None,
+        skip: Collection[str] = (),
+        rename: Mapping[str, str] | None = None,
+        prefix: str = "",
+    ) -> T:
+        """Declare the fields of config dataclass `cls` defined with `param` as parameters, and
+        return the config built from the defaults and the given values.
+
+        The defaults are those of `base` (an instance, e.g. with robot-derived values), else
+        of `cls()`. `only` picks the fields (each needs a doc), `skip` leaves fields out (the
+        node declares them itself). A field's parameter name is `prefix` + `rename.get(field,
+        field)`. The type is the field's annotation; a value the config rejects (its
+        `__post_init__` raising ConfigError or ValueError) is a ConfigError naming the node.
+        """
+        if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
+            raise TypeError(f"declare_params: {cls!r} is not a dataclass")
+        rename = dict(rename or {})
+        fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+        unknown = sorted((set(only or ()) | set(skip) | set(rename)) - set(fields))
+        if unknown:
+            raise TypeError(f"declare_params: {cls.__name__} has no field(s) {unknown}")
+        if only is None:
+            names = [n for n, f in fields.items() if field_doc(f) and n not in skip]
+        else:
+            names = [n for n in only if n not in skip]
+        hints = typing.get_type_hints(cls)
+        try:
+            defaults: Any = cls() if base is None else base
+            values: dict[str, Any] = {}
+            for n in names:
+                kind, doc = hints[n], field_doc(fields[n])
+                if kind not in PARAM_KINDS or not doc:
+                    raise TypeError(
+                        f"declare_params: {cls.__name__}.{n} ({kind}) is not a parameter field:"
+                        " it needs a bool/int/float/str type and param(default, doc)"
+                    )
+                values[n] = self.declare(prefix + rename.get(n, n), getattr(defaults, n), doc, kind)
+            result: T = dataclasses.replace(defaults, **values)
+        except (ConfigError, ValueError) as exc:
+            message = str(exc)
+            raise ConfigError(
+                message if message.startswith(self.where) else f"{self.where}: {message}"
+            ) from exc
+        return result
+
     def __getitem__(self, name: str) -> Any:
         return self._values[name]
 
@@ -83,6 +163,18 @@ class Params:
 
     def describe(self) -> list[ParamSpec]:
         return list(self._specs.values())
+
+    def format(self) -> str:
+        """One line per declared parameter: name, type, value (and default when it differs), doc."""
+        rows = []
+        for spec in self._specs.values():
+            value = self._values[spec.name]
+            shown = _show(value) if value == spec.default else f"{_show(value)} (default {_show(spec.default)})"
+            rows.append((spec.name, spec.kind.__name__, shown, spec.doc))
+        widths = [max((len(r[i]) for r in rows), default=0) for i in range(3)]
+        return "\n".join(
+            f"{n:<{widths[0]}}  {k:<{widths[1]}}  {v:<{widths[2]}}  {d}".rstrip() for n, k, v, d in rows
+        )
 
     def values(self) -> dict[str, Any]:
         return dict(self._values)

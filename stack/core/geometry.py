@@ -8,6 +8,7 @@ expressed in frame `a`, carried into the frame `a` is expressed in.
 
 from __future__ import annotations
 
+import math
 from typing import overload
 
 import numpy as np
@@ -28,6 +29,11 @@ def wrap_angle(a: npt.ArrayLike) -> FloatArray: ...
 
 def wrap_angle(a: npt.ArrayLike) -> float | FloatArray:
     """Wrap angles (rad) to (-π, π]. A scalar in gives a float out; an array keeps its shape."""
+    if isinstance(a, float | int):
+        # One angle: Python's float % is np.mod's formula (fmod, then the divisor's sign), so
+        # this gives the array branch's exact result, without numpy's per-call overhead.
+        w = math.pi - (math.pi - a) % TWO_PI
+        return w + TWO_PI if w <= -math.pi else w
     arr = np.asarray(a, dtype=np.float64)
     out = np.pi - np.mod(np.pi - arr, TWO_PI)
     # np.mod can round up to exactly 2π for tiny negative arguments, which lands on -π.
@@ -143,3 +149,55 @@ def se2_log(p: npt.ArrayLike) -> FloatArray:
     det = a * a + b * b  # the [[a, -b], [b, a]] block's determinant; > 0 for |w| < 2π
     x, y = p[..., 0], p[..., 1]
     return np.stack([(a * x + b * y) / det, (-b * x + a * y) / det, w], axis=-1)
+
+
+# -- one pose in plain floats ---------------------------------------------------------------
+# The odometry and the EKF integrate one small step per encoder reading. On 3-element arrays
+# numpy's per-call overhead (about a microsecond per operation) dwarfs the arithmetic, so
+# their per-step maths has these float forms; they compute what the array functions above do.
+
+
+def exp_coefficients(w: float) -> tuple[float, float, float, float]:
+    """A, B of `_exp_coefficients` and their derivatives dA/dw, dB/dw, for one angle."""
+    if w == 0.0:
+        return 1.0, 0.0, 0.0, 0.5
+    half = 0.5 * w
+    a = math.sin(w) / w
+    b = math.sin(half) * (math.sin(half) / half)  # (1 - cos w) / w without the cancellation
+    if abs(w) < _SERIES_BELOW:
+        w2 = w * w
+        return a, b, -w / 3.0 + w * w2 / 30.0, 0.5 - w2 / 8.0 + w2 * w2 / 144.0
+    return a, b, (math.cos(w) - a) / w, (math.sin(w) - b) / w
+
+
+def arc_step(
+    yaw: float, dx: float, dy: float, dw: float
+) -> tuple[tuple[float, float, float], FloatArray, FloatArray]:
+    """One constant-twist step d = (dx, dy, dw) from a pose with heading `yaw`.
+
+    Returns `se2_exp(d)` as floats, and the Jacobians of pose ⊕ se2_exp(d) with respect to the
+    pose (F) and to d (G), both 3×3.
+    """
+    a, b, da, db = exp_coefficients(dw)
+    sx, sy = a * dx - b * dy, b * dx + a * dy
+    c, s = math.cos(yaw), math.sin(yaw)
+    F = np.array([[1.0, 0.0, -s * sx - c * sy], [0.0, 1.0, c * sx - s * sy], [0.0, 0.0, 1.0]])
+    # G = R(yaw) · se2_exp_jacobian(d); its first two rows rotate (A, -B, ∂/∂w) by yaw.
+    jx, jy = da * dx - db * dy, db * dx + da * dy
+    G = np.array(
+        [
+            [c * a - s * b, -c * b - s * a, c * jx - s * jy],
+            [s * a + c * b, -s * b + c * a, s * jx + c * jy],
+            [0.0, 0.0, 1.0],
+        ]
+    )
+    return (sx, sy, wrap_angle(dw)), F, G
+
+
+def compose_one(
+    pose: tuple[float, float, float], step: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """`compose` for one pose and one step, as floats."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    return x + c * step[0] - s * step[1], y + s * step[0] + c * step[1], wrap_angle(yaw + step[2])

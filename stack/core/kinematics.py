@@ -27,10 +27,11 @@ import numpy.typing as npt
 
 from omnizen.stack.core.geometry import (
     FloatArray,
+    arc_step,
     compose,
+    compose_one,
     rotate_xy,
     se2_exp,
-    se2_exp_jacobian,
     wrap_angle,
 )
 from omnizen.stack.core.robot import RobotSpec
@@ -240,7 +241,7 @@ class WheelOdometry:
         (the clock was reset) restarts from this reading, keeping the pose.
         """
         phi = np.asarray(wheel_angles, dtype=np.float64).reshape(3)
-        if not (math.isfinite(stamp) and np.all(np.isfinite(phi))):
+        if not (math.isfinite(stamp) and np.isfinite(phi).all()):
             self.rejected += 1
             return False
         if self._last_angles is None or stamp < self._last_stamp:
@@ -254,28 +255,19 @@ class WheelOdometry:
             return False
 
         dphi = phi - self._last_angles
-        d = self.kinematics.forward_body(dphi)  # body displacement = twist · dt
-        step = se2_exp(d)  # end of the arc, in the frame of the current pose
-        yaw = self._pose[2]
-        c, s = math.cos(yaw), math.sin(yaw)
-
-        # First-order propagation: pose' = pose ⊕ exp(M Δφ).
-        F = np.array(
-            [
-                [1.0, 0.0, -s * step[0] - c * step[1]],
-                [0.0, 1.0, c * step[0] - s * step[1]],
-                [0.0, 0.0, 1.0],
-            ]
-        )
-        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        G = rot @ se2_exp_jacobian(d) @ self.kinematics.forward_matrix
-        q = np.diag(self.slip_variance * np.abs(dphi) + self.floor_variance_rate * dt)
+        m = self.kinematics.forward_matrix
+        dx, dy, dw = (float(v) for v in m @ dphi)  # body displacement = twist · dt
+        x, y, yaw = (float(v) for v in self._pose)
+        # First-order propagation: pose' = pose ⊕ exp(M Δφ); F and G are its Jacobians in
+        # the pose and in the displacement, so G·M is the one in Δφ.
+        step, F, G = arc_step(yaw, dx, dy, dw)
+        wheel_var = self.slip_variance * np.abs(dphi) + self.floor_variance_rate * dt
+        q = m * wheel_var @ m.T  # M · diag(var) · Mᵀ: the displacement's covariance
         cov = F @ self._cov @ F.T + G @ q @ G.T
 
-        self._pose = compose(self._pose, step)
+        self._pose = np.array(compose_one((x, y, yaw), step))
         self._cov = 0.5 * (cov + cov.T)
-        m = self.kinematics.forward_matrix
-        self._twist = d / dt
-        self._twist_cov = (m @ q @ m.T) / (dt * dt)
+        self._twist = np.array([dx / dt, dy / dt, dw / dt])
+        self._twist_cov = q / (dt * dt)
         self._last_angles, self._last_stamp = phi.copy(), float(stamp)
         return True

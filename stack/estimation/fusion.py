@@ -17,6 +17,11 @@ Every update is gated on the Mahalanobis distance of its innovation against the 
 counted. After `gate_reset_after` consecutive rejections of one sensor the filter is taken to
 have diverged and that sensor's updates bypass the gate until one passes it again. Sensor
 dropouts need nothing special: prediction alone continues and the covariance grows.
+
+The filter equations are the textbook EKF's (covariance update in Joseph form), written out
+here: a general EKF class costs more per call than this filter's maths at 100 Hz, and its
+package pulled in scipy.stats (seconds of start-up) for the χ² quantiles, which for one and
+two degrees of freedom have closed forms.
 """
 
 from __future__ import annotations
@@ -28,10 +33,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from filterpy.kalman import ExtendedKalmanFilter
-from scipy.stats import chi2
+from statistics import NormalDist
 
-from omnizen.stack.core.geometry import FloatArray, compose, se2_exp, se2_exp_jacobian, wrap_angle
+from omnizen.stack.core.geometry import FloatArray, arc_step, compose_one, wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.core.robot import RobotSpec
 from omnizen.stack.runtime.errors import ConfigError
@@ -101,20 +105,13 @@ class GateStats:
     last_mahalanobis2: float = math.nan
 
 
-class _OdometryEKF(ExtendedKalmanFilter):  # type: ignore[misc]
-    """filterpy's EKF with the state transition replaced by the exact odometry arc.
-
-    `u` is (dx, dy, dθ, dt): the body displacement of this step and its duration.
-    """
-
-    x: FloatArray
-
-    def predict_x(self, u: Any = 0) -> None:
-        d, dt = u[:3], u[3]
-        x = np.empty(6)
-        x[:3] = compose(self.x[:3], se2_exp(d))
-        x[3:] = d / dt
-        self.x = x
+def chi2_quantile(p: float, dof: int) -> float:
+    """The χ² distribution's p-quantile for 1 or 2 degrees of freedom (closed forms)."""
+    if dof == 1:  # the square of a standard normal: P(|z| < q) = p
+        return NormalDist().inv_cdf(0.5 * (1.0 + p)) ** 2
+    if dof == 2:  # an exponential with mean 2
+        return -2.0 * math.log1p(-p)
+    raise ValueError(f"chi2_quantile: dof = {dof!r}: only 1 and 2 are supported")
 
 
 @dataclass
@@ -129,10 +126,9 @@ class PoseEKF:
     stats: dict[str, GateStats] = field(init=False)
 
     def __post_init__(self) -> None:
-        self._kf = _OdometryEKF(dim_x=6, dim_z=1)
-        self._thresholds = {
-            dof: float(chi2.ppf(self.params.gate_probability, dof)) for dof in (1, 2)
-        }
+        self._x: FloatArray = np.zeros(6)
+        self._P: FloatArray = np.eye(6)
+        self._thresholds = {dof: chi2_quantile(self.params.gate_probability, dof) for dof in (1, 2)}
         self.stats = {"compass": GateStats(), "gps": GateStats()}
         self.predictions = 0
         self.rejected_predictions = 0
@@ -156,32 +152,32 @@ class PoseEKF:
         P = np.diag(np.r_[np.square(p.initial_pose_std), np.full(3, p.initial_twist_std**2)])
         if covariance is not None:
             P[:3, :3] = np.asarray(covariance, dtype=np.float64).reshape(3, 3)
-        self._kf.x = x  # 1-D on purpose: filterpy then keeps every vector 1-D
-        self._kf.P = P
+        self._x = x
+        self._P = P
 
     @property
     def pose(self) -> FloatArray:
         """(x, y, θ) in odom."""
-        return np.array(self._kf.x[:3], dtype=np.float64)
+        return np.array(self._x[:3], dtype=np.float64)
 
     @property
     def twist(self) -> FloatArray:
         """(vx, vy, ω) in base_link, over the last odometry interval."""
-        return np.array(self._kf.x[3:], dtype=np.float64)
+        return np.array(self._x[3:], dtype=np.float64)
 
     @property
     def covariance(self) -> FloatArray:
         """3×3 covariance of (x, y, θ)."""
-        return np.array(self._kf.P[:3, :3], dtype=np.float64)
+        return np.array(self._P[:3, :3], dtype=np.float64)
 
     @property
     def twist_covariance(self) -> FloatArray:
-        return np.array(self._kf.P[3:, 3:], dtype=np.float64)
+        return np.array(self._P[3:, 3:], dtype=np.float64)
 
     @property
     def state_covariance(self) -> FloatArray:
         """Full 6×6 covariance of (x, y, θ, vx, vy, ω)."""
-        return np.array(self._kf.P, dtype=np.float64)
+        return np.array(self._P, dtype=np.float64)
 
     # -- prediction -----------------------------------------------------------------------
 
@@ -191,29 +187,25 @@ class PoseEKF:
         Returns False (and changes nothing) for non-finite input or dt <= 0.
         """
         dphi = np.asarray(dphi, dtype=np.float64).reshape(3)
-        if not (math.isfinite(dt) and dt > 0 and np.all(np.isfinite(dphi))):
+        if not (math.isfinite(dt) and dt > 0 and np.isfinite(dphi).all()):
             self.rejected_predictions += 1
             return False
         m = self.kinematics.forward_matrix
-        d = m @ dphi
-        yaw = float(self._kf.x[_YAW])
-        c, s = math.cos(yaw), math.sin(yaw)
-        step = se2_exp(d)
+        dx, dy, dw = (float(v) for v in m @ dphi)
+        x, y, yaw = (float(v) for v in self._x[:3])
+        step, F3, G3 = arc_step(yaw, dx, dy, dw)  # ∂(pose ⊕ exp d) / ∂pose and / ∂d
 
+        # The twist is replaced by d / dt, so its rows of F are zero and of G are I / dt.
         F = np.zeros((6, 6))
-        F[:3, :3] = [
-            [1.0, 0.0, -s * step[0] - c * step[1]],
-            [0.0, 1.0, c * step[0] - s * step[1]],
-            [0.0, 0.0, 1.0],
-        ]
+        F[:3, :3] = F3
         G = np.empty((6, 3))  # ∂(new state) / ∂d
-        G[:3] = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ se2_exp_jacobian(d)
+        G[:3] = G3
         G[3:] = np.eye(3) / dt
         p = self.params
         wheel_var = p.slip_variance * np.abs(dphi) + p.floor_variance_rate * dt
-        self._kf.F = F
-        self._kf.Q = G @ (m @ np.diag(wheel_var) @ m.T) @ G.T
-        self._kf.predict(u=np.r_[d, dt])
+        Q = G @ (m * wheel_var @ m.T) @ G.T  # m * wheel_var is m · diag(wheel_var)
+        self._x = np.array([*compose_one((x, y, yaw), step), dx / dt, dy / dt, dw / dt])
+        self._P = F @ self._P @ F.T + Q
         self._symmetrise()
         self.predictions += 1
         return True
@@ -256,7 +248,7 @@ class PoseEKF:
         if not np.all(np.isfinite(z)):
             st.rejected += 1
             return False
-        x, P = self._kf.x, self._kf.P
+        x, P = self._x, self._P
         y = residual(z, H @ x)
         S = H @ P @ H.T + R
         d2 = float(y @ np.linalg.solve(S, y))
@@ -270,14 +262,17 @@ class PoseEKF:
             st.forced += 1
         else:
             st.consecutive_rejected = 0
-        self._kf.update(z, lambda _x: H, lambda s: H @ s, R=R, residual=residual)
-        self._kf.x[_YAW] = wrap_angle(float(self._kf.x[_YAW]))
+        K = np.linalg.solve(S, H @ P).T  # P Hᵀ S⁻¹, S being symmetric
+        self._x = x + K @ y
+        I_KH = np.eye(x.shape[0]) - K @ H
+        self._P = I_KH @ P @ I_KH.T + K @ R @ K.T  # Joseph form: stays positive definite
+        self._x[_YAW] = wrap_angle(float(self._x[_YAW]))
         self._symmetrise()
         st.accepted += 1
         return True
 
     def _symmetrise(self) -> None:
-        self._kf.P = 0.5 * (self._kf.P + self._kf.P.T)
+        self._P = 0.5 * (self._P + self._P.T)
 
 
 def _wrapped_residual(z: FloatArray, hx: FloatArray) -> FloatArray:

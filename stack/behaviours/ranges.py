@@ -48,6 +48,7 @@ class RangeRing:
     half_cone: float  # rad
     min_range: float
     max_range: float
+    mount_radius: float  # m, of the mount points from the centre
 
     @classmethod
     def from_spec(cls, name: str, spec: RangeSensorSpec) -> RangeRing:
@@ -60,6 +61,7 @@ class RangeRing:
             half_cone=0.5 * spec.cone,
             min_range=spec.min_range,
             max_range=spec.max_range,
+            mount_radius=abs(float(spec.mount_radius)),
         )
 
     @property
@@ -80,7 +82,7 @@ class RangeRing:
 
 def to_body(points: FloatArray, pose: npt.ArrayLike) -> FloatArray:
     """Points (N, 2) in odom → base_link of the robot at `pose` (x, y, yaw)."""
-    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=np.float64)[:3])
+    x, y, yaw = np.asarray(pose, dtype=np.float64)[:3].tolist()
     c, s = math.cos(yaw), math.sin(yaw)
     d = points - np.array([x, y])
     return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=-1)
@@ -88,7 +90,7 @@ def to_body(points: FloatArray, pose: npt.ArrayLike) -> FloatArray:
 
 def to_odom(points: FloatArray, pose: npt.ArrayLike) -> FloatArray:
     """Points (N, 2) in base_link of the robot at `pose` → odom."""
-    x, y, yaw = (float(v) for v in np.asarray(pose, dtype=np.float64)[:3])
+    x, y, yaw = np.asarray(pose, dtype=np.float64)[:3].tolist()
     c, s = math.cos(yaw), math.sin(yaw)
     return np.stack(
         [x + c * points[:, 0] - s * points[:, 1], y + s * points[:, 0] + c * points[:, 1]], axis=-1
@@ -194,20 +196,31 @@ class ObstacleMemory:
         if not len(self):
             return
         p = self.params
-        body = to_body(self.points, pose)  # (N, 2)
-        reach = self.chassis_radius + rg.max_range
-        idx = np.flatnonzero(np.einsum("ij,ij->i", body, body) < reach * reach)
+        short = r[rays] * (1.0 - p.carve_rel) - p.carve_margin  # how far each ray clears
+        reach_along = float(short.max())
+        if reach_along <= 0.0:
+            return
+        # A cleared point lies within `short` along a ray and `width` across it, so within
+        # this distance of the robot's centre; the rest are skipped before the (N, k) work.
+        tan_half = math.tan(rg.half_cone)
+        across_max = max(p.carve_width, reach_along * tan_half)
+        reach = rg.mount_radius + math.hypot(reach_along, across_max)
+        x, y, yaw = np.asarray(pose, dtype=np.float64)[:3].tolist()
+        offset = self.points - (x, y)
+        idx = np.flatnonzero(np.einsum("ij,ij->i", offset, offset) < reach * reach)
         if not idx.size:
             return
-        body = body[idx]
-        rel = body[:, None, :] - rg.mount[rays][None, :, :]  # (N, k, 2)
-        d = rg.direction[rays][None, :, :]
-        along = np.sum(rel * d, axis=-1)
-        across = np.abs(rel[..., 0] * d[..., 1] - rel[..., 1] * d[..., 0])
-        width = np.maximum(p.carve_width, along * math.tan(rg.half_cone))
-        short = r[rays][None, :] * (1.0 - p.carve_rel) - p.carve_margin
+        # The k rays are carried into odom rather than the points into base_link.
+        mount = to_odom(rg.mount[rays], (x, y, yaw))  # (k, 2)
+        d = to_odom(rg.direction[rays], (0.0, 0.0, yaw))
+        pts = self.points[idx]
+        rel_x = pts[:, 0:1] - mount[:, 0]  # (N, k)
+        rel_y = pts[:, 1:2] - mount[:, 1]
+        along = rel_x * d[:, 0] + rel_y * d[:, 1]
+        across = np.abs(rel_x * d[:, 1] - rel_y * d[:, 0])
+        width = np.maximum(p.carve_width, along * tan_half)
         old = self.stamps[idx] < t - p.no_echo_age
-        eligible = echo[rays][None, :] | old[:, None]
+        eligible = echo[rays] | old[:, None]
         cleared = (eligible & (along > 0) & (along < short) & (across < width)).any(axis=1)
         if cleared.any():
             keep = np.ones(len(self), dtype=bool)

@@ -157,13 +157,24 @@ def se2_log(p: npt.ArrayLike) -> FloatArray:
 # their per-step maths has these float forms; they compute what the array functions above do.
 
 
+def _exp_ab(w: float) -> tuple[float, float]:
+    """A, B of `_exp_coefficients` for one angle."""
+    if w == 0.0:
+        return 1.0, 0.0
+    half = 0.5 * w
+    sh = math.sin(half)
+    return math.sin(w) / w, sh * (sh / half)  # (1 - cos w) / w without the cancellation
+
+
+def se2_exp_one(dx: float, dy: float, dw: float) -> tuple[float, float, float]:
+    """`se2_exp` of one displacement, as floats."""
+    a, b = _exp_ab(dw)
+    return a * dx - b * dy, b * dx + a * dy, wrap_angle(dw)
+
+
 def exp_coefficients(w: float) -> tuple[float, float, float, float]:
     """A, B of `_exp_coefficients` and their derivatives dA/dw, dB/dw, for one angle."""
-    if w == 0.0:
-        return 1.0, 0.0, 0.0, 0.5
-    half = 0.5 * w
-    a = math.sin(w) / w
-    b = math.sin(half) * (math.sin(half) / half)  # (1 - cos w) / w without the cancellation
+    a, b = _exp_ab(w)
     if abs(w) < _SERIES_BELOW:
         w2 = w * w
         return a, b, -w / 3.0 + w * w2 / 30.0, 0.5 - w2 / 8.0 + w2 * w2 / 144.0

@@ -32,6 +32,7 @@ from omnizen.stack.core.geometry import (
     compose_one,
     rotate_xy,
     se2_exp,
+    se2_exp_one,
     wrap_angle,
 )
 from omnizen.stack.core.robot import RobotSpec
@@ -141,6 +142,11 @@ def integrate_twist(
 
     pose (x, y, yaw) and twist [vx, vy, wz] have shape (3,) or (N, 3); dt a scalar or (N,).
     """
+    if isinstance(dt, float | int) and np.shape(pose) == (3,) and np.shape(twist_body) == (3,):
+        # One pose (a pose history extrapolating): float maths, no per-call numpy overhead.
+        vx, vy, wz = np.asarray(twist_body, dtype=np.float64).tolist()
+        x, y, yaw = np.asarray(pose, dtype=np.float64).tolist()
+        return np.array(compose_one((x, y, yaw), se2_exp_one(vx * dt, vy * dt, wz * dt)))
     d = np.asarray(twist_body, dtype=np.float64) * np.asarray(dt, dtype=np.float64)[..., None]
     return compose(pose, se2_exp(d))
 
@@ -256,8 +262,8 @@ class WheelOdometry:
 
         dphi = phi - self._last_angles
         m = self.kinematics.forward_matrix
-        dx, dy, dw = (float(v) for v in m @ dphi)  # body displacement = twist · dt
-        x, y, yaw = (float(v) for v in self._pose)
+        dx, dy, dw = (m @ dphi).tolist()  # body displacement = twist · dt
+        x, y, yaw = self._pose.tolist()
         # First-order propagation: pose' = pose ⊕ exp(M Δφ); F and G are its Jacobians in
         # the pose and in the displacement, so G·M is the one in Δφ.
         step, F, G = arc_step(yaw, dx, dy, dw)

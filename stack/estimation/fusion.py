@@ -191,8 +191,8 @@ class PoseEKF:
             self.rejected_predictions += 1
             return False
         m = self.kinematics.forward_matrix
-        dx, dy, dw = (float(v) for v in m @ dphi)
-        x, y, yaw = (float(v) for v in self._x[:3])
+        dx, dy, dw = (m @ dphi).tolist()
+        x, y, yaw = self._x[:3].tolist()
         step, F3, G3 = arc_step(yaw, dx, dy, dw)  # ∂(pose ⊕ exp d) / ∂pose and / ∂d
 
         # The twist is replaced by d / dt, so its rows of F are zero and of G are I / dt.

@@ -204,6 +204,9 @@ class MemoryNetwork:
         self._watches: list[_Watch] = []
         self._tokens: list[_Token] = []
         self._last: dict[str, tuple[bytes, bytes | None]] = {}  # latched key -> last sample
+        # key -> its subscriptions, in declaration order; rebuilt after any (un)subscribe.
+        # A put otherwise asks every subscription in turn, and there are dozens.
+        self._routes: dict[str, list[_Subscription]] = {}
         self.delivered = 0
 
     def bus(self) -> MemoryBus:
@@ -213,7 +216,9 @@ class MemoryNetwork:
         with self._lock:
             if latched:
                 self._last[key] = (payload, attachment)
-            targets = [s for s in self._subs if s.accepts(key)]
+            targets = self._routes.get(key)
+            if targets is None:
+                targets = self._routes[key] = [s for s in self._subs if s.accepts(key)]
         for sub in targets:
             self.delivered += 1
             sub.on_sample(payload, attachment)
@@ -222,6 +227,7 @@ class MemoryNetwork:
         sub = _Subscription(key, on_sample, self)
         with self._lock:
             self._subs.append(sub)
+            self._routes.clear()
             history = [v for k, v in self._last.items() if latched and _matches(key, k)]
         for payload, attachment in history:
             on_sample(payload, attachment)
@@ -250,6 +256,7 @@ class MemoryNetwork:
             for items in (self._subs, self._watches):
                 if item in items:
                     items.remove(item)  # type: ignore[arg-type]
+            self._routes.clear()
 
     def _drop_token(self, token: _Token) -> None:
         with self._lock:

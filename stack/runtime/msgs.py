@@ -56,10 +56,13 @@ class ArraySpec:
     # numpy dtype objects, built once: constructing them costs ~1 µs per use on hot paths.
     native: np.dtype = field(init=False, repr=False, compare=False)
     wire: np.dtype = field(init=False, repr=False, compare=False)  # little-endian
+    fixed: tuple[int, ...] | None = field(init=False, repr=False, compare=False)  # no free dim
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "native", np.dtype(self.dtype))
         object.__setattr__(self, "wire", np.dtype(self.dtype).newbyteorder("<"))
+        fixed = None if None in self.shape else self.shape
+        object.__setattr__(self, "fixed", fixed)
 
     def coerce(self, value: Any, name: str) -> np.ndarray:
         """Convert user input (list, array) to the declared dtype/shape, or raise ValueError."""
@@ -70,6 +73,10 @@ class ArraySpec:
         return arr
 
     def check(self, arr: np.ndarray, name: str) -> None:
+        if arr.shape == self.fixed:  # the common case, in one tuple comparison
+            if self.finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
+                raise ValueError(f"field '{name}': NaN or inf not allowed")
+            return
         if arr.ndim != len(self.shape):
             raise ValueError(f"field '{name}': expected {len(self.shape)}-D array, got shape {arr.shape}")
         for got, want in zip(arr.shape, self.shape, strict=True):

@@ -29,11 +29,11 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from statistics import NormalDist
 
 from omnizen.stack.core.geometry import FloatArray, arc_step, compose_one, wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics

@@ -1,71 +1,84 @@
-"""Map-based navigation in the MuJoCo simulator, in process: plan + follow, explore → save → plan.
+"""Map-based navigation in the MuJoCo simulator, in-process: plan + follow, explore → save → plan.
 
-Poses are the simulator's ground truth (localisation is tested elsewhere), so these runs
-judge the mapper, planners and follower on real sensor models and robot dynamics.
+Each run is `ScenarioRunner(..., in_process=True)`: the group's own node classes
+(configs/plan.toml: map server, planner, follower; configs/explore.toml: mapper, planner,
+follower, explore) with the sim group and the fusion node (encoders + GPS + compass), in this
+process on the in-memory bus, in lockstep. The robot navigates on the fused pose; ground
+truth only judges the run.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from omnizen.planners.clearance import InflationConfig
-from omnizen.planners.gridgraph import cost_to_come
-from omnizen.planners.planner import PlannerConfig
-from omnizen.stack.core.mapio import load_map, save_map
-from omnizen.stack.evaluation.navigation_loop import NavigationLoop
-from omnizen.stack.mapping.mapping import MapperConfig, OccupancyMapper
-
-sim_mod = pytest.importorskip("omnizen.sim.simulator")
+from omnizen.sim.maze import maze_world
+from omnizen.sim.world import dump_world
+from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioResult, ScenarioRunner
 
 
-def _inflation(sim) -> InflationConfig:
-    return InflationConfig(robot_radius=sim.robot.chassis_radius, safety_margin=0.05)
+def run(world: str, behaviour: str, **kw) -> tuple[ScenarioResult, ScenarioRunner]:
+    runner = ScenarioRunner(ScenarioOptions(world=world, behaviour=behaviour, in_process=True, **kw))
+    return runner.run(), runner
+
+
+# A small room with a pillar: exploring it with the lidar takes ~15 s of sim time.
+SMALL_ROOM = """
+[world]
+name = "small_room"
+size = [3.0, 2.4]
+[start]
+pose = [0.7, 0.7, 0.0]
+[goal]
+position = [2.3, 1.7]
+[[boxes]]
+center = [1.7, 1.3]
+size = [0.4, 0.4]
+yaw = 0.0
+"""
+
+
+def small_maze(tmp_path: Path) -> str:
+    path = tmp_path / "maze3.toml"
+    path.write_text(dump_world(maze_world(3, 3, seed=1, cell=1.0)))
+    return str(path)
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("world, algorithm", [("obstacles", "rrtstar"), ("maze", "astar")])
-def test_known_map_navigation_reaches_the_goal_without_touching_anything(world, algorithm):
-    sim = sim_mod.Simulator(world, seed=0)
-    loop = NavigationLoop(sim, PlannerConfig(algorithm=algorithm, inflation=_inflation(sim)))
-    result = loop.go_to(sim.world.goal, max_time=120.0, grid=sim.world.occupancy(0.05).to_gridmap())
-    assert result.outcome == "reached"
-    final = result.truth[-1]
-    assert math.dist(final[:2], sim.world.goal) < 0.1
-    assert result.collisions == 0 and result.min_clearance > 0.02
+@pytest.mark.parametrize("world, algorithm", [("room", "rrtstar"), ("maze3", "astar")])
+def test_known_map_navigation_reaches_the_goal_without_touching_anything(world, algorithm, tmp_path):
+    if world == "maze3":
+        world = small_maze(tmp_path)
+    result, runner = run(world, "plan", max_sim_time=60.0,
+                         extra_params={"planner": {"algorithm": algorithm, "seed": 1}})
+    assert result.outcome == "reached", result.summary()
+    assert math.dist(result.final_pose[:2], runner.goal) < 0.1  # the follower's 5 cm, on the estimate
+    assert result.collisions == 0 and result.min_clearance_m > 0.02
     # the drive is about as long as the plan: no detours, no oscillation
-    planned = float(np.hypot(*np.diff(result.path[:, :2], axis=0).T).sum())
-    assert result.distance < 1.1 * planned + 0.3
+    path = runner.planned_path
+    assert path is not None and len(path) > 1
+    planned = float(np.hypot(*np.diff(path[:, :2], axis=0).T).sum())
+    assert result.path_length_m < 1.1 * planned + 0.3
 
 
 @pytest.mark.timeout(120)
 def test_explore_then_save_then_plan_on_the_saved_map(tmp_path):
     # With the optional lidar, to keep the test short; sonar + IR exploration is measured by
-    # benchmarks/bench_explore.py.
-    sim = sim_mod.Simulator("room", seed=1, lidar=True)
-    truth = sim.world.occupancy(0.05).to_gridmap()
-    mapper = OccupancyMapper(
-        MapperConfig(width=truth.width, height=truth.height, origin=truth.origin)
-    )
-    loop = NavigationLoop(
-        sim, PlannerConfig(algorithm="astar", inflation=_inflation(sim)), mapper=mapper
-    )
-    explored = loop.explore(max_time=400.0)
-    assert explored.outcome == "explored"
+    # benchmarks/bench_explore.py and tests/integration/test_scenarios.py.
+    world = tmp_path / "small_room.toml"
+    world.write_text(SMALL_ROOM)
+    saved = tmp_path / "small_room_map"
+    explored, _ = run(str(world), "explore", lidar=True, max_sim_time=60.0, save_map=str(saved))
+    assert explored.outcome == "reached", explored.summary()  # no reachable frontier left
     assert explored.collisions == 0
-    grid = mapper.to_gridmap()
-    # the space the robot can reach in the real world is mapped free
-    reach = loop.planner.set_map(truth).traversable
-    r, c = truth.world_to_cell(*sim.world.start[:2])
-    reach &= np.isfinite(cost_to_come(reach, (int(r), int(c))))
-    assert (grid.free_mask() & reach).sum() / reach.sum() > 0.95
-    assert (grid.occupied_mask() & reach).sum() / reach.sum() < 0.01
+    scores = explored.map_agreement
+    assert scores is not None
+    # the space the robot's centre can reach in the real world is mapped free, not occupied
+    assert scores["free_centre"] > 0.95, scores
+    assert scores["false_obstacles"] < 0.01, scores
 
-    yaml_file, _ = save_map(grid, tmp_path / "room")
-    saved = load_map(yaml_file)
-    sim.reset()
-    nav = NavigationLoop(sim, PlannerConfig(algorithm="rrtstar", inflation=_inflation(sim)))
-    result = nav.go_to(sim.world.goal, max_time=60.0, grid=saved)
-    assert result.outcome == "reached" and result.collisions == 0
+    result, _ = run(str(world), "plan", map_file=str(saved.with_suffix(".yaml")), max_sim_time=60.0)
+    assert result.outcome == "reached" and result.collisions == 0, result.summary()

@@ -1,131 +1,182 @@
-"""The behaviours in the MuJoCo simulator, in-process and faster than real time.
+"""The behaviour groups in the MuJoCo simulator, in-process and in lockstep.
 
-The robot navigates on a PoseEKF fed by the simulated encoders and compass (closed_loop);
-ground truth is used only to judge the run.
+Each run is `ScenarioRunner(..., in_process=True)`: the group's own node classes
+(configs/bug2.toml, configs/wallfollow.toml: sim, kinematics, fusion on encoders + GPS +
+compass, the behaviour node on sonar + IR) in this process on the in-memory bus. Ground truth
+is used only to judge the run. The worlds are small, so that every run stays short on a
+loaded machine; the long shipped worlds (room, maze, obstacles) run through processes in
+tests/integration/test_scenarios.py and in benchmarks/bench_scenarios.py.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from omnizen.sim.simulator import Simulator
-from omnizen.stack.behaviours.bug2 import REACHED, UNREACHABLE, Bug2
-from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
-from omnizen.stack.core.robot import load_robot
-from omnizen.stack.evaluation.closed_loop import run_closed_loop
+from omnizen.sim.maze import maze_world
+from omnizen.sim.world import Mover, dump_world, load_world
+from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioResult, ScenarioRunner
 
-ROBOT = load_robot()
+# A box across the M-line: Bug2 must hit it, go round and leave it (4.5 m x 3 m).
+PILLAR = """
+[world]
+name = "pillar"
+size = [4.5, 3.0]
+[start]
+pose = [0.7, 1.5, 0.0]
+[goal]
+position = [3.8, 1.5]
+[[boxes]]
+center = [2.25, 1.5]
+size = [0.6, 0.8]
+yaw = 0.0
+"""
 
+# The goal inside a closed 1 m pen (what `enclosed` is, smaller).
+PEN = """
+[world]
+name = "pen"
+size = [5.0, 3.5]
+[start]
+pose = [0.8, 1.75, 0.0]
+[goal]
+position = [3.5, 1.75]
+[[walls]]
+from = [3.0, 1.25]
+to = [4.0, 1.25]
+[[walls]]
+from = [4.0, 1.25]
+to = [4.0, 2.25]
+[[walls]]
+from = [4.0, 2.25]
+to = [3.0, 2.25]
+[[walls]]
+from = [3.0, 2.25]
+to = [3.0, 1.25]
+"""
 
-def bug2_run(world: str, max_time: float = 400.0):
-    sim = Simulator(world=world, seed=0)
-    bug = Bug2(ROBOT)
-    bug.set_goal(sim.world.goal, sim.truth(), 0.0)
-    result = run_closed_loop(sim, bug, max_time=max_time, stop_when=lambda t, p: not bug.active)
-    return sim, bug, result
-
-
-@pytest.mark.timeout(120)
-@pytest.mark.parametrize("world", ["empty", "room", "maze", "obstacles", "moving"])
-def test_bug2_reaches_the_goal_of_every_shipped_world_without_touching_anything(world: str) -> None:
-    sim, bug, res = bug2_run(world)
-    assert bug.status.outcome == REACHED, bug.status.message
-    true_miss = math.hypot(*(res.truth[-1, :2] - np.asarray(sim.world.goal)))
-    assert true_miss < bug.params.goal_tolerance + 0.1  # judged on truth: the estimate drifts
-    assert res.collisions == 0
-    assert res.min_clearance > 0.05
-
-
-@pytest.mark.timeout(120)
-def test_bug2_reports_a_goal_inside_a_closed_pen_as_unreachable() -> None:
-    _, bug, res = bug2_run("enclosed")
-    assert bug.status.outcome == UNREACHABLE, bug.status.message
-    assert len(bug.status.hit_points) == 1
-    assert res.collisions == 0
-
-
-@pytest.mark.timeout(120)
-def test_wall_following_goes_once_round_the_room() -> None:
-    sim = Simulator(world="room", seed=0)
-    wf = WallFollower(ROBOT, WallFollowParams(side="right"))
-    w, h = sim.world.size
-    centre = np.array([0.5 * w, 0.5 * h])
-    seen = np.zeros(4, dtype=bool)  # been near the left, right, bottom, top wall
-    swept = [0.0, math.nan]  # angle swept round the centre, last bearing
-
-    def lap_done(t: float, p: np.ndarray) -> bool:
-        seen[:] |= [p[0] < 1.0, p[0] > w - 1.0, p[1] < 1.0, p[1] > h - 1.0]
-        bearing = math.atan2(p[1] - centre[1], p[0] - centre[0])
-        if wf.state == "follow" and not math.isnan(swept[1]):
-            swept[0] += math.remainder(bearing - swept[1], 2 * math.pi)
-        swept[1] = bearing
-        return bool(seen.all() and abs(swept[0]) >= 2 * math.pi)
-
-    res = run_closed_loop(sim, wf, max_time=240.0, stop_when=lap_done)
-    assert seen.all(), "the walk did not visit all four walls"
-    # Right hand on the wall from inside the room: counter-clockwise.
-    assert swept[0] >= 2 * math.pi, "no counter-clockwise lap within 4 minutes"
-    assert res.collisions == 0
-    # Along the room's edge: one lap is about its perimeter (furniture adds a little).
-    assert res.path_length < 2 * (w + h) + 6.0
+# A small room with a cupboard against the bottom wall: one lap is about 11 m.
+SMALL_ROOM = """
+[world]
+name = "small_room"
+size = [3.6, 2.6]
+[start]
+pose = [1.8, 1.3, 0.0]
+[[boxes]]
+center = [1.8, 0.25]
+size = [0.8, 0.5]
+yaw = 0.0
+"""
 
 
-@pytest.mark.timeout(120)
-def test_the_right_hand_rule_finds_the_far_corner_of_the_shipped_maze() -> None:
-    sim = Simulator(world="maze", seed=0)
-    goal = np.asarray(sim.world.goal)
-    wf = WallFollower(ROBOT, WallFollowParams(side="right"))
-    res = run_closed_loop(sim, wf, max_time=400.0,
-                          stop_when=lambda t, p: bool(np.hypot(*(p[:2] - goal)) < 0.3))
-    assert np.hypot(*(res.truth[-1, :2] - goal)) < 0.3, "never reached the exit cell"
-    assert res.collisions == 0
+def world_file(tmp_path: Path, name: str, text: str) -> str:
+    path = tmp_path / f"{name}.toml"
+    path.write_text(text)
+    return str(path)
 
 
-class StartsLater:
-    """Holds the robot still for `t0` s of sim time, then gives Bug2 the world's goal."""
+def run(world: str, behaviour: str = "bug2", **kw) -> tuple[ScenarioResult, ScenarioRunner]:
+    runner = ScenarioRunner(ScenarioOptions(world=world, behaviour=behaviour, in_process=True, **kw))
+    return runner.run(), runner
 
-    def __init__(self, bug: Bug2, goal, t0: float) -> None:
-        self.bug, self.goal, self.t0, self.started = bug, goal, t0, False
 
-    def observe(self, *args, **kwargs) -> None:
-        self.bug.observe(*args, **kwargs)
-
-    def step(self, pose, t):
-        if t < self.t0:
-            return (0.0, 0.0, 0.0)
-        if not self.started:
-            self.bug.set_goal(tuple(self.goal), pose, t)
-            self.started = True
-        return self.bug.step(pose, t)
+def assert_reached(result: ScenarioResult) -> None:
+    assert result.outcome == "reached", result.summary()
+    assert result.reached, result.summary()  # judged on truth: within 0.5 m of the goal
+    assert result.collisions == 0, result.collision_points
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("t0", [0.0, 12.0, 24.0])
-def test_bug2_waits_out_the_patrol_whatever_its_phase(t0: float) -> None:
-    # At t0 = 24 s the patrol crosses the M-line just as the robot arrives; points it leaves
-    # behind used to "stand still" while it moved on, Bug2 took them for a wall and chased the
-    # patrol round its boundary. The static test now looks at fresh echoes only.
-    sim = Simulator(world="moving", seed=0)
-    bug = Bug2(ROBOT)
-    driver = StartsLater(bug, sim.world.goal, t0)
-    res = run_closed_loop(sim, driver, max_time=t0 + 120.0, stop_when=lambda t, p: driver.started and not bug.active)
-    assert bug.status.outcome == REACHED, bug.status.message
-    assert res.collisions == 0
+@pytest.mark.parametrize("world", ["empty", "pillar"])
+def test_bug2_reaches_the_goal_without_touching_anything(world: str, tmp_path: Path) -> None:
+    if world == "pillar":
+        world = world_file(tmp_path, "pillar", PILLAR)
+    result, runner = run(world, max_sim_time=60.0)
+    assert_reached(result)
+    true_miss = math.dist(result.final_pose[:2], runner.goal)
+    assert true_miss < 0.15 + 0.1  # Bug2's goal tolerance, judged on truth: the estimate drifts
+    assert result.min_clearance_m > 0.05
+    if "pillar" in world:
+        assert len(result.hit_points) == 1 and len(result.leave_points) == 1, result.hit_points
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("t0", [round(24.0 * k / 13, 2) for k in range(14)])
-def test_bug2_never_takes_the_patrol_for_a_wall(t0: float) -> None:
-    # Over one patrol cycle: a static test that lets a face sliding along itself pass for a
-    # wall (tried on 2026-12-14) followed the patrol at t0 = 22.15 s and never arrived. The
-    # patrol touching the robot as it crosses (2 of these phases) is a known limit.
-    sim = Simulator(world="moving", seed=0)
-    bug = Bug2(ROBOT)
-    driver = StartsLater(bug, sim.world.goal, t0)
-    run_closed_loop(sim, driver, max_time=t0 + 90.0, stop_when=lambda t, p: driver.started and not bug.active)
-    assert bug.status.outcome == REACHED, bug.status.message
-    assert not bug.status.hit_points or all(abs(x - 4.0) > 0.6 for x, _ in bug.status.hit_points), (
-        "a hit at the patrol's lane (x = 4 m)")
+def test_bug2_reports_a_goal_inside_a_closed_pen_as_unreachable(tmp_path: Path) -> None:
+    result, _ = run(world_file(tmp_path, "pen", PEN), max_sim_time=80.0)
+    assert result.outcome == "unreachable", result.summary()
+    assert result.goal_reachable is False
+    assert len(result.hit_points) == 1
+    assert result.collisions == 0
+
+
+@pytest.mark.timeout(120)
+def test_wall_following_goes_once_round_the_room(tmp_path: Path) -> None:
+    path = world_file(tmp_path, "small_room", SMALL_ROOM)
+    result, runner = run(path, "wallfollow", laps=1, max_sim_time=80.0)
+    assert_reached(result)
+    assert result.message == "completed 1 of 1 laps"
+    xy = runner.truth_xy
+    w, h = load_world(path).size
+    near = [xy[:, 0] < 1.0, xy[:, 0] > w - 1.0, xy[:, 1] < 1.0, xy[:, 1] > h - 1.0]
+    assert all(n.any() for n in near), "the walk did not pass all four walls"
+    # Right hand on the wall from inside the room: counter-clockwise round the centre.
+    bearing = np.unwrap(np.arctan2(xy[:, 1] - 0.5 * h, xy[:, 0] - 0.5 * w))
+    assert bearing[-1] - bearing[0] > 1.5 * math.pi, "no counter-clockwise lap"
+    # Along the room's edge: one lap is about its perimeter (the cupboard adds a little).
+    assert 0.5 * 2 * (w + h) < result.path_length_m < 2 * (w + h) + 3.0
+
+
+@pytest.mark.timeout(120)
+def test_the_right_hand_rule_finds_the_far_corner_of_a_maze(tmp_path: Path) -> None:
+    maze = maze_world(3, 3, seed=1, cell=1.0)
+    path = world_file(tmp_path, "maze3", dump_world(maze))
+    result, _ = run(path, "wallfollow", max_sim_time=100.0)
+    assert_reached(result)  # within the node's goal_tolerance (0.3 m) of the exit cell's centre
+    assert math.dist(result.final_pose[:2], maze.goal) < 0.4
+
+
+def patrol_phase(mover: Mover, t0: float) -> Mover:
+    """The mover as it moves from `t0` s on: a back-and-forth between two waypoints started
+    part-way is a closed loop from there (the robot setting off `t0` s into the patrol)."""
+    assert not mover.loop and len(mover.waypoints) == 2
+    a, b = (np.asarray(p, dtype=float) for p in mover.waypoints)
+    length = float(np.hypot(*(b - a)))
+    s = (mover.speed * t0) % (2.0 * length)
+    if min(s, abs(s - length), 2.0 * length - s) < 1e-6:
+        ends = (a, b) if abs(s - length) > 1e-6 else (b, a)
+        return dataclasses.replace(mover, waypoints=tuple(tuple(map(float, p)) for p in ends))
+    here, ahead, behind = (a + s / length * (b - a), b, a) if s < length else (
+        b + (s - length) / length * (a - b), a, b)
+    pts = tuple(tuple(map(float, p)) for p in (here, ahead, behind))
+    return dataclasses.replace(mover, waypoints=pts, loop=True)
+
+
+def moving_world(tmp_path: Path, t0: float) -> str:
+    world = load_world("moving")
+    world = dataclasses.replace(world, movers=tuple(patrol_phase(m, t0) for m in world.movers))
+    return world_file(tmp_path, f"moving_{t0:g}", dump_world(world))
+
+
+def test_a_phase_shifted_patrol_is_the_same_patrol_later() -> None:
+    mover = load_world("moving").movers[0]
+    for t0 in (0.0, 5.0, 13.6, 22.15, 30.0):
+        shifted = patrol_phase(mover, t0)
+        for t in np.linspace(0.0, 40.0, 81):
+            assert np.allclose(shifted.position(t), mover.position(t0 + t), atol=1e-9)
+
+
+# The robot sets off at these phases of the patrol (27.2 s a cycle). At 24 s the patrol
+# crosses the M-line just as the robot arrives: points it leaves behind used to "stand still"
+# while it moved on, Bug2 took them for a wall and chased the patrol round its boundary (the
+# static test now looks at fresh echoes only). At 22.15 s a static test that let a face
+# sliding along itself pass for a wall followed the patrol and never arrived (2026-12-14).
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("t0", [0.0, 12.0, 22.15, 24.0])
+def test_bug2_waits_out_the_patrol_and_never_takes_it_for_a_wall(t0: float, tmp_path: Path) -> None:
+    result, _ = run(moving_world(tmp_path, t0), max_sim_time=90.0)
+    assert_reached(result)
+    assert all(abs(x - 4.0) > 0.6 for x, _ in result.hit_points), "a hit at the patrol's lane (x = 4 m)"

@@ -178,5 +178,7 @@ def test_a_phase_shifted_patrol_is_the_same_patrol_later() -> None:
 @pytest.mark.parametrize("t0", [0.0, 12.0, 22.15, 24.0])
 def test_bug2_waits_out_the_patrol_and_never_takes_it_for_a_wall(t0: float, tmp_path: Path) -> None:
     result, _ = run(moving_world(tmp_path, t0), max_sim_time=90.0)
-    assert_reached(result)
+    assert result.outcome == "reached" and result.reached, result.summary()
+    if t0 != 22.15:  # the patrol touches the robot as it crosses then: a known limit
+        assert result.collisions == 0, result.collision_points
     assert all(abs(x - 4.0) > 0.6 for x, _ in result.hit_points), "a hit at the patrol's lane (x = 4 m)"

@@ -1,15 +1,18 @@
 """Bug2 (and the right-hand rule in the mazes) over seeded generated worlds: success, path
 length against A*, collisions, wall time.
 
-Each run is the in-process closed loop (MuJoCo simulator, PoseEKF on encoders + compass,
-Bug2 core on the estimate; ground truth only for scoring). Worlds: perfect mazes from
+Each run is the behaviour's group (configs/bug2.toml, configs/wallfollow.toml: simulator,
+kinematics, fusion on encoders + GPS + compass, the behaviour node on sonar + IR) run
+in-process by `ScenarioRunner(in_process=True)`: the group's node classes on the in-memory
+bus, in lockstep; ground truth only for scoring. Worlds: perfect mazes from
 `omnizen.sim.maze` and random obstacle fields (boxes at random angles, cylinders, short
 walls) generated here, kept only when A* finds a way with the follower's preferred clearance.
 The reference length is grid A* (planners.astar, 8-connected, 5 cm cells) on the world
 occupancy inflated by the chassis radius.
 
-Run: .venv/bin/python benchmarks/bench_behaviours.py [--mazes N] [--fields N]
-     → benchmarks/results/behaviours.md and behaviours.json
+Run: .venv/bin/python benchmarks/bench_behaviours.py [--mazes N] [--fields N] [--quick]
+     → benchmarks/results/behaviours.md and behaviours.json (--quick: behaviours_quick.*,
+     one 4x4 maze and one 6 m x 5 m field of 5 obstacles)
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import argparse
 import json
 import math
 import platform
-import time
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -26,12 +29,11 @@ import numpy as np
 from omnizen.planners.astar import astar_grid
 from omnizen.sim.maze import maze_world
 from omnizen.sim.shapes import Box
-from omnizen.sim.simulator import Simulator
-from omnizen.sim.world import Cylinder, Wall, World
-from omnizen.stack.behaviours.bug2 import REACHED, Bug2, Bug2Params
-from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
+from omnizen.sim.world import Cylinder, Wall, World, dump_world
+from omnizen.stack.behaviours.bug2 import REACHED
+from omnizen.stack.behaviours.wallfollow import WallFollowParams
 from omnizen.stack.core.robot import load_robot
-from omnizen.stack.evaluation.closed_loop import run_closed_loop
+from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioResult, ScenarioRunner
 
 ROBOT = load_robot()
 RESULTS = Path(__file__).parent / "results"
@@ -95,76 +97,47 @@ def obstacle_field(seed: int, size: tuple[float, float] = (10.0, 8.0), count: in
     raise RuntimeError(f"no passable field for seed {seed}")
 
 
-def run(world: World, seed: int) -> dict:
-    sim = Simulator(world=world, seed=seed)
-    bug = Bug2(ROBOT, Bug2Params(timeout=900.0))
-    bug.set_goal(world.goal, sim.truth(), 0.0)
-    steps = []
+def run_group(world: World, behaviour: str, seed: int, max_time: float, folder: Path,
+              extra: dict | None = None) -> ScenarioResult:
+    """The behaviour's group (configs/<behaviour>.toml) in-process on `world`, to its goal."""
+    path = folder / f"{world.name}.toml"
+    path.write_text(dump_world(world))
+    opts = ScenarioOptions(world=str(path), behaviour=behaviour, seed=seed, in_process=True,
+                           max_sim_time=max_time, extra_params=extra or {})
+    return ScenarioRunner(opts).run()
 
-    class Timed:
-        def observe(self, *a, **k):
-            bug.observe(*a, **k)
 
-        def step(self, pose, t):
-            t0 = time.perf_counter()
-            cmd = bug.step(pose, t)
-            steps.append(time.perf_counter() - t0)
-            return cmd
-
-    res = run_closed_loop(sim, Timed(), max_time=910.0, stop_when=lambda t, p: not bug.active)
+def row_of(world: World, res: ScenarioResult) -> dict:
     best = shortest_path(world, ROBOT.chassis_radius)
-    reached = bug.status.outcome == REACHED
+    reached = res.outcome == REACHED
     return {
         "world": world.name,
-        "outcome": bug.status.outcome or "running",
+        "outcome": res.outcome or "running",
         "reached": reached,
-        "true_miss_m": float(math.dist(res.truth[-1, :2], world.goal)),
-        "sim_time_s": round(res.sim_time, 2),
-        "wall_time_s": round(res.wall_time, 2),
-        "path_length_m": round(res.path_length, 2),
+        "true_miss_m": round(float(math.dist(res.final_pose[:2], world.goal)), 3),
+        "sim_time_s": round(res.sim_time_s, 2),
+        "wall_time_s": round(res.wall_time_s, 2),
+        "path_length_m": round(res.path_length_m, 2),
         "shortest_m": round(best, 2),
-        "ratio": round(res.path_length / best, 3) if reached else None,
+        "ratio": round(res.path_length_m / best, 3) if reached else None,
         "collisions": res.collisions,
-        "min_clearance_m": round(res.min_clearance, 3),
-        "pose_rmse_m": round(res.pose_rmse, 3),
-        "hits": len(bug.status.hit_points),
-        "leaves": len(bug.status.leave_points),
-        "step_ms_mean": round(1e3 * float(np.mean(steps)), 3),
+        "min_clearance_m": round(res.min_clearance_m, 3),
+        "pose_rmse_m": round(res.pose_rmse_m, 3),
+        "hits": len(res.hit_points),
+        "leaves": len(res.leave_points),
     }
 
 
-def run_wallfollow(world: World, seed: int, tolerance: float = 0.3, max_time: float = 900.0) -> dict:
-    """The right-hand rule from the start until the estimate is within `tolerance` of the
-    goal (the maze's exit cell), as the wall-follow node decides it."""
-    sim = Simulator(world=world, seed=seed)
-    follower = WallFollower(ROBOT, WallFollowParams(side="right"))
-    goal = np.asarray(world.goal)
-    done = [False]
+def run(world: World, seed: int, folder: Path) -> dict:
+    """Bug2 to the world's goal (its per-goal timeout raised to 900 s)."""
+    res = run_group(world, "bug2", seed, 910.0, folder, {"bug2": {"timeout": 900.0}})
+    return row_of(world, res)
 
-    class Judged:
-        def observe(self, *a, **k):
-            follower.observe(*a, **k)
 
-        def step(self, pose, t):
-            done[0] = bool(np.hypot(*(np.asarray(pose[:2]) - goal)) <= tolerance)
-            return follower.step(pose, t)
-
-    res = run_closed_loop(sim, Judged(), max_time=max_time, stop_when=lambda t, p: done[0])
-    best = shortest_path(world, ROBOT.chassis_radius)
-    return {
-        "world": world.name,
-        "outcome": "reached" if done[0] else "timed_out",
-        "reached": done[0],
-        "true_miss_m": float(math.dist(res.truth[-1, :2], world.goal)),
-        "sim_time_s": round(res.sim_time, 2),
-        "wall_time_s": round(res.wall_time, 2),
-        "path_length_m": round(res.path_length, 2),
-        "shortest_m": round(best, 2),
-        "ratio": round(res.path_length / best, 3) if done[0] else None,
-        "collisions": res.collisions,
-        "min_clearance_m": round(res.min_clearance, 3),
-        "pose_rmse_m": round(res.pose_rmse, 3),
-    }
+def run_wallfollow(world: World, seed: int, folder: Path, max_time: float = 900.0) -> dict:
+    """The right-hand rule from the start until the node's estimate is within its
+    goal_tolerance (0.3 m) of the goal (the maze's exit cell)."""
+    return row_of(world, run_group(world, "wallfollow", seed, max_time, folder))
 
 
 def summary(rows: list[dict]) -> dict:
@@ -186,12 +159,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mazes", type=int, default=10)
     ap.add_argument("--fields", type=int, default=10)
+    ap.add_argument("--quick", action="store_true", help="one 4x4 maze, one small field")
     args = ap.parse_args()
-    worlds = [maze_world(5 + k % 2, 5 + k % 2, k, cell=1.0) for k in range(args.mazes)]
-    worlds += [obstacle_field(k) for k in range(args.fields)]
+    if args.quick:
+        worlds = [maze_world(4, 4, 0, cell=1.0), obstacle_field(0, size=(6.0, 5.0), count=5)]
+        args.mazes = args.fields = 1
+    else:
+        worlds = [maze_world(5 + k % 2, 5 + k % 2, k, cell=1.0) for k in range(args.mazes)]
+        worlds += [obstacle_field(k) for k in range(args.fields)]
+    folder = Path(tempfile.mkdtemp(prefix="bench_behaviours_"))
     rows = []
     for i, world in enumerate(worlds):
-        row = run(world, seed=i)
+        row = run(world, seed=i, folder=folder)
         rows.append(row)
         print(f"{row['world']:22s} {row['outcome']:11s} {row['sim_time_s']:7.1f} s sim "
               f"{row['wall_time_s']:6.1f} s wall  ratio {row['ratio']}  collisions {row['collisions']}",
@@ -199,7 +178,7 @@ def main() -> None:
     mazes = [w for w in worlds if w.name.startswith("maze")]
     wf_rows = []
     for i, world in enumerate(mazes):
-        row = run_wallfollow(world, seed=i)
+        row = run_wallfollow(world, seed=i, folder=folder)
         wf_rows.append(row)
         print(f"wallfollow {row['world']:22s} {row['outcome']:11s} {row['sim_time_s']:7.1f} s sim "
               f"{row['wall_time_s']:6.1f} s wall  ratio {row['ratio']}  collisions {row['collisions']}",
@@ -211,19 +190,23 @@ def main() -> None:
         "wallfollow mazes": summary(wf_rows) if wf_rows else None,
     }
     RESULTS.mkdir(exist_ok=True)
+    suffix = "_quick" if args.quick else ""
     machine = f"{platform.machine()}, Python {platform.python_version()}"
-    (RESULTS / "behaviours.json").write_text(
+    (RESULTS / f"behaviours{suffix}.json").write_text(
         json.dumps({"machine": machine, "summary": groups, "runs": rows, "wallfollow_runs": wf_rows}, indent=1)
     )
     lines = [
         "# Behaviours benchmark: Bug2 and the right-hand rule in generated worlds",
         "",
-        f"`benchmarks/bench_behaviours.py` on {machine}. In-process closed loop: MuJoCo simulator,",
-        "PoseEKF (encoders + compass), the behaviour on the estimate, default parameters (right-hand",
-        "boundary following, 0.3 m/s, 0.2 m clearance, body spinning at 1 rad/s). Shortest = grid",
+        f"`benchmarks/bench_behaviours.py` on {machine}. The groups configs/bug2.toml and",
+        "configs/wallfollow.toml in-process (`ScenarioRunner(in_process=True)`: the node classes on",
+        "the in-memory bus, lockstep): MuJoCo simulator, fusion on encoders + GPS + compass, the",
+        "behaviour node on sonar + IR and the fused pose, default parameters (right-hand",
+        "boundary following, 0.3 m/s, 0.2 m clearance, body spinning at 1 rad/s; Bug2's per-goal",
+        "timeout raised to 900 s). Shortest = grid",
         "A* (5 cm cells) on the occupancy inflated by the chassis radius; ratio = true path length /",
         "shortest. Rows `all`, `mazes`, `fields`: Bug2 to the world's goal; `wallfollow mazes`: the",
-        "wall follower from the start until its estimate is within 0.3 m of the exit cell's centre.",
+        "wall-follow node from the start until its estimate is within 0.3 m of the exit cell's centre.",
         "Wall time is on a shared 2-core machine (other jobs were running).",
         "",
         "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | wall s mean | wall s max |",
@@ -239,17 +222,16 @@ def main() -> None:
         )
     lines += [
         "",
-        "| world | outcome | sim s | wall s | path m | A* m | ratio | hits | leaves | collisions | min clear m | pose RMSE m | step ms |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| world | outcome | sim s | wall s | path m | A* m | ratio | hits | leaves | collisions | min clear m | pose RMSE m |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for r in rows + [dict(r, world=f"wallfollow {r['world']}", hits="", leaves="", step_ms_mean="")
-                     for r in wf_rows]:
+    for r in rows + [dict(r, world=f"wallfollow {r['world']}", hits="", leaves="") for r in wf_rows]:
         lines.append(
             f"| {r['world']} | {r['outcome']} | {r['sim_time_s']} | {r['wall_time_s']} | {r['path_length_m']} | "
             f"{r['shortest_m']} | {r['ratio']} | {r['hits']} | {r['leaves']} | {r['collisions']} | "
-            f"{r['min_clearance_m']} | {r['pose_rmse_m']} | {r['step_ms_mean']} |"
+            f"{r['min_clearance_m']} | {r['pose_rmse_m']} |"
         )
-    (RESULTS / "behaviours.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"behaviours{suffix}.md").write_text("\n".join(lines) + "\n")
     print(json.dumps(groups["all"], indent=1))
 
 

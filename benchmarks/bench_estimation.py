@@ -6,12 +6,16 @@
    stream, so the lidar changes nothing else) drives for `duration` s of sim time along a
    depth-first tour of the maze's cells, steered by the project's PathFollower on the true
    pose (the driver is part of the test rig: no estimator sees the truth).
-2. Replay the recording through each estimator, sampling every one at the truth's 50 Hz:
-   raw wheel odometry (WheelOdometry), EKF with the compass, EKF with compass and GPS, MCL
-   with sonar + IR, MCL with the lidar (both tracking from the known start pose), and global
-   localization from a uniform prior (lidar; sonar + IR). MCL runs through TimedLocalizer
-   exactly as the node does (odom/wheel odometry, updates at 10 Hz).
-3. Time per MCL update (the updates that ran) at 500 and 2000 particles, fixed size.
+2. Replay the recording, as the simulator node's messages (`clock`, then `sensors/*`), on an
+   in-memory bus (omnizen.stack.runtime.bus.MemoryNetwork) to the node classes the groups
+   launch, sampling each one's newest output at the truth's 50 Hz: the kinematics node's
+   wheel odometry (`odom/wheel`), the fusion node's EKF (`state/pose`) on encoders + compass
+   and on encoders + compass + GPS, the localization node's MCL (`state/pose_map`, odometry
+   from a kinematics node on the same bus, updates at 10 Hz) with sonar + IR and with the
+   lidar (both tracking from the known start pose), and its global localization from a
+   uniform prior (lidar; sonar + IR).
+3. Time per MCL update (the localization node's updates that ran, timed around its own
+   TimedLocalizer) at 500 and 2000 particles, fixed size.
 
 Writes benchmarks/results/estimation.md, estimation.json and estimation.png.
 Targets: EKF RMSE < ½ raw odometry's; MCL + lidar RMSE ≤ 5 cm; global localization
@@ -22,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import platform
 import time
@@ -36,17 +41,21 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 
 from omnizen.sim.plot import plot_trajectory, plot_world  # noqa: E402
+from omnizen.sim.sim_node import TOPICS, to_message  # noqa: E402
 from omnizen.sim.simulator import Simulator  # noqa: E402
-from omnizen.stack.core.geometry import wrap_angle  # noqa: E402
+from omnizen.stack.core.geometry import compose, wrap_angle  # noqa: E402
 from omnizen.stack.core.gridmap import GridMap  # noqa: E402
-from omnizen.stack.core.kinematics import OmniKinematics, WheelOdometry  # noqa: E402
+from omnizen.stack.core.kinematics import OmniKinematics  # noqa: E402
 from omnizen.stack.core.robot import RobotSpec, load_robot  # noqa: E402
-from omnizen.stack.estimation.fusion import PoseEKF  # noqa: E402
-from omnizen.stack.estimation.likelihood import Beams  # noqa: E402
-from omnizen.stack.estimation.localization import MCLParams, MonteCarloLocalizer, TimedLocalizer  # noqa: E402
-from omnizen.stack.estimation.localization_node import default_models  # noqa: E402
+from omnizen.stack.estimation.fusion_node import FusionNode  # noqa: E402
+from omnizen.stack.estimation.localization import TimedLocalizer  # noqa: E402
+from omnizen.stack.estimation.localization_node import LocalizationNode  # noqa: E402
 from omnizen.stack.mapping.map_server_node import world_map  # noqa: E402
 from omnizen.stack.motion.follower import FollowerConfig, PathFollower  # noqa: E402
+from omnizen.stack.motion.kinematics_node import KinematicsNode  # noqa: E402
+from omnizen.stack.runtime import msgs  # noqa: E402
+from omnizen.stack.runtime.bus import MemoryNetwork  # noqa: E402
+from omnizen.stack.runtime.node import Node  # noqa: E402
 
 RESULTS = Path(__file__).parent / "results"
 WORLD = "maze"
@@ -146,131 +155,130 @@ class Track:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def replay(
-    rec: Recording, name: str, on: Callable[[str, Any], None], pose: Callable[[], Any]
-) -> Track:
-    """Feed every reading to `on`, sampling `pose()` at each truth stamp."""
+class Replay(Node):
+    """Plays a recording onto an in-memory bus: `clock`, then the readings of that stamp as
+    the simulator node publishes them (`sim_node.to_message`), the map latched on `map`;
+    keeps the newest message of each topic it is asked to watch."""
+
+    def __init__(self, network: MemoryNetwork, grid: GridMap, watch: tuple[str, ...]) -> None:
+        super().__init__("replay", bus=network.bus(), use_sim_time=True)
+        self.clock_pub = self.publisher("clock", msgs.Clock)
+        self.pubs = {name: self.publisher(topic, frame=frame) for name, (topic, frame) in TOPICS.items()
+                     if topic.startswith("sensors/")}
+        self.map_pub = self.publisher("map", msgs.OccupancyGrid, frame="map", latched=True)
+        self.map_pub.publish(grid.to_msg())
+        self.latest: dict[str, Any] = {}
+        for topic in watch:
+            self.subscribe(topic, lambda m, topic=topic: self.latest.__setitem__(topic, m))
+
+    def play(self, rec: Recording, sample: Callable[[], None]) -> None:
+        """Publish every reading; call `sample()` at each truth stamp."""
+        last = -math.inf
+        for sensor, r in rec.readings:
+            if r.stamp > last:
+                last = r.stamp
+                self.clock_pub.publish(msgs.Clock(time=r.stamp), stamp=r.stamp)
+            if sensor == "truth":
+                sample()
+            elif sensor in self.pubs:
+                self.pubs[sensor].publish(to_message(r), stamp=r.stamp)
+
+
+def play(rec: Recording, grid: GridMap, net: MemoryNetwork, topic: str,
+         to_world: Callable[[np.ndarray], np.ndarray] = lambda p: p,
+         on_map: Callable[[], None] | None = None) -> np.ndarray:
+    """Replay the recording to the nodes on `net`, sampling the newest `topic` output at every
+    truth stamp (mapped into the world frame by `to_world`); `on_map()` runs once the map is
+    out, before the first reading."""
+    player = Replay(net, grid, (topic,))
+    if on_map is not None:
+        on_map()
     out = np.full((len(rec.truth_t), 3), np.nan)
-    k = 0
-    for sensor, r in rec.readings:
-        if sensor == "truth":
-            p = pose()
-            if p is not None:
-                out[k] = p
-            k += 1
-        else:
-            on(sensor, r)
-    return Track(name, out)
+    k = [0]
+
+    def sample() -> None:
+        msg = player.latest.get(topic)
+        if msg is not None:
+            out[k[0]] = to_world(np.asarray(msg.pose, dtype=float))
+        k[0] += 1
+
+    try:
+        player.play(rec, sample)
+    finally:
+        player.close()
+    return out
 
 
-def run_odometry(rec: Recording, kin: OmniKinematics) -> Track:
-    odo = WheelOdometry(kin, pose=rec.start)
+def run_odometry(rec: Recording, grid: GridMap) -> Track:
+    """The kinematics node's `odom/wheel` (wheel odometry from the odom origin), placed on the
+    known start pose."""
+    net = MemoryNetwork()
+    with KinematicsNode(bus=net.bus(), use_sim_time=True):
+        poses = play(rec, grid, net, "odom/wheel", lambda p: compose(rec.start, p))
+    return Track("wheel odometry", poses)
 
-    def on(sensor: str, r: Any) -> None:
-        if sensor == "encoders":
-            odo.update(r.stamp, r.angles)
 
-    return replay(rec, "wheel odometry", on, lambda: odo.pose)
+def run_ekf(rec: Recording, grid: GridMap, use_gps: bool) -> Track:
+    """The fusion node's `state/pose`: heading from the first compass reading, position from the
+    first fix with GPS, otherwise the odom origin (placed here on the known start)."""
+    shift = np.zeros(3) if use_gps else np.array([rec.start[0], rec.start[1], 0.0])
+    net = MemoryNetwork()
+    with FusionNode(bus=net.bus(), use_sim_time=True, params={"use_gps": use_gps}) as node:
+        poses = play(rec, grid, net, "state/pose", lambda p: p + shift)
+        extra = {s: vars(st).copy() for s, st in node.ekf.stats.items()}
+    return Track("EKF odom+compass+GPS" if use_gps else "EKF odom+compass", poses, extra=extra)
 
 
-def run_ekf(rec: Recording, spec: Any, use_gps: bool) -> Track:
-    ekf = PoseEKF.from_robot(spec)
-    first_compass = next(r for s, r in rec.readings if s == "compass")
-    first_gps = next(r for s, r in rec.readings if s == "gps")
-    # as FusionNode: heading from the first compass reading, position from the first fix
-    # with GPS, otherwise the known start
-    xy = (first_gps.x, first_gps.y) if use_gps else tuple(rec.start[:2])
-    cov = np.diag([1e-6, 1e-6, first_compass.variance])
-    if use_gps:
-        cov[:2, :2] = first_gps.covariance
-    ekf.reset((xy[0], xy[1], first_compass.yaw), cov)
-    last: list[Any] = [None]
+class TimedUpdates:
+    """The localization node's own TimedLocalizer, each filter update that ran timed (ms)."""
 
-    def on(sensor: str, r: Any) -> None:
-        if sensor == "encoders":
-            if last[0] is not None and r.stamp > last[0].stamp:
-                ekf.predict_wheels(r.angles - last[0].angles, r.stamp - last[0].stamp)
-            last[0] = r
-        elif sensor == "compass":
-            ekf.update_compass(r.yaw, r.variance)
-        elif sensor == "gps" and use_gps:
-            ekf.update_gps([r.x, r.y], r.covariance)
+    def __init__(self, inner: TimedLocalizer, times: list[float]) -> None:
+        self.inner, self.times = inner, times
 
-    track = replay(
-        rec, "EKF odom+compass+GPS" if use_gps else "EKF odom+compass", on, lambda: ekf.pose
-    )
-    track.extra = {s: vars(st).copy() for s, st in ekf.stats.items()}
-    return track
+    def step(self) -> bool:
+        t0 = time.perf_counter()
+        ran = self.inner.step()
+        if ran:
+            self.times.append(1e3 * (time.perf_counter() - t0))
+        return bool(ran)
+
+    def __getattr__(self, attr: str) -> Any:
+        return getattr(self.inner, attr)
 
 
 def run_mcl(
     rec: Recording,
-    spec: Any,
     grid: GridMap,
     name: str,
     sensors: tuple[str, ...],
-    params: MCLParams,
+    params: dict[str, Any],
     init_pose: np.ndarray | None,
 ) -> Track:
-    kin = OmniKinematics.from_robot(spec)
-    odo = WheelOdometry(kin)  # odom/wheel: starts at the odom origin
-    mcl = MonteCarloLocalizer(grid, params)
+    """The localization node's `state/pose_map` (map on `map`, odom/wheel from a kinematics
+    node on the same bus, updates at UPDATE_RATE), tracking from `init_pose` or global."""
+    net = MemoryNetwork()
+    p = dict(params, use_sonar="sonar" in sensors, use_ir="ir" in sensors, use_lidar="scan" in sensors,
+             update_rate=UPDATE_RATE)
     if init_pose is not None:
-        mcl.init_pose(init_pose, np.diag([0.1**2, 0.1**2, 0.1**2]))
-    timed = TimedLocalizer(mcl)
-    models = default_models(spec)
+        p.update(init="pose", initial_pose=[float(v) for v in init_pose], initial_std=[0.1, 0.1, 0.1])
     times: list[float] = []
-    next_update = [0.0]
-    lidar_beams = 60
+    with KinematicsNode(bus=net.bus(), use_sim_time=True), \
+            LocalizationNode(bus=net.bus(), use_sim_time=True, params=p) as loc:
 
-    def on(sensor: str, r: Any) -> None:
-        if sensor == "encoders":
-            odo.update(r.stamp, r.angles)
-            timed.add_odom(r.stamp, odo.pose)
-            if r.stamp >= next_update[0]:
-                next_update[0] += 1.0 / UPDATE_RATE
-                t0 = time.perf_counter()
-                if timed.step():
-                    times.append(1e3 * (time.perf_counter() - t0))
-        elif sensor in sensors and sensor in ("sonar", "ir"):
-            ring = spec.sonar if sensor == "sonar" else spec.ir
-            beams = Beams.from_ring(
-                r.ranges,
-                r.valid,
-                r.yaw,
-                ring.mount_radius,
-                r.min_range,
-                r.max_range,
-                r.cone,
-                models[sensor],
-            )
-            timed.add_beams(sensor, r.stamp, beams)
-        elif sensor == "scan" and "scan" in sensors:
-            beams = Beams.from_scan(
-                r.angle_min,
-                r.angle_increment,
-                r.ranges,
-                r.range_min,
-                r.range_max,
-                models["scan"],
-                lidar_beams,
-            )
-            timed.add_beams("scan", r.stamp, beams)
+        def time_updates() -> None:  # the node made its localizer on the map: time its updates
+            assert loc.timed is not None
+            loc.timed = TimedUpdates(loc.timed, times)  # type: ignore[assignment]
 
-    def pose() -> Any:
-        now = timed.current()
-        return None if now is None else now[1]
-
-    track = replay(rec, name, on, pose)
-    track.update_ms = times
-    track.extra = {
+        poses = play(rec, grid, net, "state/pose_map", on_map=time_updates)
+        timed = loc.timed.inner  # type: ignore[union-attr]
+    mcl = timed.mcl
+    return Track(name, poses, update_ms=times, extra={
         "updates": mcl.updates,
         "resamples": mcl.resamples,
         "injected": mcl.injected,
         "final_particles": len(mcl.particles),
         "stale": timed.stale,
-    }
-    return track
+    })
 
 
 # -- metrics ---------------------------------------------------------------------------------
@@ -338,22 +346,19 @@ def miscalibrated(spec: RobotSpec) -> RobotSpec:
 def evaluate(
     rec: Recording, spec: RobotSpec, grid: GridMap, seed: int
 ) -> tuple[dict[str, Any], list[Track]]:
-    kin = OmniKinematics.from_robot(spec)
-    p = MCLParams(clearance=0.8 * spec.chassis_radius, seed=seed)
+    p: dict[str, Any] = {"clearance": 0.8 * spec.chassis_radius, "seed": seed}
     tracks = [
-        run_odometry(rec, kin),
-        run_ekf(rec, spec, use_gps=False),
-        run_ekf(rec, spec, use_gps=True),
-        run_mcl(rec, spec, grid, "MCL sonar+IR", ("sonar", "ir"), p, rec.start),
-        run_mcl(rec, spec, grid, "MCL lidar", ("scan",), p, rec.start),
+        run_odometry(rec, grid),
+        run_ekf(rec, grid, use_gps=False),
+        run_ekf(rec, grid, use_gps=True),
+        run_mcl(rec, grid, "MCL sonar+IR", ("sonar", "ir"), p, rec.start),
+        run_mcl(rec, grid, "MCL lidar", ("scan",), p, rec.start),
     ]
     rows = {t.name: metrics(t, rec) | {"extra": t.extra} for t in tracks}
     for label, sensors in (("lidar", ("scan",)), ("sonar+IR", ("sonar", "ir"))):
         runs = []
         for s in range(GLOBAL_SEEDS):
-            t = run_mcl(
-                rec, spec, grid, f"MCL {label}, global", sensors, replace(p, seed=seed + s), None
-            )
+            t = run_mcl(rec, grid, f"MCL {label}, global", sensors, dict(p, seed=seed + s), None)
             runs.append(metrics(t, rec) | {"extra": t.extra})
             if s == 0:
                 tracks.append(t)
@@ -367,14 +372,9 @@ def time_updates(
     timing: dict[str, dict[str, float]] = {}
     for n in (500, 2000):
         for label, sensors in (("lidar", ("scan",)), ("sonar+IR", ("sonar", "ir"))):
-            p = MCLParams(
-                particles=n,
-                max_particles=n,
-                adaptive=False,
-                clearance=0.8 * spec.chassis_radius,
-                seed=seed,
-            )
-            t = run_mcl(rec, spec, grid, f"{label} {n}", sensors, p, rec.start)
+            p = {"particles": n, "max_particles": n, "adaptive": False,
+                 "clearance": 0.8 * spec.chassis_radius, "seed": seed}
+            t = run_mcl(rec, grid, f"{label} {n}", sensors, p, rec.start)
             timing[f"{label}, {n} particles"] = {
                 "mean_ms": float(np.mean(t.update_ms)),
                 "p95_ms": float(np.percentile(t.update_ms, 95)),

@@ -16,35 +16,11 @@ import numpy as np
 import pytest
 
 from omnizen.sim.maze import maze_world
-from omnizen.sim.world import dump_world
-from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioResult, ScenarioRunner
-
-
-def run(world: str, behaviour: str, **kw) -> tuple[ScenarioResult, ScenarioRunner]:
-    runner = ScenarioRunner(ScenarioOptions(world=world, behaviour=behaviour, in_process=True, **kw))
-    return runner.run(), runner
-
-
-# A small room with a pillar: exploring it with the lidar takes ~15 s of sim time.
-SMALL_ROOM = """
-[world]
-name = "small_room"
-size = [3.0, 2.4]
-[start]
-pose = [0.7, 0.7, 0.0]
-[goal]
-position = [2.3, 1.7]
-[[boxes]]
-center = [1.7, 1.3]
-size = [0.4, 0.4]
-yaw = 0.0
-"""
+from tests.stack.sim_worlds import run, small_world, world_file
 
 
 def small_maze(tmp_path: Path) -> str:
-    path = tmp_path / "maze3.toml"
-    path.write_text(dump_world(maze_world(3, 3, seed=1, cell=1.0)))
-    return str(path)
+    return world_file(tmp_path, maze_world(3, 3, seed=1, cell=1.0))
 
 
 @pytest.mark.timeout(120)
@@ -68,10 +44,10 @@ def test_known_map_navigation_reaches_the_goal_without_touching_anything(world, 
 def test_explore_then_save_then_plan_on_the_saved_map(tmp_path):
     # With the optional lidar, to keep the test short; sonar + IR exploration is measured by
     # benchmarks/bench_explore.py and tests/integration/test_scenarios.py.
-    world = tmp_path / "small_room.toml"
-    world.write_text(SMALL_ROOM)
+    # a small room with a pillar: exploring it with the lidar takes ~15 s of sim time
+    world = small_world(tmp_path, "small_room", (3.0, 2.4), (0.7, 0.7), (2.3, 1.7), boxes=(((1.7, 1.3), (0.4, 0.4)),))
     saved = tmp_path / "small_room_map"
-    explored, _ = run(str(world), "explore", lidar=True, max_sim_time=60.0, save_map=str(saved))
+    explored, _ = run(world, "explore", lidar=True, max_sim_time=60.0, save_map=str(saved))
     assert explored.outcome == "reached", explored.summary()  # no reachable frontier left
     assert explored.collisions == 0
     scores = explored.map_agreement
@@ -80,5 +56,5 @@ def test_explore_then_save_then_plan_on_the_saved_map(tmp_path):
     assert scores["free_centre"] > 0.95, scores
     assert scores["false_obstacles"] < 0.01, scores
 
-    result, _ = run(str(world), "plan", map_file=str(saved.with_suffix(".yaml")), max_sim_time=60.0)
+    result, _ = run(world, "plan", map_file=str(saved.with_suffix(".yaml")), max_sim_time=60.0)
     assert result.outcome == "reached" and result.collisions == 0, result.summary()

@@ -18,70 +18,14 @@ import numpy as np
 import pytest
 
 from omnizen.sim.maze import maze_world
-from omnizen.sim.world import Mover, dump_world, load_world
-from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioResult, ScenarioRunner
-
-# A box across the M-line: Bug2 must hit it, go round and leave it (4.5 m x 3 m).
-PILLAR = """
-[world]
-name = "pillar"
-size = [4.5, 3.0]
-[start]
-pose = [0.7, 1.5, 0.0]
-[goal]
-position = [3.8, 1.5]
-[[boxes]]
-center = [2.25, 1.5]
-size = [0.6, 0.8]
-yaw = 0.0
-"""
-
-# The goal inside a closed 1 m pen (what `enclosed` is, smaller).
-PEN = """
-[world]
-name = "pen"
-size = [5.0, 3.5]
-[start]
-pose = [0.8, 1.75, 0.0]
-[goal]
-position = [3.5, 1.75]
-[[walls]]
-from = [3.0, 1.25]
-to = [4.0, 1.25]
-[[walls]]
-from = [4.0, 1.25]
-to = [4.0, 2.25]
-[[walls]]
-from = [4.0, 2.25]
-to = [3.0, 2.25]
-[[walls]]
-from = [3.0, 2.25]
-to = [3.0, 1.25]
-"""
-
-# A small room with a cupboard against the bottom wall: one lap is about 11 m.
-SMALL_ROOM = """
-[world]
-name = "small_room"
-size = [3.6, 2.6]
-[start]
-pose = [1.8, 1.3, 0.0]
-[[boxes]]
-center = [1.8, 0.25]
-size = [0.8, 0.5]
-yaw = 0.0
-"""
+from omnizen.sim.world import Mover, load_world
+from omnizen.stack.evaluation.scenario import ScenarioResult
+from tests.stack.sim_worlds import pen, run, small_world, world_file
 
 
-def world_file(tmp_path: Path, name: str, text: str) -> str:
-    path = tmp_path / f"{name}.toml"
-    path.write_text(text)
-    return str(path)
-
-
-def run(world: str, behaviour: str = "bug2", **kw) -> tuple[ScenarioResult, ScenarioRunner]:
-    runner = ScenarioRunner(ScenarioOptions(world=world, behaviour=behaviour, in_process=True, **kw))
-    return runner.run(), runner
+def pillar(folder: Path) -> str:
+    """A box across the M-line: Bug2 must hit it, go round and leave it (4.5 m x 3 m)."""
+    return small_world(folder, "pillar", (4.5, 3.0), (0.7, 1.5), (3.8, 1.5), boxes=(((2.25, 1.5), (0.6, 0.8)),))
 
 
 def assert_reached(result: ScenarioResult) -> None:
@@ -94,7 +38,7 @@ def assert_reached(result: ScenarioResult) -> None:
 @pytest.mark.parametrize("world", ["empty", "pillar"])
 def test_bug2_reaches_the_goal_without_touching_anything(world: str, tmp_path: Path) -> None:
     if world == "pillar":
-        world = world_file(tmp_path, "pillar", PILLAR)
+        world = pillar(tmp_path)
     result, runner = run(world, max_sim_time=60.0)
     assert_reached(result)
     true_miss = math.dist(result.final_pose[:2], runner.goal)
@@ -106,7 +50,9 @@ def test_bug2_reaches_the_goal_without_touching_anything(world: str, tmp_path: P
 
 @pytest.mark.timeout(120)
 def test_bug2_reports_a_goal_inside_a_closed_pen_as_unreachable(tmp_path: Path) -> None:
-    result, _ = run(world_file(tmp_path, "pen", PEN), max_sim_time=80.0)
+    # the goal inside a closed 1 m pen (what `enclosed` is, smaller)
+    path = small_world(tmp_path, "pen", (5.0, 3.5), (0.8, 1.75), (3.5, 1.75), walls=pen((3.0, 1.25), 1.0))
+    result, _ = run(path, max_sim_time=80.0)
     assert result.outcome == "unreachable", result.summary()
     assert result.goal_reachable is False
     assert len(result.hit_points) == 1
@@ -115,7 +61,8 @@ def test_bug2_reports_a_goal_inside_a_closed_pen_as_unreachable(tmp_path: Path) 
 
 @pytest.mark.timeout(120)
 def test_wall_following_goes_once_round_the_room(tmp_path: Path) -> None:
-    path = world_file(tmp_path, "small_room", SMALL_ROOM)
+    # a small room with a cupboard against the bottom wall: one lap is about 11 m
+    path = small_world(tmp_path, "small_room", (3.6, 2.6), (1.8, 1.3), boxes=(((1.8, 0.25), (0.8, 0.5)),))
     result, runner = run(path, "wallfollow", laps=1, max_sim_time=80.0)
     assert_reached(result)
     assert result.message == "completed 1 of 1 laps"
@@ -133,7 +80,7 @@ def test_wall_following_goes_once_round_the_room(tmp_path: Path) -> None:
 @pytest.mark.timeout(120)
 def test_the_right_hand_rule_finds_the_far_corner_of_a_maze(tmp_path: Path) -> None:
     maze = maze_world(3, 3, seed=1, cell=1.0)
-    path = world_file(tmp_path, "maze3", dump_world(maze))
+    path = world_file(tmp_path, maze)
     result, _ = run(path, "wallfollow", max_sim_time=100.0)
     assert_reached(result)  # within the node's goal_tolerance (0.3 m) of the exit cell's centre
     assert math.dist(result.final_pose[:2], maze.goal) < 0.4
@@ -158,7 +105,7 @@ def patrol_phase(mover: Mover, t0: float) -> Mover:
 def moving_world(tmp_path: Path, t0: float) -> str:
     world = load_world("moving")
     world = dataclasses.replace(world, movers=tuple(patrol_phase(m, t0) for m in world.movers))
-    return world_file(tmp_path, f"moving_{t0:g}", dump_world(world))
+    return world_file(tmp_path, dataclasses.replace(world, name=f"moving_{t0:g}"))
 
 
 def test_a_phase_shifted_patrol_is_the_same_patrol_later() -> None:

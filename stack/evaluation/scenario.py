@@ -430,6 +430,8 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
         # Sim time starts once every node of the group and the runner's observer take part.
         names = [n for n in group.nodes if n != "sim"]
         overrides["sim"]["lockstep_wait_for"] = [*names, "scenario"]
+        if "planner" in group.nodes:  # RRT* on a fixed iteration count, seeded: the same paths
+            overrides["planner"] = {"seed": opts.seed, **overrides.get("planner", {})}
     group = load_group(group_file, overrides)
     group.lockstep = opts.lockstep
     return group

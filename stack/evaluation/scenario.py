@@ -5,9 +5,12 @@ the supervisor, sends the goal, watches `behaviour/status`, `sim/truth`, `sim/co
 the stack's own pose estimate, and reports what happened. Ground truth is only read here, to
 score the run: the stack never sees it.
 
-Frames: the fusion node starts its `odom` frame at the world's start pose (parameter
-`initial_pose`), so odom and world coincide at t = 0 and goals are given in world
-coordinates. `pose_rmse_m` measures how far the estimate drifted from truth over the run.
+Frames: the fusion node has no start-pose parameter: it starts at its first compass heading
+and (with GPS fused) its first GPS fix, and the simulator's compass and GPS read in world
+coordinates, so odom and world coincide at t = 0 up to that sensor noise (with GPS fused,
+odom stays anchored to the world frame) and goals are given in world coordinates. With GPS
+off the position starts at odom's origin, not at the world's start. `pose_rmse_m` measures
+how far the estimate drifted from truth over the run.
 """
 
 from __future__ import annotations

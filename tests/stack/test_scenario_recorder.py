@@ -34,9 +34,10 @@ def test_collisions_and_the_closest_approach_are_located() -> None:
             contacts_pub.publish(msgs.Contacts(active=1 if clearance == 0.0 else 0, events=events,
                                                points=np.array(points, dtype=float).reshape(-1, 2),
                                                clearance=clearance), stamp=0.1 * k)
-        assert obs.collision_points == [[2.3, 1.0], [3.0, 1.0]]
-        assert obs.min_clearance == 0.0
-        assert obs.min_clearance_at == [2.0, 1.0]  # the first time it was this close
+        obs.sim_start = 0.0
+        run = obs.record()
+        assert run.collisions() == (2, [[2.3, 1.0], [3.0, 1.0]])
+        assert run.closest_approach() == (0.0, [2.0, 1.0])  # the first time it was this close
     finally:
         sim.close()
         obs.close()
@@ -53,7 +54,7 @@ def test_the_record_ends_with_the_outcome() -> None:
                            stamp=1.5)
         truth_pub.publish(msgs.Truth(pose=np.array([9.0, 9.0, 0.0])), stamp=2.0)  # after the end
         assert obs.finished.is_set() and obs.outcome == "reached" and obs.end_time == 1.5
-        assert [t[1] for t in obs.truth] == [1.0]
+        assert obs.record().truth[:, 1].tolist() == [1.0]  # what came after the end is not the run
     finally:
         sim.close()
         obs.close()

@@ -9,9 +9,12 @@ import signal
 import sys
 import time
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from omnizen.stack.runtime.testing import Probe
 
 # Every process the suite starts inherits this variable (tests pass os.environ on), so one
 # still alive after the session is found by it, even once it was re-parented to init.
@@ -67,3 +70,10 @@ def pytest_unconfigure(config: pytest.Config) -> None:
     # If anything still holds the interpreter open after the last test (a thread that never
     # ends), print every thread's stack after a minute so the log says what it is.
     faulthandler.dump_traceback_later(60, exit=False, file=sys.stderr)
+
+
+@pytest.fixture
+def probe() -> Iterator[Probe]:
+    """A Probe on a fresh in-memory network (omnizen.stack.runtime.testing), closed after the test."""
+    with Probe() as p:
+        yield p

@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
             rows[behaviour].append({"way": way, **result})
             print(f"{behaviour:<8} {way:<34} {result['outcome']:<10} {result['sim_time_s']:8.2f} s sim "
                   f"{result['path_length_m']:8.3f} m  {time.monotonic() - t0:6.1f} s wall", flush=True)
-    lines = ["# One seed, one run (maze, seed %d)" % args.seed, "",
+    lines = [f"# One seed, one run (maze, seed {args.seed})", "",
              f"Run {time.strftime('%Y-%m-%d %H:%M')} by `benchmarks/bench_determinism.py`; sensors: {SENSORS}. "
              "The process runs had a CPU-bound process beside them (2 cores).", "",
              "| behaviour | run | outcome | sim time (s) | path (m) | collisions | free_centre | wall (s) |",

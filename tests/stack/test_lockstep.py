@@ -3,13 +3,14 @@ and at what sim time; chains settle within the step that caused them."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import pytest
 
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.bus import MemoryNetwork
-from omnizen.stack.runtime.lockstep import Go, LockstepCoordinator, Report
+from omnizen.stack.runtime.lockstep import Go, LockstepCoordinator, Report, go_key, peer_prefix, report_key
 from omnizen.stack.runtime.node import Node
 
 NS = "ls"
@@ -153,3 +154,27 @@ def test_messages_from_outside_the_group_are_handled_in_the_next_round_the_node_
     master.source.publish(msgs.Clock(time=0.01), stamp=0.01)
     coord.settle(0.01)
     assert [t for t, _, _ in sink.handled] == ["test/source", "test/outside"]
+
+
+def test_a_node_that_hangs_is_given_up_on_after_the_timeout_and_the_step_ends() -> None:
+    net = MemoryNetwork()
+    master = Clockmaster(net)
+    coord = make(net, master)
+    # A participant that joins and then never answers a go (as if stuck in a callback).
+    bus = net.bus()
+    pid = "stuck/1"
+    bus.subscribe(go_key(NS, pid), lambda payload, att: None)
+    bus.token(peer_prefix(NS) + pid)
+    bus.publisher(report_key(NS, pid)).put(Report(pid, "hello", subs=["test/source"]).encode())
+    assert coord.wait_members(1.0, {"stuck"})
+    coord.timeout = 0.3
+    master.clock.set_sim_time(0.01)
+    master.source.publish(msgs.Clock(time=0.01), stamp=0.01)
+    t0 = time.monotonic()
+    coord.settle(0.01)
+    assert 0.3 <= time.monotonic() - t0 < 2.0
+    assert "stuck" not in coord.members()  # left out: the next steps do not wait for it
+    t0 = time.monotonic()
+    master.source.publish(msgs.Clock(time=0.02), stamp=0.02)
+    coord.settle(0.02)
+    assert time.monotonic() - t0 < 0.2

@@ -10,7 +10,14 @@ import pytest
 
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.bus import MemoryNetwork
-from omnizen.stack.runtime.lockstep import Go, LockstepCoordinator, Report, go_key, peer_prefix, report_key
+from omnizen.stack.runtime.lockstep import (
+    Go,
+    LockstepCoordinator,
+    Report,
+    go_key,
+    peer_prefix,
+    report_key,
+)
 from omnizen.stack.runtime.node import Node
 
 NS = "ls"

@@ -83,8 +83,14 @@ def ratio(a: float | None, b: float | None) -> float | None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help=f"only {[c[:2] for c in QUICK_CASES]}")
+    ap.add_argument("--cases", help="only these, e.g. maze:bug2,room:bug2 (results in scenarios_cases.*)")
     args = ap.parse_args(argv)
     cases = QUICK_CASES if args.quick else CASES
+    if args.cases:
+        wanted = [tuple(c.split(":")) for c in args.cases.split(",")]
+        cases = [c for c in CASES if c[:2] in wanted]
+        if len(cases) != len(wanted):
+            ap.error(f"--cases: expected some of {[':'.join(c[:2]) for c in CASES]}")
     load0 = os.getloadavg()[0]
     t0 = time.monotonic()
     rows = []
@@ -112,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         "load_start": round(load0, 1), "load_end": round(os.getloadavg()[0], 1), "wall_time_s": round(elapsed),
     }
     RESULTS.mkdir(exist_ok=True)
-    suffix = "_quick" if args.quick else ""
+    suffix = "_cases" if args.cases else "_quick" if args.quick else ""
     (RESULTS / f"scenarios{suffix}.json").write_text(json.dumps({"summary": summary, "runs": rows}, indent=1))
     s = summary
     lines = [

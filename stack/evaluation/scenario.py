@@ -15,6 +15,7 @@ how far the estimate drifted from truth over the run.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 import threading
@@ -161,7 +162,7 @@ class ScenarioObserver(Node):
         self.end_time = math.inf  # sim time the run ended
         self.finished = threading.Event()
         self._goal_sent_wall = -math.inf
-        self._wait_for = set(wait_for)
+        self._wait_for = set(wait_for) | {name}  # itself too: its goal must be counted
         self._members: set[str] = set()
         self.goal_pub = self.publisher("goal")
         for topic, handler in (("sim/truth", self._on_truth), ("state/pose", self._on_pose),
@@ -594,6 +595,13 @@ class ScenarioRunner:
         return obs, outcome
 
     def _run_in_process(self, t0: float) -> tuple[ScenarioObserver, str]:
+        logs = LogTail(self.log)
+        # The nodes log to stderr; in one process that is the runner's: keep it to the log file.
+        with contextlib.redirect_stderr(logs):
+            return self._run_group_in_process(t0, logs)
+
+    def _run_group_in_process(self, t0: float, logs: LogTail) -> tuple[ScenarioObserver, str]:
+        self.logs = logs
         group = InProcessGroup(self.group)
         try:
             obs = self._observer(bus=group.bus())

@@ -421,10 +421,11 @@ class LockstepCoordinator:
 
     # ------------------------------------------------------------------ steps
     def pending(self) -> bool:
-        """Whether any node has messages it has not been given yet."""
+        """Whether any node has messages it has not been given yet (or has been admitted with
+        messages published before it joined)."""
         with self._cond:
             self._sent[self.local.pid] = dict(self.local.sent)
-            return any(self._expectations(m) for m in self._members.values())
+            return any(m.baseline or self._expectations(m) for m in self._members.values())
 
     def _expectations(self, member: _Participant) -> list[tuple[str, str, int]]:
         out = []

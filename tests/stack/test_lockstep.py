@@ -185,3 +185,19 @@ def test_a_node_that_hangs_is_given_up_on_after_the_timeout_and_the_step_ends() 
     master.source.publish(msgs.Clock(time=0.02), stamp=0.02)
     coord.settle(0.02)
     assert time.monotonic() - t0 < 0.2
+
+
+def test_a_message_published_before_its_publisher_joined_is_still_handed_on() -> None:
+    net = MemoryNetwork()
+    master = Clockmaster(net)
+    sink = Relay(net, "sink", ["test/late"], None)
+    coord = make(net, master, sink)
+    # A node that publishes before the coordinator has taken it in (the scenario runner's
+    # goal, sent as the last node joins): the message is handed on, not left waiting.
+    late = Node("late", ns=NS, bus=net.bus(), use_sim_time=True, lockstep=True)
+    late.publisher("test/late", msgs.Clock).publish(msgs.Clock(time=0.0), stamp=0.0)
+    late.begin()
+    assert coord.wait_members(1.0, {"late"})
+    assert coord.pending()
+    coord.settle(0.0, timers=False)
+    assert [t for t, _, _ in sink.handled] == ["test/late"]

@@ -56,6 +56,22 @@ class Relay(Node):
         return handle
 
 
+@pytest.fixture(autouse=True)
+def close_nodes(monkeypatch: pytest.MonkeyPatch) -> Any:
+    """Every node a test builds is closed after it (their tokens go quietly, not at exit)."""
+    built: list[Node] = []
+    init = Node.__init__
+
+    def tracked_init(self: Node, *args: Any, **kw: Any) -> None:
+        built.append(self)
+        init(self, *args, **kw)
+
+    monkeypatch.setattr(Node, "__init__", tracked_init)
+    yield
+    for node in reversed(built):
+        node.close()
+
+
 def make(net: MemoryNetwork, *nodes: Node) -> LockstepCoordinator:
     master = next(n for n in nodes if n.owns_time)
     for n in nodes:

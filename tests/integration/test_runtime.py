@@ -149,6 +149,16 @@ def test_a_node_whose_shutdown_hangs_is_ended_by_its_deadline(network, launch) -
     assert time.monotonic() - t0 > SHUTDOWN_DEADLINE_S - 1  # it did hang, until its deadline
 
 
+
+def assert_gone_once_its_shell_dies(shell: subprocess.Popen[str], pid: int, within: float = 5.0) -> None:
+    """Kill the shell standing in for a supervisor; the process `pid` it started must end by itself."""
+    shell.kill()
+    shell.wait()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < within and pid_alive(pid):
+        time.sleep(0.05)
+    assert not pid_alive(pid), process_state(pid)
+
 def test_a_node_shuts_down_when_its_supervisor_is_gone_even_without_a_death_signal(network) -> None:
     # A shell stands in for a supervisor whose death signal was lost: it sets no
     # PR_SET_PDEATHSIG, so killing it sends the node nothing.
@@ -165,12 +175,7 @@ def test_a_node_shuts_down_when_its_supervisor_is_gone_even_without_a_death_sign
         pid = int(shell.stdout.readline())
         with open_session(network.transport) as s:
             Liveliness(s, network.ns).wait(("alive", "relay"))
-        shell.kill()
-        shell.wait()
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 5 and pid_alive(pid):
-            time.sleep(0.05)
-        assert not pid_alive(pid), process_state(pid)
+        assert_gone_once_its_shell_dies(shell, pid)
     finally:
         if pid is not None:
             with contextlib.suppress(ProcessLookupError):
@@ -195,12 +200,7 @@ def test_a_router_shuts_down_when_its_supervisor_is_gone_even_without_a_death_si
         while not tcp_endpoint_open(network.transport.connect[0]):
             assert time.monotonic() - t0 < 20 and pid_alive(pid), "the router never listened"
             time.sleep(0.05)
-        shell.kill()
-        shell.wait()
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 5 and pid_alive(pid):
-            time.sleep(0.05)
-        assert not pid_alive(pid), process_state(pid)
+        assert_gone_once_its_shell_dies(shell, pid)
     finally:
         if pid is not None:
             with contextlib.suppress(ProcessLookupError):

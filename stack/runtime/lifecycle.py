@@ -6,6 +6,7 @@ Kept free of heavy imports: the router imports it before it installs its signal 
 from __future__ import annotations
 
 import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -31,3 +32,31 @@ def watch_parent(pid: int, on_gone: Callable[[], None], period: float = 0.2) -> 
     thread = threading.Thread(target=watch, name="parent-watch", daemon=True)
     thread.start()
     return thread
+
+
+class DeadlineShutdown:
+    """Ends a supervised process: `stop()` asks for a clean shutdown, and the first request arms
+    the kernel deadline (SIGALRM's default action after SHUTDOWN_DEADLINE_S)."""
+
+    def __init__(self, stop: Callable[[], None], say: Callable[[str], None]) -> None:
+        self.stop, self.say = stop, say
+        self.armed = False
+
+    def install(self) -> None:
+        """Take SIGINT and SIGTERM; SIGALRM keeps its default action, which ends the process."""
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.signal(signal.SIGINT, self.request)
+        signal.signal(signal.SIGTERM, self.request)
+
+    def request(self, *_signal: object) -> None:
+        """A signal handler (and safe from other threads): shut down, with a deadline."""
+        self.stop()
+        if not self.armed:
+            self.armed = True
+            # SIGALRM's default action ends the process in the kernel, whatever its threads
+            # are doing: no Python needs to run, so a shutdown hung in a C call ends too.
+            signal.alarm(SHUTDOWN_DEADLINE_S)
+
+    def supervisor_gone(self) -> None:
+        self.say("supervisor gone: shutting down")
+        self.request()

@@ -12,12 +12,11 @@ import argparse
 import importlib
 import json
 import os
-import signal
 import sys
 from typing import Any
 
 from omnizen.stack.runtime.errors import ConfigError
-from omnizen.stack.runtime.lifecycle import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV, watch_parent
+from omnizen.stack.runtime.lifecycle import SUPERVISOR_PID_ENV, DeadlineShutdown, watch_parent
 from omnizen.stack.runtime.node import DEFAULT_NAMESPACE, Node
 from omnizen.stack.runtime.params import parse_overrides
 from omnizen.stack.runtime.transport import TransportConfig
@@ -59,27 +58,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-class Shutdown:
-    """Ends a node: a clean shutdown first, then the kernel after SHUTDOWN_DEADLINE_S."""
-
-    def __init__(self, node: Node) -> None:
-        self.node = node
-        self.armed = False
-
-    def request(self, *_signal: object) -> None:
-        """A signal handler (and safe from other threads): shut down, with a deadline."""
-        self.node.request_shutdown()
-        if not self.armed:
-            self.armed = True
-            # SIGALRM's default action ends the process in the kernel, whatever its threads
-            # are doing: no Python needs to run, so a shutdown hung in a C call ends too.
-            signal.alarm(SHUTDOWN_DEADLINE_S)
-
-    def supervisor_gone(self) -> None:
-        self.node.log.warning("supervisor gone: shutting down")
-        self.request()
-
-
 def make_node(args: argparse.Namespace) -> Node:
     cls = load_class(args.cls)
     try:
@@ -105,10 +83,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_CONFIG
 
-    shutdown = Shutdown(node)
-    signal.signal(signal.SIGALRM, signal.SIG_DFL)
-    signal.signal(signal.SIGINT, shutdown.request)
-    signal.signal(signal.SIGTERM, shutdown.request)
+    shutdown = DeadlineShutdown(node.request_shutdown, node.log.warning)
+    shutdown.install()
     supervisor = os.environ.get(SUPERVISOR_PID_ENV, "")
     if supervisor.isdigit() and int(supervisor) == os.getppid():
         watch_parent(int(supervisor), shutdown.supervisor_gone)

@@ -13,31 +13,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import threading
 
-from omnizen.stack.runtime.lifecycle import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV, watch_parent
+from omnizen.stack.runtime.lifecycle import SUPERVISOR_PID_ENV, DeadlineShutdown, watch_parent
 from omnizen.stack.runtime.transport import DEFAULT_ROUTER, TransportConfig, open_session
-
-
-class RouterShutdown:
-    """Ends the router: set `stop`, and arm the kernel deadline on the first request."""
-
-    def __init__(self) -> None:
-        self.stop = threading.Event()
-        self.armed = False
-
-    def request(self, *_signal: object) -> None:
-        """A signal handler (and safe from other threads)."""
-        self.stop.set()
-        if not self.armed:
-            self.armed = True
-            signal.alarm(SHUTDOWN_DEADLINE_S)
-
-    def supervisor_gone(self) -> None:
-        print("router: supervisor gone: shutting down", file=sys.stderr, flush=True)
-        self.request()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,10 +27,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     tc = TransportConfig(connect=[], listen=args.listen or [DEFAULT_ROUTER],
                          config_file=args.zenoh_config, mode="router")
-    shutdown = RouterShutdown()
-    signal.signal(signal.SIGALRM, signal.SIG_DFL)
-    signal.signal(signal.SIGINT, shutdown.request)
-    signal.signal(signal.SIGTERM, shutdown.request)
+    stop = threading.Event()
+    shutdown = DeadlineShutdown(stop.set, lambda line: print(f"router: {line}", file=sys.stderr, flush=True))
+    shutdown.install()
     supervisor = os.environ.get(SUPERVISOR_PID_ENV, "")
     if supervisor.isdigit():
         if int(supervisor) != os.getppid():
@@ -65,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: cannot start router on {tc.listen}: {exc}", file=sys.stderr)
         return 1
     print(f"router {session.info.zid()} listening on {', '.join(tc.listen)}", file=sys.stderr, flush=True)
-    shutdown.stop.wait()
+    stop.wait()
     session.close()
     return 0
 

@@ -16,8 +16,8 @@ import zenoh
 
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.introspect import open_session
+from omnizen.stack.runtime.lifecycle import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV
 from omnizen.stack.runtime.node import node_token_key, topic_key
-from omnizen.stack.runtime.noderun import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_ENV
 from omnizen.stack.runtime.transport import tcp_endpoint_open
 
 from .conftest import REPO, pid_alive, process_state

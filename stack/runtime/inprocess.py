@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from omnizen.stack.runtime.bus import MemoryNetwork
+from omnizen.stack.runtime.bus import MemoryBus, MemoryNetwork
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.group import GroupConfig
 from omnizen.stack.runtime.node import Node
@@ -48,7 +48,7 @@ class InProcessGroup:
         self.nodes[node.name] = node
         return node
 
-    def bus(self) -> object:
+    def bus(self) -> MemoryBus:
         """A bus on this group's network, for a node built by the caller."""
         return self.network.bus()
 

@@ -162,7 +162,6 @@ class LockstepPort:
         self.subs: list[str] = []
         self.sent: dict[str, int] = {}
         self.in_round = False
-        self.rounds = 0
         self._cond = threading.Condition()
         self._inbox: list[_Item] = []
         self._received: dict[Key, int] = {}  # the newest seq heard per (topic, publisher)
@@ -242,7 +241,6 @@ class LockstepPort:
                 self._next_due = self._run_timers()
         finally:
             self.in_round = False
-        self.rounds += 1
         report = Report(self.pid, "done", go.step, go.round, dict(self.sent), self._next_due, self.subs)
         self._send(report)
         return report

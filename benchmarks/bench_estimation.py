@@ -218,15 +218,30 @@ def run_odometry(rec: Recording, grid: GridMap) -> Track:
     return Track("wheel odometry", poses)
 
 
-def run_ekf(rec: Recording, grid: GridMap, use_gps: bool) -> Track:
-    """The fusion node's `state/pose`: heading from the first compass reading, position from the
-    first fix with GPS, otherwise the odom origin (placed here on the known start)."""
-    shift = np.zeros(3) if use_gps else np.array([rec.start[0], rec.start[1], 0.0])
+EKF_RUNS = {  # the run's sensor set -> the track's name
+    "robot": "EKF odom (the robot's own sensors)",
+    "compass": "EKF odom+compass",  # the HMC5883L add-on
+    "webots": "EKF odom+compass+GPS",  # the seed's simulator-only sensors
+}
+
+
+def run_ekf(rec: Recording, grid: GridMap, sensors: str) -> Track:
+    """The fusion node's `state/pose` in a run with `sensors`: heading from the first compass
+    reading (if any), position from the first fix with GPS, otherwise the odom origin (placed
+    here on the known start, as an initial pose would)."""
+    fused = load_robot().resolve_sensors(sensors)
+
+    def place(p: np.ndarray) -> np.ndarray:
+        if "gps" in fused:  # the pose is in the world frame already
+            return p
+        if "compass" in fused:  # world heading, position from the odom origin
+            return p + np.array([rec.start[0], rec.start[1], 0.0])
+        return compose(rec.start, p)  # odom starts at (0, 0, 0): the start pose carries it over
     net = MemoryNetwork()
-    with FusionNode(bus=net.bus(), use_sim_time=True, params={"use_gps": use_gps}) as node:
-        poses = play(rec, grid, net, "state/pose", lambda p: p + shift)
+    with FusionNode(bus=net.bus(), use_sim_time=True, sensors=sensors) as node:
+        poses = play(rec, grid, net, "state/pose", place)
         extra = {s: vars(st).copy() for s, st in node.ekf.stats.items()}
-    return Track("EKF odom+compass+GPS" if use_gps else "EKF odom+compass", poses, extra=extra)
+    return Track(EKF_RUNS[sensors], poses, extra=extra)
 
 
 class TimedUpdates:
@@ -263,7 +278,7 @@ def run_mcl(
         p.update(init="pose", initial_pose=[float(v) for v in init_pose], initial_std=[0.1, 0.1, 0.1])
     times: list[float] = []
     with KinematicsNode(bus=net.bus(), use_sim_time=True), \
-            LocalizationNode(bus=net.bus(), use_sim_time=True, params=p) as loc:
+            LocalizationNode(bus=net.bus(), use_sim_time=True, params=p, sensors="all") as loc:
 
         def time_updates() -> None:  # the node made its localizer on the map: time its updates
             assert loc.timed is not None
@@ -349,8 +364,7 @@ def evaluate(
     p: dict[str, Any] = {"clearance": 0.8 * spec.chassis_radius, "seed": seed}
     tracks = [
         run_odometry(rec, grid),
-        run_ekf(rec, grid, use_gps=False),
-        run_ekf(rec, grid, use_gps=True),
+        *(run_ekf(rec, grid, sensors) for sensors in EKF_RUNS),
         run_mcl(rec, grid, "MCL sonar+IR", ("sonar", "ir"), p, rec.start),
         run_mcl(rec, grid, "MCL lidar", ("scan",), p, rec.start),
     ]

@@ -4,7 +4,7 @@ Out to ROS (by default, see configs/bridge.toml): /odom, /tf (odom->base_link, m
 wheel links), /tf_static and /robot_description (from the robot description, latched),
 /joint_states, /sonar_i, /ir_i, /scan, /map (latched), /plan, /pose, /clock. In from ROS:
 /cmd_vel (Twist and TwistStamped) -> cmd/twist, /goal_pose -> goal, /initialpose ->
-localization/initialpose (a PoseEstimate for the localizer).
+initialpose (a PoseEstimate for the localizer).
 
 Run it: `python -m omnizen.stack.runtime.noderun omnizen.bridge.bridge_node:BridgeNode` or from a group
 (configs/ros.toml). Parameters choose the config file, the robot file and override the

@@ -88,8 +88,12 @@ class FirmwareEmulator:
         firmware_build: int = 0xE0E0E0E0,
         geometry_hash: int | None = None,
         clock_start_us: int = 0,
+        compass: bool = False,
     ) -> None:
+        """`compass`: the board has the optional HMC5883L (the firmware built with
+        HAS_COMPASS=1) and streams COMPASS frames; the SBU robot has none."""
         self.robot = robot or load_robot()
+        self.compass = compass
         self.spec = spec or load_spec(robot)
         self.scene: Scene = scene or BoxRoom()
         self.kin = OmniKinematics.from_robot(self.robot)
@@ -345,7 +349,7 @@ class FirmwareEmulator:
             r = self.scene.ranges(t, self.pose, self.robot.ir)
             adc = np.where(np.isfinite(r), self.ir_model.to_adc(np.where(np.isfinite(r), r, 0.0)), 0)
             self._send("ir", time_us=t_us, adc=tuple(int(v) for v in adc))
-        if self._due("compass", now):
+        if self.compass and self._due("compass", now):
             self._send("compass", time_us=t_us, heading=self.scene.heading(t, self.pose))
         if self._due("status", now):
             self._send(

@@ -84,7 +84,8 @@ def main_sim(argv: list[str] | None = None) -> int:
     run.add_argument("world", nargs="?", default="maze")
     run.add_argument("--speed", default="1", help="N× real time, or max (default 1)")
     run.add_argument("--seed", type=int, default=0)
-    run.add_argument("--lidar", action="store_true")
+    run.add_argument("--sensors", default="",
+                     help="sensors to publish: a set of robot.toml [sensors.sets] or a '+' sum (default: the robot's own)")
     run.add_argument("--wheel-model", choices=("capsule", "rollers"), default="capsule")
     run.add_argument("--ns", help="namespace (default $OMNIZEN_NS or sbu)")
     run.add_argument("--param", "-p", action="append", default=[], metavar="KEY=VALUE",
@@ -102,10 +103,11 @@ def main_sim(argv: list[str] | None = None) -> int:
             speed: float | str = float(args.speed)
         except ValueError:
             speed = args.speed  # "max", or an error the node reports
-        params = {"world": args.world, "speed": speed, "seed": args.seed, "lidar": args.lidar,
+        params = {"world": args.world, "speed": speed, "seed": args.seed,
                   "wheel_model": args.wheel_model}
         node_argv = ["omnizen.sim.sim_node:SimNode", "--params-json", json.dumps(params)]
         node_argv += ["--ns", args.ns] if args.ns else []
+        node_argv += ["--sensors", args.sensors] if args.sensors else []
         for item in args.param:
             node_argv += ["--param", item]
         return noderun.main(node_argv)

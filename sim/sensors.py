@@ -452,9 +452,8 @@ class SensorSuite:
             Compass(robot, index),
             Truth(truth_period, index),
             self.contacts,
+            Gps(robot, index),
         ]
-        if robot.gps_enabled:
-            sensors.append(Gps(robot, index))
         if lidar:
             sensors.append(Lidar(robot.lidar, index))
         self.sensors = sensors

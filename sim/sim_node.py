@@ -2,7 +2,9 @@
 
 Inputs:  cmd/wheels (WheelSpeeds).
 Outputs: clock, sensors/{encoders,sonar,ir,compass,gps,scan}, sim/truth, sim/contacts, each
-         at its sensor's own rate in sim time, stamped with the reading's sim time.
+         at its sensor's own rate in sim time, stamped with the reading's sim time. Of the
+         sensors, only those of the run's set (the node's `sensors`: robot.toml's default
+         set, encoders + sonar + IR, unless the group or `--sensors` names more) are published.
 
 Pacing (`speed`): a number N runs N× real time; "max" (or 0) runs as fast as it can. At any
 speed the sim never runs away from the control loop in other processes: once a cmd/wheels
@@ -42,12 +44,16 @@ from omnizen.sim.sensors import (
     TruthReading,
 )
 from omnizen.sim.simulator import Simulator
-from omnizen.stack.core.robot import declare_robot
+from omnizen.stack.core.robot import declare_robot, node_sensors
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.lockstep import DEFAULT_TIMEOUT, LockstepCoordinator
 from omnizen.stack.runtime.node import Node
 
+# The simulator's sensor name for each robot.toml sensor (the lidar's readings are scans).
+SIM_SENSOR = {"encoders": "encoders", "sonar": "sonar", "ir": "ir", "compass": "compass", "gps": "gps",
+              "lidar": "scan"}
+JUDGING = ("truth", "contacts")  # published in every run, for judging it: no robot node reads them
 # sensor name -> (topic, frame)
 TOPICS: dict[str, tuple[str, str]] = {
     "encoders": ("sensors/encoders", "base_link"),
@@ -130,7 +136,6 @@ class SimNode(Node):
         world = self.declare_param("world", "maze", "shipped world name or world file path")
         robot = declare_robot(self)
         seed = self.declare_param("seed", 0, "noise seed")
-        lidar = self.declare_param("lidar", False, "simulate the optional 360° lidar")
         wheel_model = self.declare_param("wheel_model", "capsule", "capsule | rollers")
         self.speed = parse_speed(self.declare_param("speed", 1.0, "N× real time, or \"max\"", kind=object))
         self.chunk = self.declare_param("step", 0.01, "sim seconds advanced per loop iteration")
@@ -141,10 +146,13 @@ class SimNode(Node):
             self.declare_param("stream_timeout", 0.5, "wall s after which a silent controller is ignored"),
             self.declare_param("deadman", 0.5, "sim s of cmd/wheels silence before the wheels stop"),
         )
-        self.sim = Simulator(world, robot, seed=seed, lidar=lidar, wheel_model=wheel_model)
+        # Only the run's sensors are published: a sensor the robot lacks is not there to read.
+        self.sensors = node_sensors(self, robot)
+        self.sim = Simulator(world, robot, seed=seed, lidar="lidar" in self.sensors, wheel_model=wheel_model)
         self.clock_pub = self.publisher("clock")
+        published = {SIM_SENSOR[s] for s in self.sensors} | set(JUDGING)
         self.pubs = {name: self.publisher(topic, frame=frame) for name, (topic, frame) in TOPICS.items()
-                     if name in self.sim.suite.by_name}
+                     if name in published}
         self.subscribe("cmd/wheels", self.on_wheels)
         self.running = not self.start_on
         if self.start_on:
@@ -160,7 +168,8 @@ class SimNode(Node):
         self.control_lags: list[float] = []
         self._last_command_stamp = -math.inf
         self.coordinator: LockstepCoordinator | None = None
-        self.log.info("simulator ready", world=self.sim.world.name, speed=self.speed, lidar=self.sim.lidar)
+        self.log.info("simulator ready", world=self.sim.world.name, speed=self.speed,
+                      sensors="+".join(self.sensors))
 
     def on_start_signal(self, msg: msgs.Message) -> None:
         if not self.running:

@@ -36,20 +36,21 @@ class Simulator:
         world: str | Path | World = "maze",
         robot: str | Path | RobotSpec | None = None,
         seed: int = 0,
-        lidar: bool | None = None,
+        lidar: bool = False,
         wheel_model: str = "capsule",
         truth_period: float = 0.02,
         contacts_period: float = 0.02,
     ) -> None:
         """`world`: shipped name, file path or World; `robot`: None (shipped), path or spec;
-        `lidar`: None follows robot.toml's [lidar] enabled."""
+        `lidar`: also cast the optional lidar's scan (the costly sensor; the others always run,
+        and the simulator node publishes those of the run's sensor set)."""
         self.robot = robot if isinstance(robot, RobotSpec) else load_robot(robot)
         self.world = world if isinstance(world, World) else load_world(world)
         self.index = build_model(self.robot, self.world, wheel_model)
         self.model = self.index.model
         self.data = mujoco.MjData(self.model)
         self.timestep = float(self.model.opt.timestep)
-        self.lidar = self.robot.lidar.enabled if lidar is None else lidar
+        self.lidar = lidar
         self.suite = SensorSuite(self.robot, self.world, self.index, self.lidar, truth_period, contacts_period)
         self.seed = seed
         self.reset()

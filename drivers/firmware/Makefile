@@ -37,7 +37,9 @@ CFLAGS   := $(DEFS) $(INCS) $(OPT) -std=gnu11
 CXXFLAGS := $(DEFS) $(INCS) $(OPT) -std=gnu++11 -fno-exceptions -fno-threadsafe-statics -fpermissive \
             -DDECIMAL_DIG=__DECIMAL_DIG__
 ASFLAGS  := $(DEFS) $(INCS) -x assembler-with-cpp
-SKETCH_FLAGS := -Wall -Wextra -Wno-unused-function -DOMZ_FIRMWARE_BUILD=$(FW_BUILD)UL
+# COMPASS=1 builds in the optional HMC5883L compass (off: the SBU robot has none).
+COMPASS ?= 0
+SKETCH_FLAGS := -Wall -Wextra -Wno-unused-function -DOMZ_FIRMWARE_BUILD=$(FW_BUILD)UL -DHAS_COMPASS=$(COMPASS)
 LDFLAGS  := -mmcu=$(MCU) -Os -Wl,--gc-sections
 
 CORE_SRC := $(wildcard $(CORE_DIR)/*.c) $(wildcard $(CORE_DIR)/*.cpp) $(wildcard $(CORE_DIR)/*.S) \

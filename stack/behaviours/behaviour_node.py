@@ -1,6 +1,8 @@
 """What the wall-follow and Bug2 nodes share: inputs, outputs, parameters, the control tick.
 
-    state/pose (or state/pose_map, odom/wheel), sensors/sonar, sensors/ir, goal
+    state/pose (or state/pose_map, odom/wheel), sensors/sonar, sensors/ir, goal (in its own
+    frame, map or odom: put into the pose's frame by GoalFrames), state/pose_map (the map → odom
+    correction, when a localizer runs)
         → cmd/twist (base_link, at `rate` while the behaviour is active, one zero twist when
           it ends or loses its pose), behaviour/status (on every change of state, outcome or
           message, else at `status_rate`)
@@ -24,6 +26,7 @@ from omnizen.stack.behaviours.ranges import MemoryParams
 from omnizen.stack.behaviours.wallfollow import WallFollowParams
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.estimation.pose_driven_node import PoseDrivenNode
+from omnizen.stack.estimation.pose_source import GoalFrames
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
 
@@ -44,7 +47,8 @@ class BehaviourNode(PoseDrivenNode):
         self._driving = False  # cmd/twist is ours: a zero twist is owed when we stop
         self._last_status: tuple[str, str, str] = ("", "", "")
         self._last_status_time = -math.inf
-        self._goal: msgs.Goal | None = None  # the last goal started
+        self._goal: msgs.Goal | None = None  # the last goal started (as sent, in its frame)
+        self.goal_frames = GoalFrames(self, self.pose_topic)
 
         self.subscribe("sensors/sonar", self.on_sonar)
         self.subscribe("sensors/ir", self.on_ir)
@@ -108,8 +112,14 @@ class BehaviourNode(PoseDrivenNode):
         elif self.active and msg.repeats(self._goal):
             pass  # sent again before the sender saw our status: the status below answers it
         else:
-            self.log.info("new goal", x=msg.x, y=msg.y, goal_id=msg.goal_id)
-            self.start(msg)
+            try:
+                local = self.goal_frames.to_pose_frame(msg)
+            except ValueError as exc:
+                self.log.warning("goal rejected", error=str(exc), goal_id=msg.goal_id)
+                return
+            self.log.info("new goal", x=local.x, y=local.y, frame=self.goal_frames.frame, goal_id=msg.goal_id,
+                          sent_in=msg.header.frame or "map")
+            self.start(local)
             self._goal = msg
         self.publish_status(force=True)
 

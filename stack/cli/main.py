@@ -4,11 +4,17 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import os
 import sys
 from collections.abc import Callable
 
-from omnizen.stack.runtime import noderun
+import numpy as np
+
+from omnizen.stack.core.geometry import wrap_angle
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.estimation.pose_source import GOAL_FRAMES
+from omnizen.stack.runtime import msgs, noderun
 from omnizen.stack.runtime.bus import MemoryBus
 from omnizen.stack.runtime.errors import ConfigError, DecodeError, OmnizenError
 from omnizen.stack.runtime.group import load_group
@@ -57,6 +63,10 @@ def cmd_launch(args: argparse.Namespace) -> int:
     namespace = args.ns or os.environ.get("OMNIZEN_NS")
     if namespace:
         group.namespace = namespace
+    if args.sensors:
+        group.sensors = args.sensors
+    if group.sensors:  # an unknown name is an error here, not in every node
+        group.sensors = "+".join(load_robot().resolve_sensors(group.sensors))
     if args.lockstep:
         if not group.use_sim_time:
             raise ConfigError(f"{args.group}: --lockstep needs a sim group (use_sim_time = true)")
@@ -112,6 +122,21 @@ def cmd_topic_pub(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_pose_set(args: argparse.Namespace) -> int:
+    """Tell the estimators where the robot is (rviz's 2D Pose Estimate, robot_localization's
+    set_pose, AMCL's initial pose): fusion restarts its odom pose there, the localizer its
+    particles around it."""
+    if not all(math.isfinite(v) for v in (args.x, args.y, args.yaw, *args.std)) or min(args.std) <= 0:
+        raise ConfigError("pose set: x, y, yaw must be finite and --std positive")
+    msg = msgs.PoseEstimate(pose=np.array([args.x, args.y, wrap_angle(math.radians(args.yaw) if args.deg
+                                                                        else args.yaw)]),
+                            covariance=np.diag(np.square(np.array(args.std, dtype=float))))
+    msg.header.frame = args.frame
+    with open_session(_transport(args)) as s:
+        publish(s, args.ns, "initialpose", msg, rate=0.0, count=1)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="omnizen", description="omnizen robot stack")
     nouns = p.add_subparsers(dest="noun", metavar="<noun>")
@@ -125,7 +150,23 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--connect", action="append", help="router endpoint")
     launch.add_argument("--lockstep", action="store_true",
                         help="sim time waits for every node (reproducible; see docs/architecture.md)")
+    launch.add_argument("--sensors", default="",
+                        help="the sensors the run has: a set of robot.toml [sensors.sets] or a '+' sum "
+                             "(default: the group's, else robot.toml's default: the robot's own)")
     launch.set_defaults(func=cmd_launch)
+
+    pose = nouns.add_parser("pose", help="tell the estimators where the robot is")
+    pose_verbs = pose.add_subparsers(dest="verb", metavar="<verb>", required=True)
+    ps = pose_verbs.add_parser("set", help="publish an initial pose (topic initialpose)")
+    _add_common(ps)
+    ps.add_argument("x", type=float, help="m")
+    ps.add_argument("y", type=float, help="m")
+    ps.add_argument("yaw", type=float, help="rad (degrees with --deg)")
+    ps.add_argument("--deg", action="store_true", help="yaw is in degrees")
+    ps.add_argument("--frame", choices=GOAL_FRAMES, default="map", help="frame of the pose (default map)")
+    ps.add_argument("--std", type=float, nargs=3, default=[0.05, 0.05, 0.05], metavar=("SX", "SY", "SYAW"),
+                    help="standard deviations, m m rad (default 0.05 each)")
+    ps.set_defaults(func=cmd_pose_set)
 
     node = nouns.add_parser("node", help="list or run nodes")
     node_verbs = node.add_subparsers(dest="verb", metavar="<verb>", required=True)

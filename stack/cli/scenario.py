@@ -45,7 +45,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="give up after S wall seconds (default %(default)g)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--map", dest="map_file", help="a map_server YAML for --behaviour plan")
-    p.add_argument("--lidar", action="store_true", help="simulate the optional lidar")
+    p.add_argument("--sensors", default="",
+                   help="the sensors the robot has: a set of robot.toml [sensors.sets] (robot, lidar, compass, "
+                        "webots, all) or a '+' sum; default: the robot's own (encoders, sonar, IR)")
+    p.add_argument("--lidar", action="store_true", help="add the optional lidar (same as --sensors robot+lidar)")
+    p.add_argument("--no-initial-pose", action="store_true",
+                   help="do not tell the estimators the world's start pose (odom starts at 0, 0, 0)")
     p.add_argument("--laps", type=int, default=0,
                    help="wallfollow: follow the first wall round N times instead of seeking a goal")
     p.add_argument("--save-map", help="write the final map as map_server files PATH.yaml + PATH.pgm")
@@ -73,14 +78,15 @@ def main(argv: list[str] | None = None) -> int:
     opts = ScenarioOptions(
         world=args.world, behaviour=args.behaviour, goal=args.goal, speed=args.speed,
         max_sim_time=args.max_sim_time, seed=args.seed, map_file=args.map_file,
-        wall_timeout=args.wall_timeout, lidar=args.lidar, laps=args.laps, save_map=args.save_map, group_file=args.group,
+        wall_timeout=args.wall_timeout, sensors=args.sensors, lidar=args.lidar,
+        initial_pose=not args.no_initial_pose, laps=args.laps, save_map=args.save_map, group_file=args.group,
         extra_params=extra, in_process=args.in_process, lockstep=not args.free_run,
     )
     log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run
     runner = ScenarioRunner(opts, namespace=args.ns or os.environ.get("OMNIZEN_NS"), progress=sys.stderr, log=log)
     print(f"scenario: {args.behaviour} in {runner.world.name} ({runner.world_path}), goal {runner.goal}, "
           f"speed {args.speed}, {'in-process' if args.in_process else 'processes'}, "
-          f"{'free-running' if args.free_run else 'lockstep'}", file=sys.stderr)
+          f"{'free-running' if args.free_run else 'lockstep'}, sensors {runner.group.sensors}", file=sys.stderr)
     try:
         result = runner.run()
     except RuntimeError as exc:  # the group could not run: say why, no traceback

@@ -17,6 +17,10 @@ from omnizen.stack.runtime.configfile import read_toml
 from omnizen.stack.runtime.errors import ConfigError
 
 DEFAULT_ROBOT = "robot.toml"
+# Every sensor a robot description can name, as robot.toml's tables call them.
+SENSOR_NAMES = ("encoders", "sonar", "ir", "compass", "gps", "lidar")
+# Where a sensor is fitted: on the robot as built, an optional add-on, or only in the simulator.
+FITTED = ("robot", "add-on", "simulator")
 
 
 @dataclass(frozen=True)
@@ -47,7 +51,6 @@ class RangeSensorSpec:
 
 @dataclass(frozen=True)
 class LidarSpec:
-    enabled: bool
     beams: int
     min_range: float
     max_range: float
@@ -80,12 +83,35 @@ class RobotSpec:
     compass_period: float
     compass_noise_std: float
     compass_bias: float
-    gps_enabled: bool
     gps_period: float
     gps_noise_std: float
     lidar: LidarSpec
+    fitted: dict[str, str] = field(default_factory=dict)  # sensor -> one of FITTED
+    sensor_sets: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    default_sensors: str = "robot"  # the set a run uses unless told otherwise
     source: str = ""
     raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    def resolve_sensors(self, text: str | None = None) -> tuple[str, ...]:
+        """The sensors a run uses, in SENSOR_NAMES order, from a set name, a sensor name, or a
+        `+`/`,` sum of them ("robot+lidar", "encoders,sonar"); None or "" means the default set."""
+        text = (text or "").strip() or self.default_sensors
+        chosen: set[str] = set()
+        for part in (p.strip() for p in text.replace(",", "+").split("+")):
+            if part in self.sensor_sets:
+                chosen.update(self.sensor_sets[part])
+            elif part in SENSOR_NAMES:
+                chosen.add(part)
+            else:
+                raise ConfigError(
+                    f"sensors {text!r}: unknown set or sensor {part!r}; sets (robot.toml [sensors.sets]): "
+                    f"{sorted(self.sensor_sets)}, sensors: {list(SENSOR_NAMES)}"
+                )
+        return tuple(name for name in SENSOR_NAMES if name in chosen)
+
+    def on_robot(self, sensors: tuple[str, ...]) -> bool:
+        """Whether every sensor named is fitted on the robot as built."""
+        return all(self.fitted.get(name) == "robot" for name in sensors)
 
     @property
     def counts_per_wheel_rev(self) -> float:
@@ -171,6 +197,30 @@ def _range_sensor(doc: dict[str, Any], name: str, source: str) -> RangeSensorSpe
     return spec
 
 
+def _sensor_catalogue(doc: dict[str, Any], source: str) -> dict[str, Any]:
+    """`fitted`, `sensor_sets` and `default_sensors` from robot.toml, checked."""
+    fitted: dict[str, str] = {}
+    for name in SENSOR_NAMES:
+        where = _section(doc, name, source).get("fitted")
+        if where not in FITTED:
+            raise ConfigError(f"{source}: [{name}] fitted = {where!r}: expected one of {list(FITTED)}")
+        fitted[name] = where
+    table = _section(doc, "sensors", source)
+    raw_sets = table.get("sets")
+    if not isinstance(raw_sets, dict) or not raw_sets:
+        raise ConfigError(f"{source}: [sensors.sets] must name at least one set of sensors")
+    sets: dict[str, tuple[str, ...]] = {}
+    for set_name, members in raw_sets.items():
+        if not isinstance(members, list) or not all(m in SENSOR_NAMES for m in members):
+            raise ConfigError(f"{source}: [sensors.sets] {set_name} = {members!r}: expected a list drawn from "
+                              f"{list(SENSOR_NAMES)}")
+        sets[set_name] = tuple(m for m in SENSOR_NAMES if m in members)
+    default = table.get("default", "robot")
+    if default not in sets:
+        raise ConfigError(f"{source}: [sensors] default = {default!r}: not a set in [sensors.sets] {sorted(sets)}")
+    return {"fitted": fitted, "sensor_sets": sets, "default_sensors": default}
+
+
 def parse_robot(doc: dict[str, Any], source: str = "<robot>") -> RobotSpec:
     """Build a RobotSpec from a parsed robot.toml document, with precise errors."""
     w = _section(doc, "wheels", source)
@@ -210,11 +260,9 @@ def parse_robot(doc: dict[str, Any], source: str = "<robot>") -> RobotSpec:
         compass_period=_get(comp, "period", source, "compass", float),
         compass_noise_std=_get(comp, "noise_std", source, "compass", float),
         compass_bias=float(comp.get("bias", 0.0)),
-        gps_enabled=bool(gps.get("enabled", False)),
         gps_period=_get(gps, "period", source, "gps", float),
         gps_noise_std=_get(gps, "noise_std", source, "gps", float),
         lidar=LidarSpec(
-            enabled=bool(lid.get("enabled", False)),
             beams=_get(lid, "beams", source, "lidar", int),
             min_range=_get(lid, "min_range", source, "lidar", float),
             max_range=_get(lid, "max_range", source, "lidar", float),
@@ -222,6 +270,7 @@ def parse_robot(doc: dict[str, Any], source: str = "<robot>") -> RobotSpec:
             height=_get(lid, "height", source, "lidar", float),
             noise_std=_get(lid, "noise_std", source, "lidar", float),
         ),
+        **_sensor_catalogue(doc, source),
         source=source,
         raw=doc,
     )
@@ -259,3 +308,15 @@ def declare_robot(node: DeclaresParams) -> RobotSpec:
     that robot description."""
     path: str = node.declare_param(ROBOT_PARAM, "", ROBOT_PARAM_DOC)
     return load_robot(path or None)
+
+
+class HasSensorChoice(Protocol):
+    """What `node_sensors` needs of a node: the run's sensor choice (Node.sensor_choice)."""
+
+    sensor_choice: str
+
+
+def node_sensors(node: HasSensorChoice, spec: RobotSpec) -> tuple[str, ...]:
+    """The sensors this node's run uses (the group's `sensors`, `--sensors`), resolved against
+    the robot description; ConfigError on an unknown name."""
+    return spec.resolve_sensors(node.sensor_choice)

@@ -1,17 +1,27 @@
-"""The fusion node: wheel encoders + compass + GPS → `state/pose` (EKF, frame `odom`).
+"""The fusion node: wheel encoders (+ compass, + GPS) → `state/pose` (EKF, frame `odom`).
 
     sensors/encoders → predict   cumulative wheel angles; each increment is one EKF prediction
-    sensors/compass  → update    heading, with the variance the message carries
-    sensors/gps      → update    x, y with the message's covariance (when `use_gps`)
+    sensors/compass  → update    heading, with the variance the message carries (when the
+                                 run's sensors include the compass: an add-on)
+    sensors/gps      → update    x, y with the message's covariance (when they include GPS:
+                                 the simulator only)
+    initialpose      → reset     PoseEstimate: "the robot is here" (rviz's 2D Pose Estimate,
+                                 robot_localization's set_pose): the odom pose becomes that
+                                 pose, with its covariance, whichever frame it names
     state/pose       ← encoders  Odometry: pose, twist, 3×3 covariances; child base_link. It is
                                  also the odom → base_link transform. Sent after the encoder
                                  reading that completes each 1/`rate` s of sensor time, so the
                                  rate holds (in sim time) even when the process lags.
     status/<name>    ← 1 Hz      accepted / rejected / forced update counters
 
+Which sensors are fused is the run's choice (the group's `sensors`, robot.toml's default set:
+encoders, sonar and IR on the SBU robot, so odometry alone here), not a parameter of this node.
+
 Start-up: the pose starts at the origin of `odom`, with the heading of the first compass
 reading (and the position of the first GPS fix when GPS is fused), waiting at most
-`init_wait` seconds for them; until then nothing is published. With GPS fused, `odom` is the
+`init_wait` seconds for them; until then nothing is published. Without GPS and compass,
+nothing but an `initialpose` tells the filter where the robot is: the scenario runner sends
+the world's start pose, a user `omnizen pose set X Y YAW`. With GPS fused, `odom` is the
 GPS frame (as robot_localization's odom instance with absolute positions): it no longer drifts,
 but it may jump by a fix's correction. The maths lives in `omnizen.stack.estimation.fusion`.
 """
@@ -23,9 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from omnizen.stack.core.geometry import FloatArray
+from omnizen.stack.core.geometry import FloatArray, wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics
-from omnizen.stack.core.robot import declare_robot
+from omnizen.stack.core.robot import declare_robot, node_sensors
 from omnizen.stack.estimation.fusion import EKFParams, PoseEKF
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.clock import DataRate
@@ -43,8 +53,8 @@ class FusionNode(Node):
         super().__init__(name, **kw)
         spec = declare_robot(self)
         self.rate = self.declare_param("rate", 50.0, "Hz, state/pose output rate")
-        self.use_compass = self.declare_param("use_compass", True, "fuse sensors/compass")
-        self.use_gps = self.declare_param("use_gps", True, "fuse sensors/gps")
+        sensors = node_sensors(self, spec)
+        self.use_compass, self.use_gps = "compass" in sensors, "gps" in sensors
         self.init_wait = self.declare_param(
             "init_wait", 0.5, "s to wait for a first compass/GPS reading to set the start pose"
         )
@@ -70,6 +80,8 @@ class FusionNode(Node):
             self.subscribe("sensors/compass", self.on_compass)
         if self.use_gps:
             self.subscribe("sensors/gps", self.on_gps)
+        self.subscribe("initialpose", self.on_initial_pose)
+        self.initial_poses = 0
         self.timer(1.0, self.on_status)
 
     # -- inputs ----------------------------------------------------------------------------
@@ -103,6 +115,18 @@ class FusionNode(Node):
             self._init_xy = np.array([msg.x, msg.y])
             return
         self.ekf.update_gps([msg.x, msg.y], msg.covariance)
+
+    def on_initial_pose(self, msg: msgs.PoseEstimate) -> None:
+        pose = (float(msg.pose[0]), float(msg.pose[1]), wrap_angle(float(msg.pose[2])))
+        cov = np.asarray(msg.covariance, dtype=np.float64)
+        if not np.all(np.linalg.eigvalsh(0.5 * (cov + cov.T)) > 0):
+            cov = np.diag(np.square(self.ekf.params.initial_pose_std))
+        self.ekf.reset(pose, cov)
+        self.initialized = True
+        self.initial_poses += 1
+        self.log.info("initial pose set", x=pose[0], y=pose[1], yaw=pose[2], frame=msg.header.frame)
+        if self._angles is not None:
+            self.publish_state()
 
     def _try_initialize(self, stamp: float) -> None:
         have_all = (self._init_yaw is not None or not self.use_compass) and (
@@ -140,6 +164,7 @@ class FusionNode(Node):
             "predictions": self.ekf.predictions,
             "rejected_predictions": self.ekf.rejected_predictions,
             "encoder_restarts": self.encoder_restarts,
+            "initial_poses": self.initial_poses,
         }
         for sensor, st in self.ekf.stats.items():
             counters[f"{sensor}_accepted"] = st.accepted

@@ -1,7 +1,7 @@
 """The localization node: Monte Carlo localization on a known map → `state/pose_map`.
 
     map (latched) or `map_file`  the known occupancy grid (ROS map_server YAML for the file)
-    localization/initialpose     PoseEstimate: restart around that pose (from the ROS bridge)
+    initialpose                  PoseEstimate: restart around that pose (CLI `omnizen pose set`, the ROS bridge)
     odom/wheel or state/pose     odometry (`odom_topic`): motion between measurement updates
     sensors/sonar, sensors/ir    Ranges rings (`use_sonar`, `use_ir`)
     sensors/scan                 LaserScan (`use_lidar`), thinned to `lidar_beams` beams
@@ -26,7 +26,7 @@ import numpy as np
 
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import load_map
-from omnizen.stack.core.robot import RobotSpec, declare_robot
+from omnizen.stack.core.robot import RobotSpec, declare_robot, node_sensors
 from omnizen.stack.estimation.likelihood import BeamModel, Beams
 from omnizen.stack.estimation.localization import MCLParams, MonteCarloLocalizer, TimedLocalizer
 from omnizen.stack.runtime import msgs
@@ -63,8 +63,9 @@ class LocalizationNode(Node):
         self.rate = self.declare_param("rate", 20.0, "Hz, state/pose_map output rate")
         self.update_rate = self.declare_param("update_rate", 10.0, "Hz, filter update attempts")
         self.max_age = self.declare_param("max_age", 0.3, "s, oldest reading used in an update")
+        fitted = node_sensors(self, spec)  # the run's sensors: a ring not fitted is not fused
         use = {
-            topic: self.declare_param(f"use_{key}", True, f"fuse {topic}")
+            topic: self.declare_param(f"use_{key}", True, f"fuse {topic} (if the run has it)") and key in fitted
             for key, topic in (("sonar", "sonar"), ("ir", "ir"), ("lidar", "scan"))
         }
         self.lidar_beams = self.declare_param("lidar_beams", 60, "scan beams used per update")
@@ -108,7 +109,7 @@ class LocalizationNode(Node):
         else:
             self.subscribe("map", self.on_map)
         self.subscribe(odom_topic, self.on_odom)
-        self.subscribe("localization/initialpose", self.on_initialpose, msgs.PoseEstimate)
+        self.subscribe("initialpose", self.on_initialpose, msgs.PoseEstimate)
         if use["sonar"]:
             self.subscribe("sensors/sonar", lambda m: self.on_ring("sonar", m))
         if use["ir"]:

@@ -5,12 +5,15 @@ the supervisor, sends the goal, watches `behaviour/status`, `sim/truth`, `sim/co
 the stack's own pose estimate, and reports what happened. Ground truth is only read here, to
 score the run: the stack never sees it.
 
-Frames: the fusion node has no start-pose parameter: it starts at its first compass heading
-and (with GPS fused) its first GPS fix, and the simulator's compass and GPS read in world
-coordinates, so odom and world coincide at t = 0 up to that sensor noise (with GPS fused,
-odom stays anchored to the world frame) and goals are given in world coordinates. With GPS
-off the position starts at odom's origin, not at the world's start. `pose_rmse_m` measures
-how far the estimate drifted from truth over the run.
+Sensors: the run uses robot.toml's default set (the SBU robot's own: encoders, sonar, IR)
+unless `sensors` names another ("robot+lidar", "webots" for the seed's simulator GPS and
+compass); the result lists them.
+
+Frames: the world frame is `map`. The runner tells the estimators where the robot starts
+(an `initialpose` in `map`: the world's start pose, as a user would with rviz's 2D Pose
+Estimate or `omnizen pose set`) unless `initial_pose` is off, and sends goals in `map`; the
+behaviours put them into their pose's frame. Without GPS, odom then coincides with map at
+t = 0 and drifts with the wheels; `pose_rmse_m` measures that drift against truth.
 """
 
 from __future__ import annotations
@@ -46,6 +49,10 @@ from omnizen.stack.runtime.transport import TransportConfig, tcp_endpoint_open
 
 BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore")
 SUCCESS = {"reached"}
+REACHED_TOLERANCE = 0.25  # m: a goal counts as reached when the true final position is this close
+# Nodes that take the runner's initial pose (they must listen before it is sent).
+POSE_TAKERS = ("fusion", "localization")
+START_POSE_STD = (0.02, 0.02, 0.02)  # m, m, rad: how well the start pose is known
 # behaviour -> (the node that must be alive before the run starts, the `behaviour` field of
 # the status that ends the run, the nodes that act on the runner's goal, whose subscriptions
 # the first goal must find: none when the runner sends no goal)
@@ -71,7 +78,9 @@ class ScenarioOptions:
     map_file: str | None = None
     wall_timeout: float = 600.0
     save_map: str | None = None  # write the last `map` as map_server files NAME.yaml/.pgm
-    lidar: bool = False
+    sensors: str = ""  # robot.toml sensor set or '+' sum; "": its default (the robot's own)
+    lidar: bool = False  # shorthand for sensors "+lidar"
+    initial_pose: bool = True  # tell the estimators the world's start pose (initialpose, frame map)
     laps: int = 0  # wallfollow: end after this many laps round the first boundary (no goal)
     group_file: str | None = None  # default configs/<behaviour>.toml
     # Sim time waits for every node (omnizen.stack.runtime.lockstep): the same seed, the same run.
@@ -109,6 +118,8 @@ class ScenarioResult:
     min_clearance_at: list[float] | None = None  # the robot's (x, y) at its closest approach
     lockstep: bool = True
     in_process: bool = False
+    sensors: list[str] = field(default_factory=list)  # robot.toml names of the sensors the run used
+    initial_pose: bool = True  # the estimators were told the start pose
 
     @property
     def success(self) -> bool:
@@ -142,10 +153,12 @@ class ScenarioObserver(Node):
 
     def __init__(self, behaviour: str, goal: tuple[float, float] | None, max_sim_time: float,
                  wait_for: set[str] | frozenset[str] = frozenset(), name: str = "scenario",
-                 **kw: Any) -> None:
+                 initial_pose: tuple[float, float, float] | None = None, **kw: Any) -> None:
         super().__init__(name, **kw)
         self.behaviour = behaviour
         self.goal = goal
+        self.initial_pose = initial_pose
+        self._initial_pose_sent = False
         self.goal_id = 1
         self.max_sim_time = max_sim_time
         self.lock = threading.Lock()  # the runner's thread reads what the callbacks write
@@ -164,7 +177,8 @@ class ScenarioObserver(Node):
         self._goal_sent_wall = -math.inf
         self._wait_for = set(wait_for) | {name}  # itself too: its goal must be counted
         self._members: set[str] = set()
-        self.goal_pub = self.publisher("goal")
+        self.goal_pub = self.publisher("goal", frame="map")
+        self.initial_pose_pub = self.publisher("initialpose", frame="map")
         for topic, handler in (("sim/truth", self._on_truth), ("state/pose", self._on_pose),
                                ("behaviour/status", self._on_status), ("sim/contacts", self._on_contacts),
                                ("plan/path", self._on_path), ("map", self._on_map)):
@@ -182,9 +196,19 @@ class ScenarioObserver(Node):
         self.call_soon(self.send_goal)
 
     def send_goal(self) -> None:
-        """Send the goal if it is time: once in lockstep, when every node takes part; else
-        every 0.5 s wall until the behaviour acknowledges it."""
-        if self.goal is None or not self.ready.is_set() or self.acknowledged:
+        """Send the start pose and the goal if it is time: once in lockstep, when every node
+        takes part; else every 0.5 s wall until the behaviour acknowledges the goal (the
+        robot stands still until then, so the start pose is still true)."""
+        if not self.ready.is_set():
+            return
+        if self.goal is None:
+            if self.lockstep is not None:
+                with self.lock:
+                    if not self._wait_for <= self._members:
+                        return
+            self._send_initial_pose(once=True)
+            return
+        if self.acknowledged:
             return
         if self.lockstep is not None:
             with self.lock:
@@ -192,11 +216,17 @@ class ScenarioObserver(Node):
                     return
         elif time.monotonic() - self._goal_sent_wall < 0.5:
             return
-        msg = msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=self.goal_id)
-        msg.header.frame = "odom"
-        self.goal_pub.publish(msg)
+        self._send_initial_pose(once=False)
+        self.goal_pub.publish(msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=self.goal_id))
         self._goal_sent_wall = time.monotonic()
         self.sim_start = self.now()
+
+    def _send_initial_pose(self, once: bool) -> None:
+        if self.initial_pose is None or (once and self._initial_pose_sent):
+            return
+        self.initial_pose_pub.publish(msgs.PoseEstimate(pose=np.array(self.initial_pose),
+                                                        covariance=np.diag(np.square(START_POSE_STD))))
+        self._initial_pose_sent = True
 
     @property
     def acknowledged(self) -> bool:
@@ -411,11 +441,13 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
     group_file = Path(opts.group_file) if opts.group_file else config_path(f"{opts.behaviour}.toml")
     if not group_file.exists():
         raise ConfigError(f"no group file for behaviour '{opts.behaviour}' ({group_file})")
+    start_on = "goal" if sends_goal(opts) else ("initialpose" if opts.initial_pose else "")
     overrides: dict[str, dict[str, Any]] = {
-        "sim": {"world": str(world_path), "speed": opts.speed, "seed": opts.seed, "lidar": opts.lidar,
-                # Sim time starts with the goal: the same seed gives the same run (where the
-                # world's movers are when the robot sets off), however long start-up took.
-                "start_on": "goal" if sends_goal(opts) else ""},
+        "sim": {"world": str(world_path), "speed": opts.speed, "seed": opts.seed,
+                # Sim time starts with the goal (or the start pose): the same seed gives the
+                # same run (where the world's movers are when the robot sets off), however
+                # long start-up took.
+                "start_on": start_on},
     }
     if opts.laps:
         overrides["wallfollow"] = {"autostart": True, "laps": opts.laps}
@@ -438,7 +470,17 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
             overrides["planner"] = {"seed": opts.seed, **overrides.get("planner", {})}
     group = load_group(group_file, overrides)
     group.lockstep = opts.lockstep
+    group.sensors = "+".join(run_sensors(opts, group))
     return group
+
+
+def run_sensors(opts: ScenarioOptions, group: GroupConfig) -> tuple[str, ...]:
+    """The sensors a scenario uses: `opts.sensors`, else the group file's, else robot.toml's
+    default set; `lidar` adds the lidar. ConfigError on an unknown name."""
+    choice = opts.sensors or group.sensors
+    if opts.lidar:
+        choice = f"{choice or load_robot().default_sensors}+lidar"
+    return load_robot().resolve_sensors(choice)
 
 
 class LogTail(io.TextIOBase):
@@ -512,16 +554,20 @@ class ScenarioRunner:
         A node is alive before its constructor has subscribed; a first goal sent then would
         start sim time (the simulator's `start_on`) and reach only the simulator, and the
         run would begin with the robot idle while the resent goal is on its way."""
-        if not self.sends_goal:
-            return True
-        return all(
-            token_alive(session, endpoint_token_key(self.group.namespace, "sub", name, msgs.Goal.TYPE, "goal"), 0.5)
-            for name in self.goal_takers)
+        ns = self.group.namespace
+        listening = [(name, msgs.Goal.TYPE, "goal") for name in self.goal_takers] if self.sends_goal else []
+        if self.opts.initial_pose:
+            listening += [(name, msgs.PoseEstimate.TYPE, "initialpose") for name in POSE_TAKERS
+                          if name in self.group.nodes]
+        return all(token_alive(session, endpoint_token_key(ns, "sub", name, kind, topic), 0.5)
+                   for name, kind, topic in listening)
 
     def _observer(self, **kw: Any) -> ScenarioObserver:
+        start = tuple(float(v) for v in self.world.start) if self.opts.initial_pose else None
         return ScenarioObserver(self.status_name, self.goal, self.opts.max_sim_time, ns=self.group.namespace,
                                 use_sim_time=True, lockstep=self.group.lockstep,
-                                wait_for=set(self.group.nodes), **kw)
+                                wait_for=set(self.group.nodes), initial_pose=start,  # type: ignore[arg-type]
+                                **kw)
 
     def _progress(self, obs: ScenarioObserver, wall: float) -> None:
         if self.progress is None:
@@ -643,7 +689,7 @@ class ScenarioRunner:
         st = obs.status
         scores = (map_agreement(self.world, run.map)
                   if run.map is not None and self.opts.behaviour == "explore" else None)
-        reached = outcome == "reached" and goal is not None and math.dist(final[:2], goal) < 0.5
+        reached = outcome == "reached" and goal is not None and math.dist(final[:2], goal) <= REACHED_TOLERANCE
         collisions, collision_points = run.collisions()
         min_clearance, min_clearance_at = run.closest_approach()
         self.truth_xy = truth[:, 1:3]
@@ -674,6 +720,8 @@ class ScenarioRunner:
             map_agreement=None if scores is None else {k: round(v, 4) for k, v in scores.items()},
             lockstep=self.group.lockstep,
             in_process=self.opts.in_process,
+            sensors=self.group.sensors.split("+"),
+            initial_pose=self.opts.initial_pose,
         )
 
     def plot(self, result: ScenarioResult, out: str | Path) -> Path:

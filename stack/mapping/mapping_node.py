@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from omnizen.stack.core.robot import declare_robot
+from omnizen.stack.core.robot import declare_robot, node_sensors
 from omnizen.stack.estimation.pose_history import PoseHistory
 from omnizen.stack.estimation.pose_source import declare_pose_topic, subscribe_pose
 from omnizen.stack.mapping.mapping import NO_ECHO_POLICIES, MapperConfig, OccupancyMapper
@@ -47,9 +47,12 @@ class MapperNode(Node):
             "publish_rate", 1.0, "Hz, map publishing when changed"
         )
         self.max_pose_lag = self.declare_param("max_pose_lag", 0.2, "s, newest pose age allowed")
-        self.use_sonar = self.declare_param("use_sonar", True, "map sonar readings")
-        self.use_ir = self.declare_param("use_ir", True, "map IR readings")
-        self.use_scan = self.declare_param("use_scan", True, "map lidar scans (when a lidar runs)")
+        fitted = node_sensors(self, self.robot)  # the run's sensors: a ring not fitted is not mapped
+        self.use_sonar = self.declare_param("use_sonar", True, "map sonar readings (if the run has them)") \
+            and "sonar" in fitted
+        self.use_ir = self.declare_param("use_ir", True, "map IR readings (if the run has them)") and "ir" in fitted
+        self.use_scan = self.declare_param("use_scan", True, "map lidar scans (if the run has a lidar)") \
+            and "lidar" in fitted
         self.clear_footprint = self.declare_param(
             "clear_footprint", True, "mark the robot's footprint free"
         )

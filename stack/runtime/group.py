@@ -7,6 +7,8 @@ Schema::
     namespace = "sbu"            # topic prefix
     use_sim_time = true          # nodes follow {ns}/clock
     lockstep = false             # sim time waits for every node (omnizen.stack.runtime.lockstep)
+    sensors = "robot"            # the sensors every node may use: a set of robot.toml's
+                                 # [sensors.sets] or a `+` sum ("robot+lidar"); "": its default
     include = ["base.toml"]      # other groups, relative to this file; this file wins
     router = "auto"              # auto: use a router at the endpoint, start one if none; "none"
 
@@ -36,7 +38,7 @@ from omnizen.stack.runtime.configfile import read_toml
 from omnizen.stack.runtime.errors import ConfigError
 
 RESTART_POLICIES = ("never", "on-failure", "always")
-GROUP_KEYS = {"name", "namespace", "use_sim_time", "lockstep", "include", "router", "description"}
+GROUP_KEYS = {"name", "namespace", "use_sim_time", "lockstep", "include", "router", "description", "sensors"}
 NODE_KEYS = {
     "class", "command", "restart", "max_restarts", "backoff", "required", "after", "enabled",
     "log_file", "params", "use_sim_time", "stop_timeout",
@@ -70,6 +72,7 @@ class GroupConfig:
     nodes: dict[str, NodeConfig]
     source: str
     lockstep: bool = False  # the sim-time nodes run in the simulator's rounds
+    sensors: str = ""  # the run's sensor choice (Node `sensors`); "": robot.toml's default set
 
     def uses_sim_time(self, node: NodeConfig) -> bool:
         return self.use_sim_time if node.use_sim_time is None else node.use_sim_time
@@ -220,6 +223,7 @@ def load_group(path: str | Path, overrides: dict[str, dict[str, Any]] | None = N
         nodes=nodes,
         source=str(path),
         lockstep=_expect(g.get("lockstep", False), bool, f"{where} lockstep", "true/false"),
+        sensors=_expect(g.get("sensors", ""), str, f"{where} sensors", "a sensor set name, e.g. 'robot+lidar'"),
     )
     if group.lockstep and not group.use_sim_time:
         raise ConfigError(f"{where} lockstep = true needs use_sim_time = true")

@@ -30,7 +30,8 @@ class InProcessGroup:
                 if not group.uses_sim_time(cfg):
                     raise ConfigError(f"node '{cfg.name}' runs on wall time: it cannot run in-process")
                 self.add(load_class(cfg.cls)(name=cfg.name, ns=group.namespace, params=dict(cfg.params),
-                                             bus=self.network.bus(), use_sim_time=True, lockstep=True))
+                                             bus=self.network.bus(), use_sim_time=True, lockstep=True,
+                                             sensors=group.sensors))
         except BaseException:
             self.close()
             raise

@@ -464,6 +464,7 @@ TOPICS: dict[str, type[Message]] = {
     "odom/wheel": Odometry,
     "state/pose": Odometry,
     "state/pose_map": PoseEstimate,
+    "initialpose": PoseEstimate,  # "the robot is here" (frame map or odom), for fusion and the localizer
     "map": OccupancyGrid,
     "goal": Goal,
     "plan/path": Path,

@@ -163,11 +163,16 @@ class Node(metaclass=_ClosesOnFailedInit):
         use_sim_time: bool = False,
         bus: Bus | None = None,
         lockstep: bool = False,
+        sensors: str = "",
     ) -> None:
         """`bus`: the transport (default: a Zenoh session per `transport`). `lockstep`: run in
-        the simulator's rounds (omnizen.stack.runtime.lockstep); needs `use_sim_time`."""
+        the simulator's rounds (omnizen.stack.runtime.lockstep); needs `use_sim_time`.
+        `sensors`: the run's sensor choice, a set of robot.toml's [sensors.sets] or a `+` sum
+        ("" = its default set); the group's `sensors` key sets it for every node, and nodes
+        resolve it with omnizen.stack.core.robot.node_sensors."""
         self.name = name
         self.ns = ns.strip("/")
+        self.sensor_choice = sensors
         self.params = Params(params, where=f"node '{name}'")
         self.clock = Clock(use_sim_time)
         self.log = NodeLogger(name, self.clock.now)

@@ -52,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="follow {ns}/clock instead of wall time")
     p.add_argument("--lockstep", action="store_true",
                    help="run in the simulator's lockstep rounds (needs --use-sim-time)")
+    p.add_argument("--sensors", default=os.environ.get("OMNIZEN_SENSORS", ""),
+                   help="the run's sensors: a set of robot.toml [sensors.sets] or a '+' sum (default: its default)")
     p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to, repeatable")
     p.add_argument("--listen", action="append", help="Zenoh endpoint to listen on, repeatable")
     p.add_argument("--zenoh-config", help="a Zenoh JSON5 config file")
@@ -67,7 +69,8 @@ def make_node(args: argparse.Namespace) -> Node:
     params.update(parse_overrides(args.param))
     transport = TransportConfig.from_env().with_overrides(args.connect, args.listen, args.zenoh_config)
     kwargs: dict[str, Any] = {"ns": args.ns, "params": params, "transport": transport,
-                              "use_sim_time": args.use_sim_time, "lockstep": args.lockstep}
+                              "use_sim_time": args.use_sim_time, "lockstep": args.lockstep,
+                              "sensors": args.sensors}
     if args.name:
         kwargs["name"] = args.name
     if args.lockstep and not args.use_sim_time:

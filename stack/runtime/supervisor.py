@@ -188,6 +188,8 @@ class Supervisor:
         sim_time = self.group.uses_sim_time(cfg)
         cmd = [sys.executable, "-m", "omnizen.stack.runtime.noderun", str(cfg.cls), "--name", cfg.name,
                "--ns", self.group.namespace, "--params-json", json.dumps(cfg.params)]
+        if self.group.sensors:
+            cmd += ["--sensors", self.group.sensors]
         if sim_time:
             cmd.append("--use-sim-time")
             if self.group.lockstep:

@@ -235,7 +235,7 @@ def test_cmd_vel_twist_and_twist_stamped(net: Net) -> None:
 
 def test_goal_and_initialpose(net: Net) -> None:
     goals = net.collect("goal", msgs.Goal)
-    inits = net.collect("localization/initialpose", msgs.PoseEstimate)
+    inits = net.collect("initialpose", msgs.PoseEstimate)
     time.sleep(0.3)
     ros_put(net, "/goal_pose", convert.PoseStamped(header=convert.header(0.0, "map"),
                                                    pose=convert.planar_pose(2.0, 1.0, 0.5)))

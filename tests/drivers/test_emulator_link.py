@@ -85,7 +85,7 @@ def test_handshake_and_sensors_flow(rig: Harness) -> None:
     sonar = [r for r in ranges if r.kind == "sonar"]
     ir = [r for r in ranges if r.kind == "ir"]
     assert len(enc) > 20 and len(sonar) >= 3 and len(ir) >= 10
-    assert rig.of(CompassReading) and rig.of(FirmwareStatus)
+    assert not rig.of(CompassReading) and rig.of(FirmwareStatus)  # no compass on the SBU robot
     # robot at the centre of a 4 x 3 m room: sonar at -60/+60 deg see the long walls, 180 deg the end wall
     room = BoxRoom()
     expected = room.ranges(0.0, np.zeros(3), ROBOT.sonar)

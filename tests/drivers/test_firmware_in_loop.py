@@ -135,7 +135,8 @@ def test_handshake_with_the_real_firmware(board: str) -> None:
         d.run(1.5)
         status = d.of(FirmwareStatus)[-1]
         assert abs(status.battery_mv - 12000) < 100  # harness: 12 V through the 1:3 divider
-        assert "compass_missing" in status.fault_names  # no HMC5883L on the simulated I2C bus
+        # built without the compass add-on (the SBU robot has none): nothing missing, no headings
+        assert "compass_missing" not in status.fault_names
         sonar = [r for r in d.of(RangeReading) if r.kind == "sonar"][-1]
         assert sonar.ranges == pytest.approx(np.array(SONAR_MM) / 1000, abs=0.01)
         ir = [r for r in d.of(RangeReading) if r.kind == "ir"][-1]

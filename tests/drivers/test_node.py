@@ -54,7 +54,7 @@ def test_node_publishes_the_sim_topics(emu: FirmwareEmulator, probe: Probe) -> N
     assert len(sonar.ranges) == ROBOT.sonar.count
     assert np.allclose(sonar.yaw, ROBOT.sonar.yaw) and sonar.max_range == ROBOT.sonar.max_range
     assert len(ir.ranges) == ROBOT.ir.count
-    assert got["compass"] and got["compass"][-1].variance == pytest.approx(ROBOT.compass_noise_std**2)
+    assert not got["compass"]  # the SBU robot has no compass: the firmware builds without it
     status = statuses[-1]
     assert status.level == "ok" and "streaming" in status.message
     assert status.counters["handshakes"] == 1
@@ -84,3 +84,15 @@ def test_unknown_param_is_an_error() -> None:
             node.params.check_unknown()
     finally:
         node.close()
+
+
+@pytest.mark.timeout(60)
+def test_a_board_with_the_compass_add_on_publishes_headings(probe: Probe) -> None:
+    emu = FirmwareEmulator(robot=ROBOT, compass=True).start()
+    try:
+        headings = probe.record("sensors/compass")
+        node = start_driver(probe, emu)
+        spin_for(probe, node, 0.6)
+        assert headings and headings[-1].variance == pytest.approx(ROBOT.compass_noise_std**2)
+    finally:
+        emu.stop()

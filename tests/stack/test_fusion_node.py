@@ -1,5 +1,6 @@
-"""The fusion node on an in-memory bus: encoders, compass and GPS in, the tracked pose and its
-status out, its timers driven by clock messages."""
+"""The fusion node on an in-memory bus: encoders, compass and GPS in (the sensor set the run
+names), initial poses, the tracked pose and its status out, its timers driven by clock
+messages."""
 
 from __future__ import annotations
 
@@ -22,7 +23,8 @@ KIN = OmniKinematics.from_robot(SPEC)
 
 @pytest.fixture
 def node(probe: Probe) -> FusionNode:
-    n = probe.start(FusionNode)
+    """Fusion in a run with the seed's simulator sensors: compass and GPS fused."""
+    n = probe.start(FusionNode, sensors="webots")
     probe.tick(0.0)
     return n
 
@@ -63,8 +65,39 @@ def test_waits_for_a_heading_and_a_fix_then_starts_there(probe: Probe, node: Fus
     assert np.allclose(poses[-1].pose, [2.0, 3.0, 1.0])
 
 
+def test_on_the_robots_own_sensors_gps_and_compass_are_not_fused(probe: Probe) -> None:
+    n = probe.start(FusionNode, name="own", use_sim_time=False)  # the default set: encoders, sonar, IR
+    assert not n.use_gps and not n.use_compass
+    probe.publish("sensors/gps", msgs.Gps(x=2.0, y=3.0, covariance=np.eye(2)), stamp=0.0)
+    probe.publish("sensors/compass", msgs.Compass(yaw=-0.5, variance=4e-4), stamp=0.0)
+    for k in range(60):
+        still(probe, 0.01 * k)
+    assert n.initialized and np.allclose(n.ekf.pose, 0.0)
+    assert "gps" not in n.ekf.stats or n.ekf.stats["gps"].accepted == 0
+
+
+@pytest.mark.parametrize("frame", ["map", "odom"])
+def test_an_initial_pose_sets_the_odom_pose_and_odometry_goes_on_from_there(probe: Probe, frame: str) -> None:
+    n = probe.start(FusionNode, name="told")
+    poses = probe.record("state/pose")
+    still(probe, 0.0)
+    start = msgs.PoseEstimate(pose=np.array([2.0, 1.0, math.pi / 2]), covariance=np.diag([1e-4, 1e-4, 1e-4]))
+    start.header.frame = frame
+    probe.publish("initialpose", start, stamp=0.0)
+    assert n.initialized and np.allclose(n.ekf.pose, [2.0, 1.0, math.pi / 2])
+    assert n.ekf.covariance[0, 0] == pytest.approx(1e-4)
+    twist = np.array([0.2, 0.0, 0.0])  # forward, in the body frame: +y in the world at yaw 90°
+    speeds = KIN.inverse_body(twist)
+    for k in range(1, 101):
+        probe.publish("sensors/encoders", msgs.Encoders(angles=speeds * 0.01 * k, speeds=speeds), stamp=0.01 * k)
+    assert np.allclose(poses[-1].pose, [2.0, 1.2, math.pi / 2], atol=1e-3)
+    bad = msgs.PoseEstimate(pose=np.array([0.0, 0.0, 0.0]), covariance=np.zeros((3, 3)))
+    probe.publish("initialpose", bad, stamp=1.0)  # a singular covariance: the default is used
+    assert np.all(np.linalg.eigvalsh(n.ekf.covariance) > 0)
+
+
 def test_without_gps_it_starts_at_the_origin_after_init_wait(probe: Probe) -> None:
-    n = probe.start(FusionNode, name="no_gps", use_sim_time=False, params={"use_gps": False})
+    n = probe.start(FusionNode, name="no_gps", use_sim_time=False, sensors="compass")
     probe.publish("sensors/gps", msgs.Gps(x=2.0, y=3.0, covariance=np.eye(2)), stamp=0.0)  # not heard
     still(probe, 0.0)
     probe.publish("sensors/compass", msgs.Compass(yaw=-0.5, variance=4e-4), stamp=0.0)

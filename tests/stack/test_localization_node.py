@@ -50,7 +50,7 @@ def test_tracks_the_robot_and_publishes_pose_and_correction(probe: Probe, lidar:
         "use_lidar": lidar,
         "adaptive": False,
     }
-    n = probe.start(LocalizationNode, params=params)
+    n = probe.start(LocalizationNode, params=params, sensors="robot+lidar" if lidar else "robot")
     poses = probe.record("state/pose_map")
     probe.publish("map", GRID.to_msg())
     run = feed(probe, 12.0, lidar)
@@ -89,7 +89,7 @@ def test_bad_parameters_are_config_errors(bad) -> None:
 
 def test_an_initial_pose_message_restarts_the_filter_there(probe: Probe) -> None:
     n = probe.start(LocalizationNode, params={"seed": 2, "adaptive": False})
-    initial = "localization/initialpose"
+    initial = "initialpose"
     probe.publish(initial, msgs.PoseEstimate(pose=[1.0, 1.0, 0.0]))  # before the map: ignored
     probe.publish("map", GRID.to_msg())
     assert n.mcl is not None and len(n.mcl.particles) == n.mcl.params.global_particles

@@ -39,7 +39,9 @@ def _odom(x: float, y: float, yaw: float) -> msgs.Odometry:
 
 
 def test_mapper_node_maps_scans_on_the_pose_and_publishes_when_changed(probe: Probe):
-    node = _start(probe, MapperNode, width=8.0, height=6.0, origin_x=0.0, origin_y=0.0)
+    node = probe.start(MapperNode, params={"width": 8.0, "height": 6.0, "origin_x": 0.0, "origin_y": 0.0},
+                       sensors="robot+lidar")  # scans are mapped when the run has a lidar
+    probe.tick(10.0)
     maps = probe.record("map")
     truth = walled_box(8.0, 6.0, 0.05)
     angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)

@@ -1,4 +1,5 @@
-"""The scenario runner sends its first goal only to a behaviour that has subscribed to it.
+"""The scenario runner sends its first goal (and the start pose) only once the behaviour has
+subscribed to the goal and fusion to `initialpose`.
 
 A node's liveliness token comes up in its base constructor, before the subclass subscribes;
 the simulator starts sim time on the first goal, so a goal sent on liveliness alone could
@@ -26,12 +27,16 @@ def test_the_runner_waits_for_the_goal_subscription_not_just_liveliness() -> Non
     ns = f"goalwait{time.monotonic_ns() % 10**9}"
     runner = ScenarioRunner(ScenarioOptions(world="maze", behaviour="bug2"), namespace=ns)
     bug2 = Node("bug2", ns=ns, transport=TransportConfig(connect=[], listen=[endpoint]))
+    fusion = Node("fusion", ns=ns, transport=TransportConfig(connect=[endpoint]))
     session = open_session(TransportConfig(connect=[endpoint]).zenoh_config())
     try:
         assert token_alive(session, node_token_key(ns, "bug2"), timeout=5.0)  # alive...
         assert not runner._takes_goals(session)  # ...but not listening for goals yet
         goals: list[msgs.Goal] = []
         bug2.subscribe("goal", goals.append)
+        time.sleep(0.5)
+        assert not runner._takes_goals(session)  # fusion does not listen for the start pose yet
+        fusion.subscribe("initialpose", lambda m: None)
         deadline = time.monotonic() + 5.0
         while not runner._takes_goals(session):
             assert time.monotonic() < deadline, "the goal subscription was never announced"
@@ -47,3 +52,4 @@ def test_the_runner_waits_for_the_goal_subscription_not_just_liveliness() -> Non
     finally:
         session.close()
         bug2.close()
+        fusion.close()

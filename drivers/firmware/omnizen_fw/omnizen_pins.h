@@ -42,8 +42,12 @@ static const uint8_t IR_PINS[6] = {A0, A1, A2, A3, A4, A5};
 #define BATTERY_LOW_MV 10500 /* 3S LiPo / 10 x NiMH under load */
 #define BATTERY_PRESENT_MV 2000 /* below this no battery sense is wired: report 0 */
 
-/* HMC5883L on I2C (SDA 20, SCL 21), mounted x forward, y left, z up. 0: no compass. */
-#define HAS_COMPASS 1
+/* HMC5883L on I2C (SDA 20, SCL 21), mounted x forward, y left, z up: an add-on (robot.toml
+ * [compass] fitted = "add-on"); the SBU robot has none. Build with -DHAS_COMPASS=1
+ * (`make firmware COMPASS=1`) when one is fitted. */
+#ifndef HAS_COMPASS
+#define HAS_COMPASS 0
+#endif
 #define COMPASS_I2C_ADDRESS 0x1E
 
 #define STATUS_LED_PIN 13

@@ -1,8 +1,8 @@
 """The behaviour groups in the MuJoCo simulator, in-process and in lockstep.
 
 Each run is `ScenarioRunner(..., in_process=True)`: the group's own node classes
-(configs/bug2.toml, configs/wallfollow.toml: sim, kinematics, fusion on encoders + GPS +
-compass, the behaviour node on sonar + IR) in this process on the in-memory bus. Ground truth
+(configs/bug2.toml, configs/wallfollow.toml: sim, kinematics, fusion on the robot's own
+encoders, told the start pose, the behaviour node on sonar + IR) in this process on the in-memory bus. Ground truth
 is used only to judge the run. The worlds are small, so that every run stays short on a
 loaded machine; the long shipped worlds (room, maze, obstacles) run through processes in
 tests/integration/test_scenarios.py and in benchmarks/bench_scenarios.py.
@@ -30,7 +30,8 @@ def pillar(folder: Path) -> str:
 
 def assert_reached(result: ScenarioResult) -> None:
     assert result.outcome == "reached", result.summary()
-    assert result.reached, result.summary()  # judged on truth: within 0.5 m of the goal
+    assert result.reached, result.summary()  # judged on truth: within 0.25 m of the goal
+    assert result.sensors == ["encoders", "sonar", "ir"]
     assert result.collisions == 0, result.collision_points
 
 
@@ -82,8 +83,7 @@ def test_the_right_hand_rule_finds_the_far_corner_of_a_maze(tmp_path: Path) -> N
     maze = maze_world(3, 3, seed=1, cell=1.0)
     path = world_file(tmp_path, maze)
     result, _ = run(path, "wallfollow", max_sim_time=100.0)
-    assert_reached(result)  # within the node's goal_tolerance (0.3 m) of the exit cell's centre
-    assert math.dist(result.final_pose[:2], maze.goal) < 0.4
+    assert_reached(result)  # within the node's goal_tolerance (0.2 m) of the exit cell's centre
 
 
 def patrol_phase(mover: Mover, t0: float) -> Mover:
@@ -125,7 +125,10 @@ def test_a_phase_shifted_patrol_is_the_same_patrol_later() -> None:
 @pytest.mark.parametrize("t0", [0.0, 12.0, 22.15, 24.0])
 def test_bug2_waits_out_the_patrol_and_never_takes_it_for_a_wall(t0: float, tmp_path: Path) -> None:
     result, _ = run(moving_world(tmp_path, t0), max_sim_time=90.0)
-    assert result.outcome == "reached" and result.reached, result.summary()
-    if t0 != 22.15:  # the patrol touches the robot as it crosses then: a known limit
+    assert result.outcome == "reached", result.summary()
+    if t0 != 22.15:  # the patrol touches the robot as it crosses then: a known limit. The knock
+        # moves the robot where wheel odometry cannot see it, so it arrives where it believes
+        # the goal is, not on it (it was on it while the simulator's GPS was fused)
+        assert result.reached, result.summary()
         assert result.collisions == 0, result.collision_points
     assert all(abs(x - 4.0) > 0.6 for x, _ in result.hit_points), "a hit at the patrol's lane (x = 4 m)"

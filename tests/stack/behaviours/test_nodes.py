@@ -147,3 +147,33 @@ def test_bad_parameters_are_config_errors(make) -> None:
         make(WallFollowNode, pose_topic="sim/truth")
     with pytest.raises(ConfigError, match="max_speed"):
         make(WallFollowNode, max_speed=-1.0)
+
+
+def test_bug2_node_puts_a_map_goal_through_the_localizers_correction(make) -> None:
+    rig = make(Bug2Node)
+    rig.pose()
+    goal = msgs.Goal(x=3.0, y=1.0, goal_id=1)
+    goal.header.frame = "map"
+    rig.probe.publish("goal", goal)  # no localizer: map and odom are one frame
+    assert rig.statuses[-1].goal == pytest.approx([3.0, 1.0])
+    # a localizer says odom sits 1 m along map's x, turned 90°: map (3, 1) is odom (1, -2)
+    rig.probe.publish("state/pose_map", msgs.PoseEstimate(pose=np.array([1.0, 0.0, np.pi / 2]),
+                                                          map_to_odom=np.array([1.0, 0.0, np.pi / 2])))
+    goal = msgs.Goal(x=3.0, y=1.0, goal_id=2)
+    goal.header.frame = "map"
+    rig.probe.publish("goal", goal)
+    assert rig.statuses[-1].goal_id == 2 and rig.statuses[-1].goal == pytest.approx([1.0, -2.0])
+    odom_goal = msgs.Goal(x=3.0, y=1.0, goal_id=3)
+    odom_goal.header.frame = "odom"
+    rig.probe.publish("goal", odom_goal)  # already in the pose's frame: as sent
+    assert rig.statuses[-1].goal_id == 3 and rig.statuses[-1].goal == pytest.approx([3.0, 1.0])
+
+
+def test_a_goal_in_an_unknown_frame_is_rejected_and_the_run_goes_on(make) -> None:
+    rig = make(Bug2Node)
+    rig.pose()
+    rig.goal(3.0, 0.0, goal_id=1)
+    odd = msgs.Goal(x=0.0, y=3.0, goal_id=2)
+    odd.header.frame = "base_link"
+    rig.probe.publish("goal", odd)
+    assert rig.statuses[-1].goal_id == 1 and rig.statuses[-1].goal == pytest.approx([3.0, 0.0])

@@ -20,6 +20,8 @@ Schema::
     required = false             # if it fails for good, the group stops (non-zero exit)
     after = ["sim"]              # start once these nodes are alive (liveliness)
     enabled = true               # false removes an included node
+    replaces = "sim"             # takes an included node's place: it is removed, and every
+                                 # `after` naming it names this node (the hardware swap)
     log_file = "kin.log"         # optional, relative to the launch directory
     [nodes.kinematics.params]
     rate = 50.0
@@ -41,7 +43,7 @@ RESTART_POLICIES = ("never", "on-failure", "always")
 GROUP_KEYS = {"name", "namespace", "use_sim_time", "lockstep", "include", "router", "description", "sensors"}
 NODE_KEYS = {
     "class", "command", "restart", "max_restarts", "backoff", "required", "after", "enabled",
-    "log_file", "params", "use_sim_time", "stop_timeout",
+    "log_file", "params", "use_sim_time", "stop_timeout", "replaces",
 }
 
 
@@ -193,6 +195,21 @@ def _node(name: str, t: dict[str, Any]) -> NodeConfig:
     )
 
 
+def _apply_replacements(path: Path, tables: dict[str, Any], nodes: dict[str, NodeConfig]) -> None:
+    """Each node with `replaces = "X"` takes X's place: X is removed and `after` lists naming X
+    name the replacement instead (a driver replacing the simulator, say)."""
+    for name, table in tables.items():
+        target = table.get("replaces")
+        if target is None or name not in nodes:
+            continue
+        if not isinstance(target, str) or target == name:
+            raise ConfigError(f"{path}: nodes.{name}.replaces: expected the name of another node, got {target!r}")
+        nodes.pop(target, None)
+        for node in nodes.values():
+            node.after = [name if dep == target else dep for dep in node.after if not (dep == target and node.name == name)]
+            node.after = list(dict.fromkeys(node.after))
+
+
 def load_group(path: str | Path, overrides: dict[str, dict[str, Any]] | None = None) -> GroupConfig:
     """Load and validate a group file (with includes); `overrides` = {node: {param: value}}."""
     path = Path(path)
@@ -205,6 +222,7 @@ def load_group(path: str | Path, overrides: dict[str, dict[str, Any]] | None = N
         if not _expect(table.pop("enabled", True), bool, f"{path}: nodes.{name}.enabled", "true/false"):
             continue
         nodes[name] = _node(name, table)
+    _apply_replacements(path, raw["nodes"], nodes)
     for name, params in (overrides or {}).items():
         if name not in nodes:
             raise ConfigError(f"override for unknown node '{name}'; group has {sorted(nodes)}")

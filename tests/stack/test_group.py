@@ -90,3 +90,31 @@ def test_cli_overrides_use_toml_values() -> None:
         "a": 1, "b": 2.5, "c": "s", "d": True, "e": [1, 2], "f": "bare"}
     with pytest.raises(ConfigError, match="expected key=value"):
         parse_overrides(["novalue"])
+
+
+def test_a_replacing_node_takes_the_included_nodes_place(tmp_path) -> None:
+    from omnizen.stack.runtime.group import load_group as load
+
+    (tmp_path / "base.toml").write_text(
+        '[group]\nname = "base"\n[nodes.sim]\nclass = "m:Sim"\n'
+        '[nodes.kin]\nclass = "m:Kin"\nafter = ["sim"]\n[nodes.fusion]\nclass = "m:F"\nafter = ["sim", "kin"]\n')
+    (tmp_path / "robot.toml").write_text(
+        '[group]\nname = "robot"\ninclude = ["base.toml"]\n[nodes.driver]\nclass = "m:Driver"\nreplaces = "sim"\n')
+    group = load(tmp_path / "robot.toml")
+    assert "sim" not in group.nodes
+    assert [n.name for n in group.start_order()] == ["driver", "kin", "fusion"]
+    assert group.nodes["fusion"].after == ["driver", "kin"]
+
+
+def test_every_shipped_group_runs_on_the_hardware_driver() -> None:
+    from omnizen.stack.core.robot import config_path
+    from omnizen.stack.runtime.group import load_group as load
+
+    for name in ("bug2", "wallfollow", "plan", "explore"):
+        sim, hw = load(config_path(f"{name}.toml")), load(config_path(f"hardware/{name}.toml"))
+        assert set(hw.nodes) == set(sim.nodes) - {"sim"} | {"driver"}, name
+        assert not hw.use_sim_time and sim.use_sim_time
+        for node in hw.nodes.values():
+            assert "sim" not in node.after, (name, node.name)
+            if node.name != "driver":
+                assert node.params == sim.nodes[node.name].params and node.cls == sim.nodes[node.name].cls

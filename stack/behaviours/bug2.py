@@ -12,7 +12,10 @@ docs/behaviours.md, or facing the goal). When the obstacle memory shows somethin
 corridor ahead (or within `side_gap` of the chassis front), the robot stops and watches:
 once that obstacle has stood still for `static_time` (a patrolling obstacle is waited for,
 up to `hit_wait`), the pose is the hit point H and the wall follower takes over with that
-obstacle on its chosen side. It hands back at the first M-line crossing at least
+obstacle on one side: with `side_choice = "auto"` the side the obstacle, as far as the
+remembered echoes within `side_radius` of its nearest point show it, does not extend to (so
+the walk starts round its nearer end: a wall end on the M-line is rounded, not followed
+back along its length); where it extends about equally both ways, the follower's `side`. It hands back at the first M-line crossing at least
 `leave_margin` closer to the goal than H from which the goal does not lie behind the
 followed wall (the angle between the goal and the wall is at least `leave_angle`); another
 obstacle in the way then simply makes the next hit, as for Bug2's point robot. The walk is
@@ -28,7 +31,7 @@ Everything is in the frame of the pose estimate (odom); the goal must be given i
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -58,6 +61,7 @@ REACHED = "reached"
 UNREACHABLE = "unreachable"
 TIMED_OUT = "timed_out"
 ABORTED = "aborted"
+SIDE_CHOICES = ("auto", "fixed")
 
 
 @dataclass(frozen=True)
@@ -85,6 +89,9 @@ class Bug2Params:
     fresh_age: float = 0.3  # s: only echoes this recent tell whether the obstacle ahead moves
     k_cross: float = 1.5  # 1/s, pulls the robot back onto the M-line
     max_cross_speed: float = 0.15  # m/s
+    side_choice: str = param("auto", "'auto': round the blocking obstacle's nearer end; 'fixed': the follower's side")
+    side_radius: float = 0.8  # m: the echoes round the blocking point that show which way it extends
+    side_margin: float = 0.05  # m: a mean offset from the M-line smaller than this is no preference
 
     def __post_init__(self) -> None:
         for name in ("goal_tolerance", "speed", "creep_speed", "hit_gap", "side_gap", "pass_gap", "leave_angle", "mline_tolerance",
@@ -92,6 +99,8 @@ class Bug2Params:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"bug2: {name} = {value!r}: expected a positive number")
+        if self.side_choice not in SIDE_CHOICES:
+            raise ConfigError(f"bug2: side_choice = {self.side_choice!r}: expected one of {SIDE_CHOICES}")
         for name in ("timeout", "follow_timeout", "leave_margin", "static_time", "hit_wait"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -127,6 +136,7 @@ class Bug2:
         self.params = params or Bug2Params()
         self.memory = memory if memory is not None else ObstacleMemory(robot)
         self.follower = WallFollower(robot, follow, limits, self.memory, kinematics)
+        self._follow_params = self.follower.params  # the configured side; a walk may take the other
         p = self.params
         self.loop = LoopClosure(p.anchor_after, p.return_radius, p.loop_angle)
         self.limiter = TwistLimiter(limits or TwistLimits(), kinematics or OmniKinematics.from_robot(robot))
@@ -308,9 +318,29 @@ class Bug2:
         st.state = BOUNDARY_FOLLOWING
         self._block = None
         st.message = f"hit at ({pose[0]:.2f}, {pose[1]:.2f}), {d_goal:.2f} m from the goal"
+        side = self._choose_side(pose[:2], point)
+        self.follower.params = replace(self._follow_params, side=side)
+        st.message += f", wall on the {side}"
         self.follower.reset()
         self.follower.engage(pose, point)
         return STOP
+
+    def _choose_side(self, xy: FloatArray, point: FloatArray) -> str:
+        """Which side to keep the obstacle at `point` (odom) on for the walk (see the module
+        docstring): the side it extends to, measured across the M-line from the echoes near it."""
+        p, default = self.params, self._follow_params.side
+        if p.side_choice == "fixed":
+            return default
+        pts = self.memory.points
+        near = pts[np.sum((pts - point) ** 2, axis=1) <= p.side_radius**2]
+        if not near.shape[0]:
+            return default
+        u, _, _ = self._mline(xy)
+        rel = near - xy
+        left = float(np.mean(u[0] * rel[:, 1] - u[1] * rel[:, 0]))  # > 0: it extends to the left
+        if abs(left) < p.side_margin:
+            return default
+        return "left" if left > 0 else "right"
 
     def _boundary_following(self, pose: FloatArray, d_goal: float, t: float, dt: float) -> Twist:
         p, st = self.params, self.status

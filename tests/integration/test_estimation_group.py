@@ -1,4 +1,5 @@
-"""Fusion and localization as real processes next to the simulator: topics, rates, accuracy."""
+"""Fusion and localization as real processes next to the simulator, on the robot's own sensors
+(encoders, sonar, IR), told the start pose with `omnizen pose set`: topics, rates, accuracy."""
 
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ use_sim_time = true
 [nodes.sim]
 class = "omnizen.sim.sim_node:SimNode"
 required = true
-params = { world = "maze", speed = 1.0, seed = 0, lidar = true }
+params = { world = "maze", speed = 1.0, seed = 0 }
 [nodes.kinematics]
 class = "omnizen.stack.motion.kinematics_node:KinematicsNode"
 after = ["sim"]
@@ -35,7 +36,7 @@ params = { world = "maze" }
 [nodes.localization]
 class = "omnizen.stack.estimation.localization_node:LocalizationNode"
 after = ["map_server", "kinematics"]
-params = { init = "pose", initial_pose = [0.5, 0.5, 0.0], seed = 1 }
+params = { seed = 1 }
 """
 
 
@@ -50,6 +51,10 @@ def test_the_estimators_follow_the_simulated_robot(network, launch) -> None:
         truth = Collector(s, network.ns, "sim/truth")
         cmd = s.declare_publisher(topic_key(network.ns, "cmd/twist"))
         assert pose.wait(lambda items: len(items) > 10, timeout=20.0), "no state/pose"
+        told = network.cli("pose", "set", "0.5", "0.5", "0", "--std", "0.05", "0.05", "0.05")
+        assert told.returncode == 0, told.stderr
+        assert pose.wait(lambda items: np.allclose(items[-1].pose[:2], [0.5, 0.5], atol=0.02), 10.0), \
+            "fusion did not take the initial pose"
         t0 = time.monotonic()
         while time.monotonic() - t0 < 4.0:  # 0.2 m/s up the first corridor
             cmd.put(msgs.Twist(vy=0.2).encode())
@@ -70,7 +75,7 @@ def test_the_estimators_follow_the_simulated_robot(network, launch) -> None:
     last = pose.items[-1]
     moved = np.linalg.norm(truth_at(last.header.stamp)[:2] - [0.5, 0.5])
     assert moved > 0.4
-    # with GPS fused, odom is the world frame
+    # told the start pose, odom is the world frame up to the wheels' drift
     assert np.linalg.norm(last.pose[:2] - truth_at(last.header.stamp)[:2]) < 0.1
     est = pose_map.items[-1]
     assert est.header.frame == "map"

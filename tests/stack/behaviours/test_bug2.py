@@ -72,6 +72,29 @@ def test_goes_round_a_wall_across_the_m_line_and_leaves_it_closer_to_the_goal(si
     assert states[0] == MOTION_TO_GOAL and BOUNDARY_FOLLOWING in states
 
 
+@pytest.mark.parametrize(("wall", "below"), [(((4.0, 2.6), (4.0, 5.8)), True), (((4.0, 0.2), (4.0, 3.4)), False)])
+def test_auto_side_goes_round_the_near_end_of_a_wall_across_the_m_line(wall, below: bool) -> None:
+    arena = Arena.of(world(walls=[wall], size=(8.0, 6.0)))
+    runs = {}
+    for choice in ("auto", "fixed"):
+        bug = Bug2(ROBOT, Bug2Params(side_choice=choice))  # the follower's side: right
+        bug.set_goal(GOAL, START, 0.0)
+        runs[choice] = (bug, drive(bug, arena, START, 300.0, until=lambda t, p, b=bug: not b.active))
+    bug, run = runs["auto"]
+    assert bug.status.outcome == REACHED and len(bug.status.hit_points) == 1
+    # the wall reaches 0.4 m past the M-line on one side and 2.8 m on the other: round the short end
+    assert (run.poses[:, 1].min() < 2.5) if below else (run.poses[:, 1].max() > 3.5)
+    assert (run.poses[:, 1].max() < 4.0) if below else (run.poses[:, 1].min() > 2.0)
+    fixed_bug, fixed_run = runs["fixed"]
+    assert fixed_bug.status.outcome == REACHED
+    length = np.hypot(*np.diff(run.poses[:, :2], axis=0).T).sum()
+    fixed = np.hypot(*np.diff(fixed_run.poses[:, :2], axis=0).T).sum()
+    assert length <= fixed + 0.05  # never longer than the fixed right-hand walk; shorter when it goes the other way
+    if below:
+        assert length < fixed - 2.0
+    assert run.clearance.min() > 0.1
+
+
 def test_a_goal_inside_a_closed_pen_is_reported_unreachable_after_one_lap() -> None:
     pen = [((5.0, 2.0), (7.5, 2.0)), ((7.5, 2.0), (7.5, 4.0)), ((7.5, 4.0), (5.0, 4.0)), ((5.0, 4.0), (5.0, 2.0))]
     arena = Arena.of(world(walls=pen, size=(9.0, 6.0)))

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -135,6 +136,10 @@ class SimNode(Node):
         super().__init__(name, **kw)
         world = self.declare_param("world", "maze", "shipped world name or world file path")
         robot = declare_robot(self)
+        wheel_scale = self.declare_param(
+            "wheel_radius_scale", 1.0, "simulated wheel radius / robot.toml's: a miscalibrated robot (e.g. 1.015)")
+        if not 0.5 < wheel_scale < 2.0:
+            raise ConfigError(f"sim: wheel_radius_scale = {wheel_scale!r}: expected a factor near 1")
         seed = self.declare_param("seed", 0, "noise seed")
         wheel_model = self.declare_param("wheel_model", "capsule", "capsule | rollers")
         self.speed = parse_speed(self.declare_param("speed", 1.0, "N× real time, or \"max\"", kind=object))
@@ -148,7 +153,9 @@ class SimNode(Node):
         )
         # Only the run's sensors are published: a sensor the robot lacks is not there to read.
         self.sensors = node_sensors(self, robot)
-        self.sim = Simulator(world, robot, seed=seed, lidar="lidar" in self.sensors, wheel_model=wheel_model)
+        # The stack keeps robot.toml's radius: only the simulated wheels differ.
+        simulated = robot if wheel_scale == 1.0 else replace(robot, wheel_radius=robot.wheel_radius * wheel_scale)
+        self.sim = Simulator(world, simulated, seed=seed, lidar="lidar" in self.sensors, wheel_model=wheel_model)
         self.clock_pub = self.publisher("clock")
         published = {SIM_SENSOR[s] for s in self.sensors} | set(JUDGING)
         self.pubs = {name: self.publisher(topic, frame=frame) for name, (topic, frame) in TOPICS.items()

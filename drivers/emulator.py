@@ -2,7 +2,8 @@
 
 It behaves like `firmware/omnizen_fw/omnizen_fw.ino` as seen from the serial port: it answers
 HELLO, streams encoders / sonar / IR / compass / status at the firmware's rates once a host has
-said HELLO, follows SETPOINTs with first-order motor dynamics, stops on STOP and when its
+said HELLO (the sonars one per slot of `omnizen.stack.core.sonar.sonar_timing`, one SONAR frame
+per full cycle, as the firmware's sonar_slot does), follows SETPOINTs with first-order motor dynamics, stops on STOP and when its
 250 ms watchdog expires, and answers PING. Sensor values come from a scripted scene (by
 default a rectangular room the emulated robot drives around in, using the reference
 kinematics). Test hooks inject garbage, drop and restore the port, freeze or reset the
@@ -34,12 +35,12 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from omnizen.drivers.codegen import sonar_timing
 from omnizen.drivers.ir_model import IrModel
 from omnizen.drivers.protocol import Frame, FrameDecoder, ProtocolSpec, load_spec
 from omnizen.stack.core.geometry import rotate_xy, wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.core.robot import RangeSensorSpec, RobotSpec, load_robot
+from omnizen.stack.core.sonar import fan_offsets, incidence, nearest_echo, sonar_timing
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -54,21 +55,35 @@ class Scene(Protocol):
 
 @dataclass
 class BoxRoom:
-    """An empty rectangular room centred on the origin; the robot starts at its centre."""
+    """An empty rectangular room centred on the origin; the robot starts at its centre.
+
+    Each sensor casts its fan (`fan_offsets`) from its mount on the rim; the reading is the
+    nearest ray that echoes under the sensor's incidence rule (`nearest_echo`, the
+    simulator's rule: a sonar ray meeting a wall more than max_incidence from its normal
+    hears nothing).
+    """
 
     half_x: float = 2.0
     half_y: float = 1.5
     heading_offset: float = 0.0  # compass reading minus the true yaw
 
     def ranges(self, t: float, pose: FloatArray, sensor: RangeSensorSpec) -> FloatArray:
-        yaw = pose[2] + np.asarray(sensor.yaw)  # sensors sit on the rim, facing outward
-        c, s = np.cos(yaw), np.sin(yaw)
-        x, y = pose[0] + sensor.mount_radius * c, pose[1] + sensor.mount_radius * s
+        boresight = pose[2] + np.asarray(sensor.yaw)  # sensors sit on the rim, facing outward
+        x = pose[0] + sensor.mount_radius * np.cos(boresight)
+        y = pose[1] + sensor.mount_radius * np.sin(boresight)
+        a = boresight[:, None] + fan_offsets(sensor)[None, :]  # (sensors, rays)
+        c, s = np.cos(a), np.sin(a)
         with np.errstate(divide="ignore", invalid="ignore"):
-            tx = np.where(c > 1e-12, (self.half_x - x) / c, np.where(c < -1e-12, (-self.half_x - x) / c, np.inf))
-            ty = np.where(s > 1e-12, (self.half_y - y) / s, np.where(s < -1e-12, (-self.half_y - y) / s, np.inf))
-        d = np.minimum(tx, ty)
-        return np.where(d <= sensor.max_range, np.maximum(d, 0.0), np.inf)
+            tx = np.where(c > 1e-12, (self.half_x - x[:, None]) / c,
+                          np.where(c < -1e-12, (-self.half_x - x[:, None]) / c, np.inf))
+            ty = np.where(s > 1e-12, (self.half_y - y[:, None]) / s,
+                          np.where(s < -1e-12, (-self.half_y - y[:, None]) / s, np.inf))
+        d = np.maximum(np.minimum(tx, ty), 0.0)
+        # The walls' normals: along x for the end walls, along y for the side walls.
+        normals = np.where((tx <= ty)[..., None], np.array([1.0, 0.0]), np.array([0.0, 1.0]))
+        angles = incidence(np.stack([c, s], axis=-1), normals)
+        out = np.array([nearest_echo(d[i], angles[i], sensor.max_incidence) for i in range(len(d))])
+        return np.where(out <= sensor.max_range, out, np.inf)
 
     def heading(self, t: float, pose: FloatArray) -> float:
         return wrap_angle(float(pose[2]) + self.heading_offset)
@@ -106,13 +121,13 @@ class FirmwareEmulator:
         self.port = str(link)
         n = len(self.robot.wheel_angles)
         timing = self.spec.timing
-        _, _, sonar_cycle_ms = sonar_timing(self.robot)
+        self.sonar_timing = sonar_timing(self.robot.sonar)
         self.periods = {  # s
             "encoders": timing["encoder_period_ms"] / 1000,
             "ir": timing["ir_period_ms"] / 1000,
             "status": timing["status_period_ms"] / 1000,
             "compass": timing["compass_period_ms"] / 1000,
-            "sonar": sonar_cycle_ms / 1000,
+            "sonar_slot": self.sonar_timing.slot,
         }
         self.watchdog = timing["watchdog_ms"] / 1000
         self._lock = threading.RLock()
@@ -200,6 +215,9 @@ class FirmwareEmulator:
         self._tx_seq = 0
         self._last_setpoint_t = -math.inf
         self._next = dict.fromkeys(self.periods, 0.0)
+        self._sonar_next = 0  # the sonar the next slot pings
+        self._sonar_pings = 0
+        self._sonar_mm = [self.spec.values["sonar_no_echo"]] * self.robot.sonar.count
         self.setpoint[:] = 0.0
         self.wheel_speed[:] = 0.0
         self.wheel_angle[:] = 0.0
@@ -324,10 +342,25 @@ class FirmwareEmulator:
         self.pose = np.array([self.pose[0] + world[0], self.pose[1] + world[1], wrap_angle(self.pose[2] + world[2])])
 
     def _due(self, name: str, now: float) -> bool:
+        """The firmware's due(): fixed rate; having fallen a period behind, skip (no burst)."""
         if now < self._next[name]:
             return False
-        self._next[name] = max(self._next[name] + self.periods[name], now)
+        self._next[name] += self.periods[name]
+        if now >= self._next[name]:
+            self._next[name] = now + self.periods[name]
         return True
+
+    def _sonar_slot(self, t: float, t_us: int) -> None:
+        """The firmware's sonar_slot: once the last sonar's slot is over, send the cycle; then
+        ping the next sonar (measured at once: the echo's flight time is not modelled)."""
+        n = self.robot.sonar.count
+        i = self._sonar_next
+        if i == 0 and self._sonar_pings >= n:
+            self._send("sonar", time_us=t_us, range_mm=tuple(self._sonar_mm))
+        r = float(self.scene.ranges(t, self.pose, self.robot.sonar)[i])
+        self._sonar_mm[i] = int(np.rint(r * 1000)) if math.isfinite(r) else self.spec.values["sonar_no_echo"]
+        self._sonar_pings += 1
+        self._sonar_next = (i + 1) % n
 
     def _stream(self) -> None:
         now = time.monotonic()
@@ -337,10 +370,8 @@ class FirmwareEmulator:
             counts = np.floor(self.wheel_angle * self.robot.counts_per_wheel_rev / (2 * math.pi))
             wrapped = ((counts.astype(np.int64) + (1 << 31)) % (1 << 32)) - (1 << 31)
             self._send("encoders", time_us=t_us, counts=tuple(int(c) for c in wrapped))
-        if self._due("sonar", now):
-            r = self.scene.ranges(t, self.pose, self.robot.sonar)
-            mm = np.where(np.isfinite(r), np.rint(r * 1000), self.spec.values["sonar_no_echo"])
-            self._send("sonar", time_us=t_us, range_mm=tuple(int(v) for v in mm))
+        if self._due("sonar_slot", now):
+            self._sonar_slot(t, t_us)
         if self._due("ir", now):
             r = self.scene.ranges(t, self.pose, self.robot.ir)
             adc = np.where(np.isfinite(r), self.ir_model.to_adc(np.where(np.isfinite(r), r, 0.0)), 0)

@@ -35,6 +35,9 @@ class RangeSensorSpec:
     cone: float = 0.0  # full cone angle, rad (0: a single ray)
     fan_rays: int = 1
     resolution: float = 0.0
+    # A ray meeting a surface farther than this from its normal hears no echo (rad; None:
+    # no such rule, as for IR). See omnizen.stack.core.sonar.
+    max_incidence: float | None = None
 
     @property
     def count(self) -> int:
@@ -165,10 +168,20 @@ def _range_sensor(doc: dict[str, Any], name: str, source: str) -> RangeSensorSpe
         cone=math.radians(float(t.get("cone_deg", 0.0))),
         fan_rays=int(t.get("fan_rays", 1)),
         resolution=float(t.get("resolution", 0.0)),
+        max_incidence=_max_incidence(t, source, name),
     )
     if not 0 <= spec.min_range < spec.max_range:
         raise ConfigError(f"{source}: [{name}] needs 0 <= min_range < max_range")
     return spec
+
+
+def _max_incidence(t: dict[str, Any], source: str, name: str) -> float | None:
+    if "max_incidence_deg" not in t:
+        return None
+    deg = _get(t, "max_incidence_deg", source, name, float)
+    if not 0 < deg <= 90:
+        raise ConfigError(f"{source}: [{name}] max_incidence_deg = {deg}: expected 0 < angle <= 90")
+    return math.radians(deg)
 
 
 def parse_robot(doc: dict[str, Any], source: str = "<robot>") -> RobotSpec:

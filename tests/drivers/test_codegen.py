@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from omnizen.drivers import codegen
 from omnizen.drivers.protocol import FrameDecoder, load_spec
 from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.sonar import sonar_timing
 
 SPEC = load_spec()
 ROBOT = load_robot()
@@ -37,10 +38,14 @@ def test_headers_carry_the_robot_and_spec_constants() -> None:
     assert f"#define OMZ_COUNTS_PER_WHEEL_REV {ROBOT.counts_per_wheel_rev!r}f" in config
 
 
-def test_sonar_slots_keep_pings_apart() -> None:
-    timeout_us, slot_ms, cycle_ms = codegen.sonar_timing(ROBOT)
-    assert slot_ms * 1000 > timeout_us  # the previous echo is over before the next ping
-    assert cycle_ms >= 60 and cycle_ms >= ROBOT.sonar.period * 1000
+def test_the_header_carries_the_shared_sonar_schedule() -> None:
+    t = sonar_timing(ROBOT.sonar)
+    assert t.slot_ms * 1000 > t.echo_timeout_us  # the previous echo is over before the next ping
+    assert t.cycle_ms >= 60 and t.cycle_ms >= ROBOT.sonar.period * 1000
+    config = codegen.CONFIG_HEADER.read_text()
+    assert f"#define OMZ_SONAR_ECHO_TIMEOUT_US {t.echo_timeout_us}UL" in config
+    assert f"#define OMZ_SONAR_SLOT_MS {t.slot_ms} " in config
+    assert f"#define OMZ_SONAR_CYCLE_MS {t.cycle_ms} " in config
 
 
 def test_check_reports_a_stale_header(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -22,7 +22,8 @@ from omnizen.drivers.driver_core import (
 from omnizen.drivers.emulator import BoxRoom, FirmwareEmulator
 from omnizen.drivers.protocol import FrameDecoder, cobs_encode, crc16, load_spec
 from omnizen.drivers.serial_driver import SerialLink
-from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.robot import RangeSensorSpec, load_robot
+from omnizen.stack.core.sonar import sonar_timing
 
 ROBOT = load_robot()
 SPEC = load_spec()
@@ -86,11 +87,14 @@ def test_handshake_and_sensors_flow(rig: Harness) -> None:
     ir = [r for r in ranges if r.kind == "ir"]
     assert len(enc) > 20 and len(sonar) >= 3 and len(ir) >= 10
     assert rig.of(CompassReading) and rig.of(FirmwareStatus)
-    # robot at the centre of a 4 x 3 m room: sonar at -60/+60 deg see the long walls, 180 deg the end wall
+    # Robot at the centre of a 4 x 3 m room: the sonars at -60/+60 deg meet the long walls 30 deg
+    # off their normal, every ray of their 15 deg fan beyond the 22.5 deg limit: no echo. The
+    # one at 180 deg sees the end wall square on.
     room = BoxRoom()
     expected = room.ranges(0.0, np.zeros(3), ROBOT.sonar)
-    assert sonar[-1].valid.all()
-    assert sonar[-1].ranges == pytest.approx(expected, abs=0.002)
+    assert sonar[-1].valid.tolist() == [False, False, True]
+    assert sonar[-1].ranges[2] == pytest.approx(expected[2], abs=0.002)
+    assert expected[2] == pytest.approx(2.0 - ROBOT.sonar.mount_radius)
     assert not ir[-1].valid.any()  # every wall is beyond the IR's 0.8 m
     assert rig.core.counters.decoder.errors == 0
 
@@ -221,3 +225,41 @@ def test_threaded_link_delivers_readings() -> None:
         enc = [r for r in got if isinstance(r, EncoderReading)]
         assert enc and enc[-1].speeds == pytest.approx([2.0] * 3, abs=0.3)
         assert emu.last_stop_reason == SPEC.values["stop_shutdown"]  # close() stops the robot
+
+
+class Ramp:
+    """A scene whose every range grows 1 m per second of the emulator's clock: a reading says
+    when it was measured."""
+
+    def ranges(self, t: float, pose: np.ndarray, sensor: RangeSensorSpec) -> np.ndarray:
+        return np.full(sensor.count, 0.3 + t)
+
+    def heading(self, t: float, pose: np.ndarray) -> float:
+        return 0.0
+
+
+@pytest.mark.timeout(60)
+def test_emulated_sonars_ping_in_slots_and_send_once_per_cycle() -> None:
+    # The firmware's schedule (sonar_slot; OMZ_SONAR_SLOT_MS, OMZ_SONAR_CYCLE_MS): one frame
+    # per cycle, in which sonar i was pinged (count - i) slots before the frame was sent.
+    timing = sonar_timing(ROBOT.sonar)
+    emu = FirmwareEmulator(robot=ROBOT, spec=SPEC, scene=Ramp()).start()
+    h = Harness(emu)
+    try:
+        streaming(h)
+        h.run(1.5)
+    finally:
+        h.close()
+        emu.stop()
+    sonar = [r for r in h.of(RangeReading) if r.kind == "sonar" and r.valid.all()]
+    assert len(sonar) >= 10
+    sent = np.array([r.fw_time_us for r in sonar]) * 1e-6
+    assert np.median(np.diff(sent)) == pytest.approx(timing.cycle, abs=0.002)
+    pinged = np.array([r.ranges for r in sonar]) - 0.3  # the ramp's time at each ping
+    age = sent[:, None] - pinged
+    assert np.all(np.diff(age, axis=1) < 0)  # in every frame sonar 1 pinged first, then 2, then 3
+    # A slot apart, the last one a slot before the frame (the emulator's thread paces slots to
+    # a few ms on a loaded machine, so the medians)
+    assert np.median(age, axis=0) == pytest.approx(timing.ping_offsets(), abs=0.003)
+    # The driver stamps each beam with that same age
+    assert all(r.beam_ages.tolist() == pytest.approx(timing.ping_offsets().tolist()) for r in sonar)

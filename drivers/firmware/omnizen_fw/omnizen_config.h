@@ -13,7 +13,7 @@
 #define OMZ_SONAR_MAX_RANGE_MM 4000
 #define OMZ_SONAR_ECHO_TIMEOUT_US 23324UL
 #define OMZ_SONAR_SLOT_MS 26 /* one sonar pings per slot */
-#define OMZ_SONAR_CYCLE_MS 78 /* all sonars once */
+#define OMZ_SONAR_CYCLE_MS 78 /* all sonars once: one SONAR frame */
 #define OMZ_SPEED_OF_SOUND_MM_PER_US 0.343f
 
 #endif /* OMNIZEN_CONFIG_H */

@@ -7,7 +7,8 @@ dataclasses of plain floats and numpy arrays shaped like the `omnizen.stack.runt
 (seed, sensor name), so enabling the lidar does not change the other sensors' noise.
 
 Ranges are cast with MuJoCo rays against geom group 0 only (obstacles and movers), so the
-floor and the robot's own geoms are never seen.
+floor and the robot's own geoms are never seen. MuJoCo also gives each hit's surface normal,
+from which the sonars' incidence rule (omnizen.stack.core.sonar) drops oblique echoes.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from omnizen.sim.model import GROUP_OBSTACLE, ModelIndex
 from omnizen.sim.world import World
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.robot import LidarSpec, RangeSensorSpec, RobotSpec
+from omnizen.stack.core.sonar import SonarTiming, fan_offsets, incidence, nearest_echo, sonar_timing
 from omnizen.stack.runtime.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
@@ -44,7 +46,7 @@ class RangeReading:
     ranges: FloatArray
     valid: BoolArray
     yaw: FloatArray  # boresight per beam in base_link, rad
-    beam_stamps: FloatArray  # when each beam last pinged (sonars ping one at a time)
+    beam_stamps: FloatArray  # when each beam was measured (sonars: its ping, one slot apart)
     min_range: float
     max_range: float
     cone: float
@@ -184,7 +186,8 @@ class Sensor:
         self.rng = np.random.default_rng([seed, zlib.crc32(self.name.encode())])
         self.noise = NoiseBuffer(self.rng)
 
-    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> Reading:  # pragma: no cover
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> Reading | None:  # pragma: no cover
+        """The reading taken at this step, or None if this step's work publishes nothing."""
         raise NotImplementedError
 
 
@@ -216,24 +219,47 @@ class NoiseBuffer:
 
 
 class RangeRing(Sensor):
-    """Sonar or IR ring. With `sequenced`, one beam pings per period/count slot (sonars).
+    """Sonar or IR ring. With `sequenced` (the sonars), the firmware's schedule.
+
+    Each sensor casts its fan of rays (`fan_rays` over `cone`) from its mount; the reading is
+    the nearest ray that echoes (`omnizen.stack.core.sonar.nearest_echo`): with the spec's
+    `max_incidence` (the sonars) a ray that meets a surface more obliquely than that, from
+    the surface normal MuJoCo reports for the hit, is reflected away and hears nothing.
 
     Noise model per ping: true range + N(0, noise_std + noise_rel·range), quantised to
     `resolution`, clipped to [min_range, max_range]. No echo (valid False, reads max_range)
-    when nothing is within max_range or with probability dropout_prob. The per-beam work is
-    plain Python on a handful of floats (cheaper than numpy at this size).
+    when no ray echoes within max_range or with probability dropout_prob.
+
+    Schedule: an IR ring reads every sensor at once, every `period`. A sequenced ring pings
+    one sensor per slot of `sonar_timing` (the firmware's OMZ_SONAR_SLOT_MS) in index order,
+    and, like the firmware, gives one reading per full cycle: at the slot boundary where
+    the last sensor's slot ends, before the first pings again, with each beam's ping time
+    in `beam_stamps` (T - (count - i)·slot, `SonarTiming.beam_stamps`). The samples in
+    between return None. A ping is measured at its own instant (sound takes ≤ 12 ms to
+    reach 4 m; the robot moves < 5 mm meanwhile).
     """
 
     def __init__(self, name: str, spec: RangeSensorSpec, index: ModelIndex, sequenced: bool) -> None:
         n = spec.count
-        super().__init__(name, _steps(spec.period / n if sequenced else spec.period, index.model.opt.timestep))
+        dt = index.model.opt.timestep
+        if sequenced:
+            self.timing: SonarTiming | None = sonar_timing(spec)
+            steps = self.timing.slot / dt
+            if abs(steps - round(steps)) > 1e-6:
+                raise ConfigError(f"{name}: the firmware's {self.timing.slot_ms} ms sonar slot is not a whole "
+                                  f"number of {dt} s physics steps")
+            super().__init__(name, round(steps))
+        else:
+            self.timing = None
+            super().__init__(name, _steps(spec.period, dt))
         self.spec, self.index, self.sequenced = spec, index, sequenced
         self.yaw = np.asarray(spec.yaw)
-        fan = np.linspace(-0.5 * spec.cone, 0.5 * spec.cone, spec.fan_rays) if spec.fan_rays > 1 else np.zeros(1)
-        self.fan = fan
-        self._geomid = np.zeros(max(len(fan), n), dtype=np.int32)
-        self._dist = np.zeros(max(len(fan), n))
-        self._vec = np.zeros((max(len(fan), n), 3))
+        self.fan = fan_offsets(spec)
+        rays = max(len(self.fan), n)
+        self._geomid = np.zeros(rays, dtype=np.int32)
+        self._dist = np.zeros(rays)
+        self._vec = np.zeros((rays, 3))
+        self._normal = np.zeros((rays, 3))
         self._origin = np.array([0.0, 0.0, spec.height])
         self.reset(0)
 
@@ -242,14 +268,15 @@ class RangeRing(Sensor):
         n = self.spec.count
         self.ranges, self.valid, self.stamps = [self.spec.max_range] * n, [False] * n, [0.0] * n
         self.slot = 0
+        self.pings = 0
 
     def true_ranges(self, st: State, pose: tuple[float, float, float], beams: list[int]) -> list[float]:
-        """Noise-free readings of some beams: nearest hit over each fan, inf when none."""
+        """Noise-free readings of some beams: the nearest echo over each fan, inf when none."""
         m, ix, spec = self.index.model, self.index, self.spec
         x, y, yaw = pose
         n, nray = len(beams), len(self.fan)
         origin = self._origin
-        if nray == 1:
+        if nray == 1 and spec.max_incidence is None:
             # Mounts are radial (mount = radius · boresight), so a ray from the ring's centre
             # along the boresight, minus the mount radius, is the beam: one call for all.
             origin[0], origin[1] = x, y
@@ -257,13 +284,16 @@ class RangeRing(Sensor):
             mujoco.mj_multiRay(m, st.d, origin, vec, _OBSTACLES_ONLY, 1, ix.base_body,
                                self._geomid[:n], self._dist[:n], None, n, spec.max_range + spec.mount_radius + 1.0)
             return [d - spec.mount_radius if d >= 0 else math.inf for d in self._dist[:n].tolist()]
+        normal = self._normal[:nray].reshape(-1) if spec.max_incidence is not None else None
         out = []
         for i in beams:
             a = yaw + spec.yaw[i]
             origin[0], origin[1] = x + spec.mount_radius * math.cos(a), y + spec.mount_radius * math.sin(a)
-            mujoco.mj_multiRay(m, st.d, origin, _planar_dirs(a + self.fan, self._vec), _OBSTACLES_ONLY, 1,
-                               ix.base_body, self._geomid, self._dist, None, nray, spec.max_range + 1.0)
-            out.append(min((d for d in self._dist.tolist() if d >= 0), default=math.inf))
+            vec = _planar_dirs(a + self.fan, self._vec)
+            mujoco.mj_multiRay(m, st.d, origin, vec, _OBSTACLES_ONLY, 1, ix.base_body,
+                               self._geomid[:nray], self._dist[:nray], normal, nray, spec.max_range + 1.0)
+            angles = None if normal is None else incidence(self._vec[:nray], self._normal[:nray])
+            out.append(nearest_echo(self._dist[:nray], angles, spec.max_incidence))
         return out
 
     def measure(self, true: float) -> tuple[float, bool]:
@@ -276,15 +306,26 @@ class RangeRing(Sensor):
             noisy = round(noisy / s.resolution) * s.resolution
         return min(max(noisy, s.min_range), s.max_range), True
 
-    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> RangeReading:
-        beams = [self.slot] if self.sequenced else list(range(self.spec.count))
-        for i, true in zip(beams, self.true_ranges(st, pose, beams), strict=True):
-            self.ranges[i], self.valid[i] = self.measure(true)
-            self.stamps[i] = t
-        self.slot = (self.slot + 1) % self.spec.count
+    def _reading(self, t: float) -> RangeReading:
         s = self.spec
         return RangeReading(t, np.array(self.ranges), np.array(self.valid), self.yaw, np.array(self.stamps),
                             s.min_range, s.max_range, s.cone)
+
+    def _ping(self, st: State, pose: tuple[float, float, float], t: float, beams: list[int]) -> None:
+        for i, true in zip(beams, self.true_ranges(st, pose, beams), strict=True):
+            self.ranges[i], self.valid[i] = self.measure(true)
+            self.stamps[i] = t
+
+    def sample(self, st: State, pose: tuple[float, float, float], t: float) -> RangeReading | None:
+        if not self.sequenced:
+            self._ping(st, pose, t, list(range(self.spec.count)))
+            return self._reading(t)
+        # The firmware's sonar_slot: the last sensor's slot is over, so send the cycle, then ping.
+        reading = self._reading(t) if self.slot == 0 and self.pings >= self.spec.count else None
+        self._ping(st, pose, t, [self.slot])
+        self.pings += 1
+        self.slot = (self.slot + 1) % self.spec.count
+        return reading
 
 
 class Encoders(Sensor):
@@ -472,7 +513,8 @@ class SensorSuite:
         self.gap = [min(x.next_due(r) for x in sensors) - r for r in range(self.hyper)]
 
     def reset(self, d: mujoco.MjData, seed: int) -> list[tuple[str, Reading]]:
-        """Reset noise streams and state; every sensor takes a first reading at t = 0."""
+        """Reset noise streams and state; every sensor samples at t = 0 (the sonars' first
+        ping: their first reading comes one cycle later)."""
         self.state = State(self.index, d)
         for s in self.sensors:
             s.reset(seed)
@@ -495,6 +537,7 @@ class SensorSuite:
         pose = self.state.pose()
         for s in due:
             reading = s.sample(self.state, pose, t)
-            self.latest[s.name] = reading
-            out.append((s.name, reading))
+            if reading is not None:
+                self.latest[s.name] = reading
+                out.append((s.name, reading))
         return out

@@ -4,6 +4,7 @@ quantisation, contacts and determinism."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,16 +13,22 @@ from omnizen.sim.sensors import (
     CompassReading,
     ContactReading,
     EncoderReading,
+    FloatArray,
     GpsReading,
     RangeReading,
     ScanReading,
 )
+from omnizen.sim.shapes import Box
 from omnizen.sim.simulator import Simulator
+from omnizen.sim.world import World
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics
+from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.sonar import sonar_timing
 from tests.sim.conftest import wall_world
 
 WALL_X = 3.25
+TIMING = sonar_timing(load_robot().sonar)
 
 
 def collect(sim: Simulator, name: str, duration: float) -> list:  # type: ignore[type-arg]
@@ -32,13 +39,12 @@ def test_sonar_one_reads_a_wall_one_metre_ahead() -> None:
     # yaw +60° points sonar 1 (boresight -60°) along +x; its mount is 0.25 m from the centre
     sim = Simulator(wall_world((WALL_X - 1.25, 5.0, math.radians(60))), seed=1)
     readings: list[RangeReading] = collect(sim, "sonar", 12.0)
-    fresh = [r for r in readings if r.beam_stamps[0] == r.stamp]  # pings of sonar 1
-    assert len(fresh) == pytest.approx(12.0 / 0.06, abs=2)
-    ranges = np.array([r.ranges[0] for r in fresh if r.valid[0]])
+    assert len(readings) == pytest.approx(12.0 / TIMING.cycle, abs=1)  # one reading per cycle
+    ranges = np.array([r.ranges[0] for r in readings if r.valid[0]])
     assert ranges.mean() == pytest.approx(1.0, abs=0.005)
     assert 0.005 < ranges.std() < 0.03  # noise 5 mm + 1 % of range
     assert np.allclose(ranges / 0.003, np.round(ranges / 0.003))  # 3 mm resolution
-    dropouts = 1.0 - len(ranges) / len(fresh)
+    dropouts = 1.0 - len(ranges) / len(readings)
     assert dropouts < 0.08  # 2 % dropout probability
 
 
@@ -46,7 +52,7 @@ def test_sonar_fan_sees_an_object_off_the_boresight() -> None:
     # The wall ends 0.1 m beside the boresight at 1 m: the 15° fan (±0.13 m at 1 m) still hits it
     sim = Simulator(wall_world((WALL_X - 1.25, 7.1, math.radians(60))), seed=1)
     readings: list[RangeReading] = collect(sim, "sonar", 1.0)
-    valid = [r.ranges[0] for r in readings if r.beam_stamps[0] == r.stamp and r.valid[0]]
+    valid = [r.ranges[0] for r in readings if r.valid[0]]
     assert np.median(valid) < 1.05
 
 
@@ -58,13 +64,76 @@ def test_sonar_beyond_range_is_no_echo_reading_max_range() -> None:
     assert not sonar.valid.any() and np.all(sonar.ranges == sonar.max_range)
 
 
-def test_sonars_ping_in_sequence() -> None:
+def test_sonars_ping_in_the_firmwares_slots_and_report_once_per_cycle() -> None:
+    # The firmware (sonar_slot) pings one sonar per OMZ_SONAR_SLOT_MS and sends one SONAR
+    # frame per OMZ_SONAR_CYCLE_MS, when the last sonar's slot is over.
     sim = Simulator(wall_world((2.0, 5.0, 0.0)), seed=0)
-    readings: list[RangeReading] = collect(sim, "sonar", 0.12)
-    pinged = [int(np.argmax(r.beam_stamps)) for r in readings]
-    assert pinged == [1, 2, 0, 1, 2, 0]  # sonar 1 pinged at t = 0
-    assert np.allclose(np.diff([r.stamp for r in readings]), 0.02)
-    assert readings[-1].beam_stamps.tolist() == pytest.approx([0.12, 0.08, 0.10])
+    assert sim.sensor_period("sonar") == pytest.approx(TIMING.slot)  # the pings
+    readings: list[RangeReading] = collect(sim, "sonar", 0.5)
+    stamps = np.array([r.stamp for r in readings])
+    assert stamps[0] == pytest.approx(TIMING.cycle)  # the first cycle is complete at 78 ms
+    assert np.allclose(np.diff(stamps), TIMING.cycle)
+    for r in readings:
+        # beam i pinged (count - i) slots before the frame: 0, 1, 2 in order, a slot apart
+        assert r.beam_stamps == pytest.approx(TIMING.beam_stamps(r.stamp), abs=1e-9)
+
+
+def _sonar_one_facing_the_wall(incidence_deg: float, distance: float = 1.0) -> Simulator:
+    """Sonar 1's boresight `incidence_deg` off the wall's normal (-x), its mount `distance`
+    from the wall along the normal."""
+    yaw = math.radians(60.0 + incidence_deg)  # sonar 1 looks at yaw - 60°
+    mount = 0.25
+    x = WALL_X - distance - mount * math.cos(math.radians(incidence_deg))
+    y = 5.0 - mount * math.sin(math.radians(incidence_deg))
+    return Simulator(wall_world((x, y, yaw)), seed=3)
+
+
+@pytest.mark.parametrize(("incidence_deg", "echo"), [(0.0, True), (15.0, True), (45.0, False)])
+def test_a_wall_met_at_a_steep_angle_gives_no_echo(incidence_deg: float, echo: bool) -> None:
+    # The wall is at 1 m along its normal, 1.41 m along the boresight at 45°: well in range.
+    readings: list[RangeReading] = collect(_sonar_one_facing_the_wall(incidence_deg), "sonar", 2.0)
+    valid = np.array([r.valid[0] for r in readings])
+    if echo:
+        assert valid.mean() > 0.9  # all but the 2 % dropouts
+        # the nearest fan ray that echoes: the one nearest the normal (≤ 1 m / cos(15° - 7.5°))
+        ranges = np.array([r.ranges[0] for r in readings])[valid]
+        nearest = 1.0 / math.cos(math.radians(max(incidence_deg - 7.5, 0.0)))
+        assert np.median(ranges) == pytest.approx(nearest, abs=0.02)
+    else:
+        assert not valid.any()
+        assert all(r.ranges[0] == r.max_range for r in readings)
+
+
+def test_ir_has_no_incidence_rule() -> None:
+    # The front IR ranger (yaw 0) at 45° to the same wall, 0.5 m from it along the normal
+    x = WALL_X - 0.5 - 0.25 * math.cos(math.radians(45))
+    y = 5.0 - 0.25 * math.sin(math.radians(45))
+    sim = Simulator(wall_world((x, y, math.radians(45))), seed=2)
+    front = [r for r in collect(sim, "ir", 1.0)]
+    ranges = np.array([r.ranges[0] for r in front if r.valid[0]])
+    assert len(ranges) > 0.9 * len(front)
+    assert np.median(ranges) == pytest.approx(0.5 * math.sqrt(2), abs=0.03)
+
+
+def test_the_nearest_echoing_surface_is_reported_when_a_nearer_one_is_steep() -> None:
+    # Sonar 1 looks along +x at the wall 1.5 m ahead (normal incidence). A thin plate at 45°
+    # stands 0.8 m ahead across the boresight and the fan's right half: nearer, but it
+    # reflects those rays away, so the reading is the left rays' wall.
+    start = (WALL_X - 1.75, 5.0, math.radians(60))
+    plain = wall_world(start)
+    mount_x = start[0] + 0.25
+    plate = Box(center=(mount_x + 0.8, 5.0 - 0.06), size=(0.2, 0.02), yaw=math.radians(45), height=0.3)
+
+    def sonar_one(world: World) -> FloatArray:
+        readings: list[RangeReading] = collect(Simulator(world, seed=4), "sonar", 2.0)
+        ranges = np.array([r.ranges[0] for r in readings if r.valid[0]])
+        assert len(ranges) > 0.9 * len(readings)
+        return ranges
+
+    assert np.median(sonar_one(World(**{**plain.__dict__, "boxes": (plate,)}))) == pytest.approx(1.5, abs=0.03)
+    # The same plate turned square to the sonar is what it reports: the rule hid it, not the geometry.
+    square = replace(plate, yaw=math.radians(90))
+    assert np.median(sonar_one(World(**{**plain.__dict__, "boxes": (square,)}))) == pytest.approx(0.79, abs=0.03)
 
 
 def test_ir_reads_a_wall_half_a_metre_ahead_and_nothing_beyond_its_range() -> None:

@@ -169,12 +169,13 @@ def pose_estimate_to_ros(msg: msgs.PoseEstimate, frames: Frames) -> Any:
 
 
 def range_to_ros(msg: msgs.Ranges, i: int, frame: str, radiation: int, fov: float = 0.0) -> Any:
-    """sensor_msgs/Range of sensor `i`; no echo is +inf (REP-117: nothing within range).
+    """sensor_msgs/Range of sensor `i`, stamped when it was measured (`beam_stamps`); no echo
+    is +inf (REP-117: nothing within range).
 
     `fov` replaces a zero cone (a single-ray sensor) so that rviz draws something.
     """
     rng = float(msg.ranges[i]) if bool(msg.valid[i]) else math.inf
-    return Range(header=header(msg.header.stamp, frame), radiation_type=radiation,
+    return Range(header=header(float(msg.beam_times()[i]), frame), radiation_type=radiation,
                  field_of_view=float(msg.cone) or fov, min_range=float(msg.min_range),
                  max_range=float(msg.max_range), range=rng, variance=0.0)
 

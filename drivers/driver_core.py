@@ -29,6 +29,7 @@ from omnizen.drivers.ir_model import IrModel
 from omnizen.drivers.protocol import DecoderStats, Frame, FrameDecoder, ProtocolSpec, seq_gap
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.robot import RobotSpec
+from omnizen.stack.core.sonar import sonar_timing
 from omnizen.stack.runtime.params import param
 
 FloatArray = npt.NDArray[np.float64]
@@ -89,13 +90,20 @@ class EncoderReading:
 
 @dataclass(frozen=True)
 class RangeReading:
-    """Sonar or IR ranges (m); invalid beams read max_range."""
+    """Sonar or IR ranges (m); invalid beams read max_range.
+
+    `beam_ages[i]`: how long before the frame was sent beam i was measured. The firmware
+    pings the sonars one per slot and sends the cycle when the last one is read, so sonar i
+    is (count - i) slots old (`SonarTiming.ping_offsets`); the IR ADCs are read as the
+    frame is built (0).
+    """
 
     kind: str  # "sonar" or "ir"
     time: float
     fw_time_us: int
     ranges: FloatArray
     valid: npt.NDArray[np.bool_]
+    beam_ages: FloatArray
 
 
 @dataclass(frozen=True)
@@ -198,6 +206,7 @@ class DriverCore:
         self.config = config or DriverConfig()
         self.ir_model = ir_model or IrModel()
         self.rad_per_count = 2.0 * math.pi / robot.counts_per_wheel_rev
+        self._beam_ages = {"sonar": sonar_timing(robot.sonar).ping_offsets(), "ir": np.zeros(robot.ir.count)}
         self.counters = LinkCounters()
         self.backoff = Backoff(self.config.backoff_initial, self.config.backoff_max)
         self.state = LinkState.DISCONNECTED
@@ -433,7 +442,8 @@ class DriverCore:
     ) -> RangeReading:
         sensor = self.robot.sonar if kind == "sonar" else self.robot.ir
         valid = ok & (ranges >= sensor.min_range) & (ranges <= sensor.max_range)
-        return RangeReading(kind, now, self._fw_time(frame), np.where(valid, ranges, sensor.max_range), valid)
+        return RangeReading(kind, now, self._fw_time(frame), np.where(valid, ranges, sensor.max_range), valid,
+                            self._beam_ages[kind])
 
     def _on_status(self, frame: Frame, now: float) -> None:
         v = frame.values

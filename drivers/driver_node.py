@@ -92,11 +92,13 @@ class DriverNode(Node):
         elif isinstance(r, RangeReading):
             sensor = self.robot.sonar if r.kind == "sonar" else self.robot.ir
             pub = self.sonar if r.kind == "sonar" else self.ir
+            stamp = self.now()  # the frame's arrival: each beam was measured its age before
             pub.publish(
                 msgs.Ranges(
-                    ranges=r.ranges, valid=r.valid, yaw=np.asarray(sensor.yaw),
+                    ranges=r.ranges, valid=r.valid, yaw=np.asarray(sensor.yaw), beam_stamps=stamp - r.beam_ages,
                     min_range=sensor.min_range, max_range=sensor.max_range, cone=sensor.cone,
-                )
+                ),
+                stamp=stamp,
             )
             self.published[r.kind] += 1
         elif isinstance(r, CompassReading):

@@ -65,7 +65,7 @@ def to_message(reading: Reading) -> msgs.Message:
     """The omnizen message carrying a sensor reading (header filled in by the publisher)."""
     if isinstance(reading, RangeReading):
         return msgs.Ranges(ranges=reading.ranges, valid=reading.valid, yaw=reading.yaw,
-                           min_range=reading.min_range, max_range=reading.max_range, cone=reading.cone)
+                           beam_stamps=reading.beam_stamps, min_range=reading.min_range, max_range=reading.max_range, cone=reading.cone)
     if isinstance(reading, EncoderReading):
         return msgs.Encoders(angles=reading.angles, speeds=reading.speeds)
     if isinstance(reading, CompassReading):

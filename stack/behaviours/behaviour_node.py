@@ -6,7 +6,8 @@
           message, else at `status_rate`)
 
 Control runs on the pose stream (`PoseDrivenNode`), and range readings are placed on the
-pose interpolated at their stamps.
+pose interpolated at their stamps: each beam at its own (`Ranges.measured_since`: a sonar
+message carries a cycle of pings a slot apart), and only beams measured since the last one.
 
 A subclass builds its core from `robot`, `limits`, `follow_params` and `memory_params`, and
 implements `start(goal)`, `stop()`, `active`, `control(pose, now)` and `status()`.
@@ -16,8 +17,6 @@ from __future__ import annotations
 
 import math
 from typing import Any
-
-import numpy as np
 
 from omnizen.stack.behaviours.limits import Twist, TwistLimits
 from omnizen.stack.behaviours.ranges import MemoryParams
@@ -40,7 +39,7 @@ class BehaviourNode(PoseDrivenNode):
         if not self.status_rate > 0:
             raise ConfigError(f"node '{name}': status_rate must be > 0")
 
-        self._sonar_last: tuple[FloatArray, FloatArray] | None = None
+        self._beam_times: dict[str, FloatArray] = {}  # per ring, its last message's beam times
         self._driving = False  # cmd/twist is ours: a zero twist is owed when we stop
         self._last_status: tuple[str, str, str] = ("", "", "")
         self._last_status_time = -math.inf
@@ -76,29 +75,25 @@ class BehaviourNode(PoseDrivenNode):
     # -- inputs ----------------------------------------------------------------------------
 
     def on_sonar(self, msg: msgs.Ranges) -> None:
-        # The sonars ping one at a time and every message repeats the others' last values:
-        # a beam whose reading did not change was not measured again.
-        r, v = np.asarray(msg.ranges, dtype=np.float64), np.asarray(msg.valid, dtype=bool)
-        last = self._sonar_last
-        fresh = None
-        if last is not None and last[0].shape == r.shape:
-            fresh = (r != last[0]) | (v != last[1])
-        self._sonar_last = (r.copy(), v.copy())
-        self._observe("sonar", msg, fresh)
+        self._observe("sonar", msg)
 
     def on_ir(self, msg: msgs.Ranges) -> None:
-        self._observe("ir", msg, None)
+        self._observe("ir", msg)
 
-    def _observe(self, ring: str, msg: msgs.Ranges, fresh: Any) -> None:
-        # Placed on the pose at the reading's own stamp: the newest pose may be from
+    def _observe(self, ring: str, msg: msgs.Ranges) -> None:
+        # Each beam on the pose at its own measurement time: the newest pose may be from
         # before or after it, and a spinning robot turns noticeably in between.
-        pose = self.poses.at(msg.header.stamp)
-        if pose is None:
-            return
-        try:
-            self.core.observe(ring, msg.ranges, msg.valid, pose, msg.header.stamp, fresh)
-        except ValueError as exc:  # a ring of another size than robot.toml says
-            self.log.warning("ignored range reading", ring=ring, error=str(exc))
+        groups = msg.measured_since(self._beam_times.get(ring))
+        self._beam_times[ring] = msg.beam_times()
+        for stamp, fresh in groups:
+            pose = self.poses.at(stamp)
+            if pose is None:
+                continue
+            try:
+                self.core.observe(ring, msg.ranges, msg.valid, pose, stamp, fresh)
+            except ValueError as exc:  # a ring of another size than robot.toml says
+                self.log.warning("ignored range reading", ring=ring, error=str(exc))
+                return
 
     def on_goal(self, msg: msgs.Goal) -> None:
         if msg.command == "stop":

@@ -10,7 +10,8 @@
                                  odometry received since the last filter update
     status/<name>     ← 1 Hz     particles, updates, resamples, injected, converged
 
-Every `1 / update_rate` s the latest unused reading of each sensor joins one filter update
+Every `1 / update_rate` s the latest unused reading of each sensor (each sonar: their pings
+are a slot apart) joins one filter update
 (which runs only once the robot has moved, see `localization.py`). Readings carry their own
 stamps: the update happens at the newest one, and each older set is re-placed by the
 odometry between its stamp and that instant (`Beams.moved`). The maths lives in
@@ -100,6 +101,7 @@ class LocalizationNode(Node):
         self.initial_pose = np.asarray(initial_pose, dtype=np.float64)
         self.initial_cov = np.diag(np.square(np.asarray(initial_std, dtype=np.float64)))
         self.timed: TimedLocalizer | None = None  # exists once the map is known
+        self._beam_times: dict[str, np.ndarray] = {}  # per ring, its last message's beam times
 
         self.pose_pub = self.publisher("state/pose_map", frame=MAP_FRAME)
         self.status_pub = self.publisher(f"status/{name}", msgs.Status)
@@ -155,19 +157,25 @@ class LocalizationNode(Node):
             self.timed.add_odom(msg.header.stamp, msg.pose)
 
     def on_ring(self, sensor: str, msg: msgs.Ranges) -> None:
+        """A ring's beams measured since its last message, each set at its own stamp (a sonar
+        message carries a cycle of pings a slot apart: one set per sonar)."""
         ring = self.spec.sonar if sensor == "sonar" else self.spec.ir
-        beams = Beams.from_ring(
-            msg.ranges,
-            msg.valid,
-            msg.yaw,
-            ring.mount_radius,
-            msg.min_range,
-            msg.max_range,
-            msg.cone,
-            self.models[sensor],
-        )
-        if self.timed is not None:
-            self.timed.add_beams(sensor, msg.header.stamp, beams)
+        groups = msg.measured_since(self._beam_times.get(sensor))
+        self._beam_times[sensor] = msg.beam_times()
+        if self.timed is None:
+            return
+        for stamp, use in groups:
+            beams = Beams.from_ring(
+                msg.ranges[use],
+                msg.valid[use],
+                msg.yaw[use],
+                ring.mount_radius,
+                msg.min_range,
+                msg.max_range,
+                msg.cone,
+                self.models[sensor],
+            )
+            self.timed.add_beams(f"{sensor}{int(np.flatnonzero(use)[0])}", stamp, beams)
 
     def on_scan(self, msg: msgs.LaserScan) -> None:
         beams = Beams.from_scan(

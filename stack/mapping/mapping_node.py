@@ -3,7 +3,7 @@
     sensors/sonar, sensors/ir, sensors/scan  +  state/pose (or state/pose_map)
         → map   (OccupancyGrid, latched, at `publish_rate` when it changed)
 
-Each reading is placed on the pose at its own stamp, interpolated in a short pose history
+Each reading (each range beam: `Ranges.beam_stamps`) is placed on the pose at its own stamp, interpolated in a short pose history
 (or carried forward from the newest pose by at most `max_pose_lag`; readings outside that
 are skipped and counted). The maths is
 `omnizen.stack.mapping.mapping.OccupancyMapper`; sensor geometry comes from the robot description.
@@ -53,11 +53,6 @@ class MapperNode(Node):
         self.clear_footprint = self.declare_param(
             "clear_footprint", True, "mark the robot's footprint free"
         )
-        self.sonar_changed_only = self.declare_param(
-            "sonar_changed_only",
-            True,
-            "map only sonar beams whose reading changed (pings are sequenced)",
-        )
         self.frame = self.declare_param("frame", "map", "frame id of the published map")
         if not self.publish_rate > 0 or not self.max_pose_lag > 0:
             raise ConfigError(f"node '{name}': publish_rate and max_pose_lag must be > 0")
@@ -74,7 +69,7 @@ class MapperNode(Node):
         self.mapper = OccupancyMapper(config)
         self.poses = PoseHistory(horizon=2.0, max_extrapolation=self.max_pose_lag)
         self._dirty = True
-        self._last_sonar: tuple[np.ndarray, np.ndarray] | None = None
+        self._beam_times: dict[str, np.ndarray] = {}  # per ring, its last message's beam times
         self.skipped = 0  # readings without a recent enough pose
         self.mismatched = 0  # range messages whose sensor count differs from the robot description
 
@@ -107,23 +102,18 @@ class MapperNode(Node):
         if len(msg.ranges) != spec.count:
             self.mismatched += 1
             return
-        pose = self._pose_for(msg.header.stamp)
-        if pose is None:
-            return
         ranges = np.asarray(msg.ranges, dtype=np.float64)
         valid = np.asarray(msg.valid, dtype=bool)
-        use = np.ones(spec.count, dtype=bool)
-        if ring == "sonar" and self.sonar_changed_only:
-            # The sonars ping one at a time and every message repeats the other beams' last
-            # readings: map a beam only when its reading changed, so one echo counts once.
-            # (A beam re-reading the very same value is skipped too; that loses no new evidence.)
-            if self._last_sonar is not None:
-                use = (ranges != self._last_sonar[0]) | (valid != self._last_sonar[1])
-            self._last_sonar = (ranges.copy(), valid.copy())
-            if not use.any():
-                return
-        self.mapper.update_ranges(pose, spec, ranges, valid, use=use)
-        self._dirty = True
+        # Each beam once, on the pose at its own measurement time (a sonar message carries a
+        # cycle of pings a slot apart).
+        groups = msg.measured_since(self._beam_times.get(ring))
+        self._beam_times[ring] = msg.beam_times()
+        for stamp, use in groups:
+            pose = self._pose_for(stamp)
+            if pose is None:
+                continue
+            self.mapper.update_ranges(pose, spec, ranges, valid, use=use)
+            self._dirty = True
 
     def on_scan(self, msg: msgs.LaserScan) -> None:
         pose = self._pose_for(msg.header.stamp)

@@ -243,12 +243,19 @@ class Ranges(Message):
     `valid[i]` is False for "no echo" (nothing within max_range, or a dropout); its range then
     reads max_range. `yaw` is each sensor's boresight in base_link, so a reader needs no
     robot description to place a reading.
+
+    `beam_stamps[i]` is when beam i was measured (same clock as the header): the sonars ping
+    one at a time and a message carries one full cycle, so its beams are a slot apart, all
+    before `header.stamp` (when the cycle was complete). Empty means every beam at
+    `header.stamp`. Version 2 added it.
     """
 
     TYPE: ClassVar[str] = "Ranges"
+    VERSION: ClassVar[int] = 2
     ranges: np.ndarray = array("f8", None)
     valid: np.ndarray = array("?", None)
     yaw: np.ndarray = array("f8", None)
+    beam_stamps: np.ndarray = array("f8", None)
     min_range: float = 0.0
     max_range: float = 0.0
     cone: float = 0.0
@@ -257,8 +264,29 @@ class Ranges(Message):
         n = len(self.ranges)
         if len(self.valid) != n or len(self.yaw) != n:
             raise ValueError("ranges, valid and yaw must have the same length")
+        if len(self.beam_stamps) not in (0, n):
+            raise ValueError(f"beam_stamps must be empty or have {n} entries, got {len(self.beam_stamps)}")
         if not 0 <= self.min_range <= self.max_range:
             raise ValueError("need 0 <= min_range <= max_range")
+
+    def beam_times(self) -> np.ndarray:
+        """When each beam was measured: `beam_stamps`, or `header.stamp` for all when empty."""
+        if len(self.beam_stamps):
+            return np.asarray(self.beam_stamps, dtype=np.float64)
+        return np.full(len(self.ranges), float(self.header.stamp))
+
+    def measured_since(self, previous: np.ndarray | None) -> list[tuple[float, np.ndarray]]:
+        """The beams measured anew, grouped by measurement time: [(stamp, mask)], oldest first.
+
+        `previous` is the `beam_times()` of the ring's last message (None: every beam is
+        new). A beam is new when its time is later than it was there; a ring of another size
+        counts as all new. Readers place each group on the pose at its own stamp.
+        """
+        times = self.beam_times()
+        new = np.ones(len(times), dtype=bool)
+        if previous is not None and np.shape(previous) == times.shape:
+            new = times > previous
+        return [(float(t), new & (times == t)) for t in np.unique(times[new])]
 
 
 @dataclass

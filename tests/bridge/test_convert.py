@@ -166,6 +166,15 @@ def test_range() -> None:
     assert r.radiation_type == 1 and r.field_of_view == 0.05
 
 
+def test_each_range_is_stamped_when_its_sensor_pinged() -> None:
+    m = ranges_msg()
+    assert roundtrip(cv.range_to_ros(m, 2, "sonar_3", cv.Range.ULTRASOUND)).header.stamp.sec == 1  # type: ignore[attr-defined]
+    m.beam_stamps = np.array([0.922, 0.948, 0.974])  # a sonar cycle sent at 1.0 s
+    stamps = [roundtrip(cv.range_to_ros(m, i, f"sonar_{i + 1}", cv.Range.ULTRASOUND)).header.stamp  # type: ignore[attr-defined]
+              for i in range(3)]
+    assert [(t.sec, t.nanosec) for t in stamps] == [(0, 922_000_000), (0, 948_000_000), (0, 974_000_000)]
+
+
 def test_laser_scan() -> None:
     ranges = np.full(360, 2.0, dtype=np.float32)
     ranges[10] = np.inf

@@ -65,6 +65,8 @@ def message_strategy(cls: type[msgs.Message]) -> st.SearchStrategy[msgs.Message]
             n = len(values["ranges"])
             values["valid"] = values["valid"][:n] if len(values["valid"]) >= n else np.ones(n, bool)
             values["yaw"] = np.zeros(n)
+            stamps = values["beam_stamps"]
+            values["beam_stamps"] = stamps[:n] if len(stamps) >= n and len(stamps) % 2 else np.zeros(0)
             values["min_range"], values["max_range"] = sorted(abs(v) for v in (values["min_range"], values["max_range"]))
         if cls in (msgs.Compass,):
             values["yaw"] = math.remainder(values["yaw"], 2 * math.pi)
@@ -150,7 +152,8 @@ def _mutations(body: dict[str, Any]) -> list[dict[str, Any]]:
     "msg",
     [
         msgs.Twist(vx=0.1),
-        msgs.Ranges(ranges=[1.0, 2.0, 3.0], valid=[True, True, False], yaw=[0.0, 1.0, 2.0], max_range=4.0),
+        msgs.Ranges(ranges=[1.0, 2.0, 3.0], valid=[True, True, False], yaw=[0.0, 1.0, 2.0],
+                    beam_stamps=[0.1, 0.2, 0.3], max_range=4.0),
         msgs.Odometry(pose=[1, 2, 0.5]),
         msgs.OccupancyGrid(data=np.zeros((4, 5), np.int8)),
         msgs.BehaviourStatus(behaviour="bug2", outcome="reached"),
@@ -167,6 +170,31 @@ def test_every_field_mutation_raises_only_decode_error(msg: msgs.Message) -> Non
             continue
         # The few mutations that stay valid (e.g. an int where a float goes) must decode sanely.
         assert type(back) is type(msg)
+
+
+def test_ranges_say_when_each_beam_was_measured_and_which_are_new() -> None:
+    def sonar(sent: float, stamps: list[float]) -> msgs.Ranges:
+        m = msgs.Ranges(ranges=[1.0, 2.0, 3.0], valid=[True] * 3, yaw=[0.0, 1.0, 2.0], beam_stamps=stamps,
+                        max_range=4.0)
+        m.header.stamp = sent
+        return m
+
+    first = sonar(0.156, [0.078, 0.104, 0.130])
+    groups = first.measured_since(None)
+    assert [g[0] for g in groups] == pytest.approx([0.078, 0.104, 0.130])  # oldest first
+    assert [g[1].tolist() for g in groups] == [[True, False, False], [False, True, False], [False, False, True]]
+    # The next cycle renews sonar 1 and 2 only (sonar 3's value is the one already seen)
+    later = sonar(0.234, [0.156, 0.182, 0.130])
+    assert [(t, m.tolist()) for t, m in later.measured_since(first.beam_times())] == [
+        (pytest.approx(0.156), [True, False, False]), (pytest.approx(0.182), [False, True, False])]
+    # No beam stamps: every beam at the header's stamp, in one group
+    ir = msgs.Ranges(ranges=[0.5, 0.6], valid=[True, False], yaw=[0.0, 1.0], max_range=0.8)
+    ir.header.stamp = 2.0
+    assert ir.beam_times().tolist() == [2.0, 2.0]
+    assert [(t, m.tolist()) for t, m in ir.measured_since(np.array([1.98, 1.98]))] == [(2.0, [True, True])]
+    assert ir.measured_since(np.array([2.0, 2.0])) == []  # the same message again
+    with pytest.raises(ValueError, match="beam_stamps"):
+        msgs.Ranges(ranges=[0.5, 0.6], valid=[True, False], yaw=[0.0, 1.0], beam_stamps=[1.0]).encode()
 
 
 @settings(max_examples=300, deadline=None)

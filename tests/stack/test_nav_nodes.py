@@ -224,16 +224,19 @@ def test_mapper_node_counts_each_sequenced_sonar_ping_once(probe: Probe):
     probe.publish(POSE, _odom(4.0, 3.0, 0.0))
     base = node.mapper.logodds.copy()
 
-    def ping(ranges):
-        m = msgs.Ranges(ranges=ranges, valid=[True] * 3, yaw=list(ROBOT.sonar.yaw), max_range=4.0)
+    def ping(ranges, stamps):
+        m = msgs.Ranges(ranges=ranges, valid=[True] * 3, yaw=list(ROBOT.sonar.yaw), beam_stamps=stamps,
+                        max_range=4.0)
         probe.publish("sensors/sonar", m)
         return node.mapper.logodds - base
 
-    first = ping([1.0, 2.0, 3.0]).copy()
-    again = ping([1.0, 2.0, 3.0])  # the same three readings repeated: nothing new
+    t = probe.time + np.array([0.0, 0.026, 0.052])  # a cycle's pings, on the pose of probe.time
+    first = ping([1.0, 2.0, 3.0], t).copy()
+    assert first.any()
+    again = ping([1.0, 2.0, 3.0], t)  # the same pings again: nothing new
     assert np.array_equal(first, again)
     again = again.copy()
-    changed = ping([1.0, 2.5, 3.0])  # only the second sonar pinged
+    changed = ping([1.0, 2.0, 3.0], t + [0.0, 0.01, 0.0])  # only the second sonar pinged (the same range)
     diff = changed != again
     assert diff.any()
     # every cell that changed lies in the second sonar's cone (boresight +60 degrees)

@@ -120,11 +120,21 @@ def test_a_stale_pose_stops_the_robot(make) -> None:
     assert rig.statuses[-1].message == "waiting for a pose"
 
 
-def test_repeated_sonar_beams_are_not_remembered_twice(make) -> None:
+def test_sonar_beams_are_remembered_once_each_on_the_pose_at_their_ping(make) -> None:
     rig = make(Bug2Node)
-    rig.pose()
-    rig.probe.publish("sensors/sonar", ranges([1.0, 2.0, 3.0], [True] * 3))
-    rig.probe.publish("sensors/sonar", ranges([1.0, 2.0, 3.1], [True] * 3), stamp=10.02)  # only the third beam pinged
+    for t, x in ((10.0, 0.0), (10.1, 0.1), (10.2, 0.2)):  # driving along x at 1 m/s
+        rig.probe.publish("state/pose", msgs.Odometry(pose=[x, 0.0, 0.0]), stamp=t)
+    # one cycle, sent at 10.1: the beams pinged at 10.025, 10.05, 10.075
+    sonar = ranges([1.0, 2.0, 3.0], [True] * 3)
+    sonar.beam_stamps = np.array([10.025, 10.05, 10.075])
+    rig.probe.publish("sensors/sonar", sonar, stamp=10.1)
+    spec = rig.node.robot.sonar
+    along = (spec.mount_radius + np.array([1.0, 2.0, 3.0])) * np.cos(spec.yaw)  # robot.toml's boresights
+    assert rig.node.bug.memory.points[:, 0] == pytest.approx(np.array([0.025, 0.05, 0.075]) + along)
+    # The next message renews the third beam only: one new point
+    again = ranges([1.0, 2.0, 3.1], [True] * 3)
+    again.beam_stamps = np.array([10.025, 10.05, 10.175])
+    rig.probe.publish("sensors/sonar", again, stamp=10.2)
     assert len(rig.node.bug.memory.body_points((0, 0, 0), "sonar")) == 4
 
 

@@ -4,7 +4,9 @@
  *   - three DC motors with quadrature encoders: the L298 inputs and PWM duty the firmware
  *     drives are read back, a first-order motor turns, and Gray-code edges are fed to the
  *     encoder pins (so the PI loop closes through the simulated wheels);
- *   - three HC-SR04s answering each trigger pulse with an echo of the configured range;
+ *   - three HC-SR04s answering each trigger pulse with an echo of the configured range
+ *     (with --trigger-log PATH, each trigger is written there as "sonar_index time_us", the
+ *     simulated time since reset, so a test can observe the firmware's ping schedule);
  *   - fixed voltages on the IR and battery-sense ADC inputs.
  *
  * Pin/port mapping below must follow drivers/firmware/omnizen_fw/omnizen_pins.h (Arduino pin
@@ -12,6 +14,7 @@
  *
  * usage: omz_simavr FIRMWARE.elf [--counts-per-rev N] [--full-speed RAD_S] [--tau S]
  *                   [--sonar-mm A,B,C] [--ir-mv A,B,C,D,E,F] [--battery-mv N]
+ *                   [--trigger-log PATH]
  * Stops on SIGINT/SIGTERM, or when the firmware crashes (exit code 2). */
 #include <errno.h>
 #include <math.h>
@@ -66,6 +69,7 @@ static double sonar_mm[NUM_SONAR] = {1000, 1500, 2000};
 static double ir_mv[NUM_IR] = {1500, 1200, 1000, 800, 600, 500};
 static double battery_mv = 12000;
 static int debug = 0; /* OMZ_SIMAVR_DEBUG=1: print the motor model twice a second */
+static FILE *trigger_log = NULL;
 
 static double wheel_speed[NUM_WHEELS];
 static double wheel_angle[NUM_WHEELS];
@@ -153,6 +157,11 @@ static avr_cycle_count_t echo_rise(avr_t *a, avr_cycle_count_t when, void *param
 
 static void on_trigger(avr_irq_t *irq, uint32_t value, void *param) {
     if (irq->value && !value) { /* falling edge ends the 10 µs trigger pulse */
+        if (trigger_log) {
+            fprintf(trigger_log, "%d %llu\n", (int)(intptr_t)param,
+                    (unsigned long long)avr_cycles_to_usec(avr, avr->cycle));
+            fflush(trigger_log);
+        }
         avr_cycle_timer_register_usec(avr, 200, echo_rise, param);
     }
 }
@@ -187,6 +196,7 @@ int main(int argc, char **argv) {
         else if (!strcmp(opt, "--battery-mv")) battery_mv = atof(val);
         else if (!strcmp(opt, "--sonar-mm")) bad = parse_list(val, sonar_mm, NUM_SONAR);
         else if (!strcmp(opt, "--ir-mv")) bad = parse_list(val, ir_mv, NUM_IR);
+        else if (!strcmp(opt, "--trigger-log")) bad = (trigger_log = fopen(val, "w")) == NULL;
         else bad = 1;
         if (bad) {
             fprintf(stderr, "omz_simavr: bad option %s %s\n", opt, val);

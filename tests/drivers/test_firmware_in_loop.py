@@ -7,6 +7,7 @@ when the AVR toolchain or simavr is not installed (drivers/firmware/install_deps
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import subprocess
 import time
@@ -29,6 +30,7 @@ from omnizen.drivers.ir_model import IrModel
 from omnizen.drivers.protocol import Frame, FrameDecoder, load_spec
 from omnizen.drivers.serial_driver import SerialLink
 from omnizen.stack.core.robot import load_robot
+from omnizen.stack.core.sonar import sonar_timing
 
 ROBOT = load_robot()
 SPEC = load_spec()
@@ -64,9 +66,9 @@ def built() -> None:
     assert ELF.exists() and HARNESS.exists()
 
 
-@pytest.fixture
-def board(built: None) -> Iterator[str]:
-    """A running simavr board; yields the pty path of its UART0."""
+@contextlib.contextmanager
+def _running_board(*extra: str) -> Iterator[str]:
+    """A running simavr board (harness options `extra` added); yields the pty of its UART0."""
     ir_mv = ",".join(str(int(a * 5000 / 1023)) for a in IrModel().to_adc(IR_M))
     proc = subprocess.Popen(
         [
@@ -75,6 +77,7 @@ def board(built: None) -> Iterator[str]:
             "--full-speed", str(FULL_SPEED),
             "--sonar-mm", ",".join(map(str, SONAR_MM)),
             "--ir-mv", ir_mv,
+            *extra,
         ],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
@@ -97,6 +100,13 @@ def board(built: None) -> Iterator[str]:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
+
+
+@pytest.fixture
+def board(built: None) -> Iterator[str]:
+    """A running simavr board; yields the pty path of its UART0."""
+    with _running_board() as pty:
+        yield pty
 
 
 class Driver:
@@ -240,3 +250,37 @@ def test_firmware_built_for_other_geometry_is_refused(board: str, tmp_path: Path
         assert core.counters.setpoints_sent == 0
     finally:
         link.close()
+
+
+@pytest.mark.timeout(120)
+def test_firmware_sonar_schedule_is_the_shared_one(built: None, tmp_path: Path) -> None:
+    """The real firmware's pings (the harness logs each trigger in simulated µs) and SONAR
+    frames (stamped with the firmware's micros()) follow omnizen.stack.core.sonar's schedule,
+    which the simulator, the emulator and the driver's beam stamps use."""
+    timing = sonar_timing(ROBOT.sonar)
+    log = tmp_path / "triggers.txt"
+    with _running_board("--trigger-log", str(log)) as pty:
+        d = Driver(pty)
+        try:
+            d.until(lambda: d.core.state is LinkState.STREAMING, 5.0)
+            d.run(1.5)
+        finally:
+            d.link.close()
+    pings = np.array([[int(v) for v in line.split()] for line in log.read_text().splitlines()])
+    beam, at_us = pings[:, 0], pings[:, 1]
+    n = ROBOT.sonar.count
+    assert len(pings) > 30
+    # one sonar per slot, in index order (after boot the first slot pings sonar 2: sonar_slot
+    # first "reads" sonar 1, which no slot pinged yet), a slot apart
+    assert beam.tolist() == [(beam[0] + k) % n for k in range(len(beam))]
+    assert np.abs(np.diff(at_us) - timing.slot_ms * 1000).max() < 1500  # the loop polls millis()
+    frames = [r for r in d.of(RangeReading) if r.kind == "sonar"]
+    assert len(frames) >= 10
+    sent = np.array([r.fw_time_us for r in frames])
+    assert np.abs(np.diff(sent) - timing.cycle_ms * 1000).max() < 1500  # one frame per cycle
+    for r in frames[1:]:
+        # each beam's last ping before the frame is its age before it (the driver's beam stamps)
+        last = np.array([at_us[(beam == i) & (at_us < r.fw_time_us)].max() for i in range(n)])
+        assert r.fw_time_us - last == pytest.approx(r.beam_ages * 1e6, abs=1500)
+        assert r.ranges == pytest.approx(np.array(SONAR_MM) / 1000, abs=0.01)
+    assert frames[-1].beam_ages == pytest.approx(timing.ping_offsets())

@@ -8,7 +8,10 @@ while the robot goes round it is still known. Points are forgotten when they are
 passed through them (a valid echo farther away along the same ray: the thing moved, or the
 point was noise), or by "no echo" from an IR ray (nothing within its 0.8 m, 1% dropouts).
 A sonar's "no echo" clears nothing: HC-SR04s miss smooth walls at grazing incidence, and
-their 2% dropouts would open holes in walls up to 4 m long.
+their 2% dropouts would open holes in walls up to 4 m long. For the same reason a sonar
+echo clears only sonar points: a wall met more than 22.5° off its normal inside the cone
+sends nothing back, so an echo from farther away does not show the cone free of the walls
+the IR rangers saw.
 
 Each point remembers its ring. IR points are precise (one narrow beam); sonar points are not
 (see below), so the behaviours fit walls to IR points only and use sonar points to slow
@@ -111,6 +114,7 @@ class MemoryParams:
     carve_rel: float = 0.05  # plus this fraction of the range (sensor noise grows with range)
     carve_width: float = 0.03  # m: half-width of an IR ray's cleared strip
     no_echo_clears: tuple[str, ...] = ("ir",)  # rings whose "no echo" means free to max_range
+    sonar_echo_clears: tuple[str, ...] = ("sonar",)  # rings whose points a sonar echo may clear
     no_echo_age: float = 0.5  # s: "no echo" clears only points older than this
     sensor_timeout: float = param(0.5, "s without a reading before a ring counts as stale (no IR: stop)")
 
@@ -208,7 +212,10 @@ class ObstacleMemory:
         reach = rg.mount_radius + math.hypot(reach_along, across_max)
         x, y, yaw = np.asarray(pose, dtype=np.float64)[:3].tolist()
         offset = self.points - (x, y)
-        idx = np.flatnonzero(np.einsum("ij,ij->i", offset, offset) < reach * reach)
+        near = np.einsum("ij,ij->i", offset, offset) < reach * reach
+        if rg.name == "sonar":
+            near &= np.isin(self.source, [RINGS.index(n) for n in p.sonar_echo_clears])
+        idx = np.flatnonzero(near)
         if not idx.size:
             return
         # The k rays are carried into odom rather than the points into base_link.

@@ -66,6 +66,22 @@ def test_a_farther_echo_along_the_same_ray_clears_an_obstacle_that_moved_away() 
     assert mem.body_points((0, 0, 0)) == pytest.approx(np.array([[0.95, 0.0]]))
 
 
+def test_a_farther_sonar_echo_clears_sonar_points_but_not_the_irs_walls() -> None:
+    # Sonar 1 and IR 6 both look along -60°. A wall the IR saw at 0.5 m can be one the sonar
+    # meets too obliquely to hear: the sonar's echo from 2 m does not prove it gone.
+    mem = ObstacleMemory(ROBOT)
+    mem.observe("ir", *ir(i5=0.5), pose=(0, 0, 0), t=0.0)
+    mem.observe("sonar", [0.5, 4.0, 4.0], [True, False, False], (0, 0, 0), 0.0)
+    assert len(mem.body_points((0, 0, 0), "ir")) == 1 and len(mem.body_points((0, 0, 0), "sonar")) == 1
+    mem.observe("sonar", [2.0, 4.0, 4.0], [True, False, False], (0, 0, 0), 0.1)
+    assert len(mem.body_points((0, 0, 0), "ir")) == 1  # kept
+    sonar = mem.body_points((0, 0, 0), "sonar")
+    assert len(sonar) == 1 and np.hypot(*sonar[0]) == pytest.approx(ROBOT.sonar.mount_radius + 2.0)
+    mem.observe("ir", *ir(i5=0.7), pose=(0, 0, 0), t=0.2)  # the IR itself now sees past it
+    ir_points = mem.body_points((0, 0, 0), "ir")
+    assert len(ir_points) == 1 and np.hypot(*ir_points[0]) == pytest.approx(ROBOT.ir.mount_radius + 0.7)
+
+
 def test_ir_no_echo_clears_its_ray_but_sonar_no_echo_does_not() -> None:
     mem = ObstacleMemory(ROBOT, MemoryParams(no_echo_age=0.5))
     mem.observe("ir", *ir(front=0.3), pose=(0, 0, 0), t=0.0)

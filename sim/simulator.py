@@ -136,7 +136,8 @@ class Simulator:
         return self.suite.contacts.snapshot(st, st.pose(), self.time)
 
     def sensor_period(self, name: str) -> float:
-        """Sampling period (s) of a sensor (a sonar's is one slot: period / count)."""
+        """Sampling period (s) of a sensor (the sonars': one ping slot, 26 ms; they report once
+        per cycle of `count` slots)."""
         try:
             return self.suite.by_name[name].period * self.timestep
         except KeyError:

@@ -1,6 +1,13 @@
 """The planner node: goals on the current map → `plan/path`; re-plans when the path is blocked.
 
-    goal, map, state/pose (or state/pose_map), behaviour/status → plan/path, status/<name>
+    goal (or `goal_topic`), map, state/pose (or state/pose_map), behaviour/status
+        → plan/path, status/<name>
+
+- Goals are planned in the frame of the pose (`goal_in_pose_frame`): on `state/pose_map` a
+  goal in `map` (or no frame) is taken as it is and one in `odom` is moved by the pose's
+  map → odom correction; on an odometry pose, `odom` and `map` goals are taken alike (such a
+  group's odom starts at the map's origin, docs/architecture.md, Frames). A goal in any other
+  frame is refused like an unreachable one (empty path, warning).
 
 - A new `goal` is planned at once (or as soon as a map and a pose have arrived). A goal with
   command "stop" drops the goal and publishes an empty path, which stops the follower.
@@ -32,6 +39,7 @@ import numpy as np
 from omnizen.planners.clearance import NODE_PREFERRED_MARGIN, InflationConfig, despeckle
 from omnizen.planners.planner import Planner, PlannerConfig
 from omnizen.planners.rrtstar import REPRODUCIBLE_ITERATIONS, RRTStarConfig
+from omnizen.stack.core.geometry import compose
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.estimation.pose_source import declare_pose_topic, subscribe_pose
@@ -40,6 +48,25 @@ from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.node import Node
 
 FOLLOWER_BEHAVIOUR = "follow_path"
+MAP_FRAME, ODOM_FRAME = "map", "odom"
+
+
+def goal_in_pose_frame(
+    goal: msgs.Goal, pose_frame: str, map_to_odom: np.ndarray | None
+) -> tuple[float, float, float] | None:
+    """The goal's (x, y, yaw) in `pose_frame` (map or odom), or None if it cannot be put there.
+
+    `map_to_odom` is the localizer's correction (pose_map = map_to_odom ⊕ pose_odom), known
+    only on a map pose. A goal without a frame is in the pose's frame.
+    """
+    frame = goal.header.frame or pose_frame
+    xyyaw = (goal.x, goal.y, goal.yaw)
+    if frame == pose_frame or (pose_frame == ODOM_FRAME and frame == MAP_FRAME):
+        return xyyaw
+    if pose_frame == MAP_FRAME and frame == ODOM_FRAME and map_to_odom is not None:
+        x, y, yaw = compose(map_to_odom, (goal.x, goal.y, 0.0 if math.isnan(goal.yaw) else goal.yaw))
+        return float(x), float(y), goal.yaw if math.isnan(goal.yaw) else float(yaw)
+    return None
 
 
 class PlannerNode(Node):
@@ -65,6 +92,7 @@ class PlannerNode(Node):
             f"{REPRODUCIBLE_ITERATIONS} (about as good as 1 s) when a seed is set",
         )
         self.pose_topic = declare_pose_topic(self)
+        goal_topic = self.declare_param("goal_topic", "goal", "where goals come from")
         self.replan_period = self.declare_param(
             "replan_period", 2.0, "s between re-plans while blocked"
         )
@@ -81,6 +109,8 @@ class PlannerNode(Node):
         self.planner = Planner(replace(config, inflation=inflation, rrtstar=rrtstar))
         self.grid: GridMap | None = None
         self.pose: np.ndarray | None = None
+        self.pose_frame = MAP_FRAME if self.pose_topic == "state/pose_map" else ODOM_FRAME
+        self.map_to_odom: np.ndarray | None = None  # with a map pose: the localizer's correction
         self.goal: msgs.Goal | None = None
         self.path = np.zeros((0, 3))
         self.path_margin: float | None = None  # the clearance `path` was planned with
@@ -90,7 +120,7 @@ class PlannerNode(Node):
 
         self.path_pub = self.publisher("plan/path", frame="map")
         self.status_pub = self.publisher(f"status/{name}", msgs.Status)
-        self.subscribe("goal", self.on_goal)
+        self.subscribe(goal_topic, self.on_goal, msgs.Goal)
         self.subscribe("map", self.on_map)
         subscribe_pose(self, self.pose_topic, self.on_pose)
         self.subscribe("behaviour/status", self.on_status)
@@ -99,6 +129,8 @@ class PlannerNode(Node):
     def on_pose(self, msg: msgs.Odometry | msgs.PoseEstimate) -> None:
         first = self.pose is None
         self.pose = np.asarray(msg.pose, dtype=np.float64).copy()
+        if isinstance(msg, msgs.PoseEstimate):
+            self.map_to_odom = np.asarray(msg.map_to_odom, dtype=np.float64).copy()
         if first and self.goal is not None and len(self.path) == 0:
             self.replan("pose arrived")
 
@@ -155,7 +187,16 @@ class PlannerNode(Node):
             return
         goal = self.goal
         self._last_plan = self.now()
-        res = self.planner.plan(self.pose, (goal.x, goal.y, goal.yaw))
+        target = goal_in_pose_frame(goal, self.pose_frame, self.map_to_odom)
+        if target is None:
+            self.failures += 1
+            self.path = np.zeros((0, 3))
+            self.log.warning("goal frame refused", frame=goal.header.frame, pose_frame=self.pose_frame)
+            self.path_pub.publish(msgs.Path(poses=self.path, goal_id=goal.goal_id))
+            self._status("warn", f"goal {goal.goal_id}: frame {goal.header.frame!r} is not "
+                                 f"{self.pose_frame!r} (nor one it can be moved from)")
+            return
+        res = self.planner.plan(self.pose, target)
         self.plans += 1
         if res.ok:
             self.path = res.poses

@@ -1,7 +1,8 @@
 """The path follower node: `plan/path` + pose + sonar/IR → `cmd/twist`, and its behaviour status.
 
-    plan/path, state/pose (or state/pose_map), sensors/sonar, sensors/ir, goal → cmd/twist,
-    behaviour/status (behaviour "follow_path")
+    plan/path, state/pose (or state/pose_map), sensors/sonar, sensors/ir, goal (or
+    `goal_topic`: where the planner's goals come from) → cmd/twist, behaviour/status
+    (behaviour "follow_path")
 
 Control runs on the pose stream (`PoseDrivenNode`, as the behaviour nodes). Twists are sent
 while a path is followed (zeros while blocked), plus one zero twist when the path ends, so
@@ -38,6 +39,7 @@ class FollowerNode(PoseDrivenNode):
         config = self.declare_params(
             FollowerConfig, base=FollowerConfig(robot_radius=self.robot.chassis_radius)
         )
+        goal_topic = self.declare_param("goal_topic", "goal", "goals (for their stop command)")
         self.follower = PathFollower(config)
         self.goal_id = 0
         self.outcome = ""
@@ -48,7 +50,7 @@ class FollowerNode(PoseDrivenNode):
         self.subscribe("plan/path", self.on_path)
         self.subscribe("sensors/sonar", lambda m: self.on_ranges("sonar", m))
         self.subscribe("sensors/ir", lambda m: self.on_ranges("ir", m))
-        self.subscribe("goal", self.on_goal)
+        self.subscribe(goal_topic, self.on_goal, msgs.Goal)
 
     # -- inputs ------------------------------------------------------------------------------
     def on_path(self, msg: msgs.Path) -> None:

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from omnizen.planners.planner_node import PlannerNode
+from omnizen.planners.planner_node import PlannerNode, goal_in_pose_frame
 from omnizen.planners.synthetic import add_box, walled_box
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.bus import MemoryBus
@@ -144,3 +144,43 @@ def test_rrtstar_node_and_bad_parameters(probe: Probe):
     assert len(poses) >= 3 and poses[-1][2] == pytest.approx(math.pi)
     with pytest.raises(ConfigError, match="algorithm"):
         PlannerNode(bus=MemoryBus(), params={"algorithm": "dijkstra"})
+
+
+def test_goal_frames_are_honoured() -> None:
+    def goal(frame: str, yaw: float = math.nan) -> msgs.Goal:
+        g = msgs.Goal(x=1.0, y=0.0, yaw=yaw)
+        g.header.frame = frame
+        return g
+
+    turn = np.array([2.0, 1.0, math.pi / 2])  # map -> odom: odom's origin at (2, 1), turned 90°
+    x, y, yaw = goal_in_pose_frame(goal("map"), "map", turn)
+    assert (x, y, math.isnan(yaw)) == (1.0, 0.0, True)  # already there
+    assert goal_in_pose_frame(goal(""), "map", None)[:2] == (1.0, 0.0)  # no frame: the pose's
+    x, y, yaw = goal_in_pose_frame(goal("odom", yaw=0.5), "map", turn)
+    assert (x, y, yaw) == pytest.approx((2.0, 2.0, 0.5 + math.pi / 2))  # moved by the correction
+    assert math.isnan(goal_in_pose_frame(goal("odom"), "map", turn)[2])  # any heading stays any
+    assert goal_in_pose_frame(goal("odom"), "map", None) is None  # no correction yet
+    # an odometry pose: odom starts at the map's origin, so map goals are taken as they are
+    assert goal_in_pose_frame(goal("map"), "odom", None)[:2] == (1.0, 0.0)
+    assert goal_in_pose_frame(goal("base_link"), "odom", None) is None
+    assert goal_in_pose_frame(goal("base_link"), "map", turn) is None
+
+
+def test_on_the_map_pose_goals_come_from_goal_topic_and_odom_goals_are_moved(probe: Probe) -> None:
+    node = probe.start(PlannerNode, params={"algorithm": "astar", "pose_topic": "state/pose_map",
+                                            "goal_topic": "plan/goal"})
+    paths, statuses = probe.record("plan/path"), probe.record("status/planner")
+    probe.tick(5.0)
+    probe.publish("map", walled_box(6.0, 4.0, 0.05).to_msg())
+    probe.publish("state/pose_map", msgs.PoseEstimate(pose=[1.0, 2.0, 0.0], map_to_odom=[1.0, 1.0, 0.0]))
+    probe.publish("goal", msgs.Goal(x=5.0, y=2.0, goal_id=1))
+    assert paths == [] and node.goal is None  # not its goal topic
+    odom_goal = msgs.Goal(x=3.0, y=1.0, goal_id=2)
+    odom_goal.header.frame = "odom"
+    probe.publish("plan/goal", odom_goal)
+    assert paths[-1].goal_id == 2 and paths[-1].poses[-1][:2] == pytest.approx((4.0, 2.0))
+    elsewhere = msgs.Goal(x=3.0, y=1.0, goal_id=3)
+    elsewhere.header.frame = "base_link"
+    probe.publish("plan/goal", elsewhere)
+    assert paths[-1].goal_id == 3 and len(paths[-1].poses) == 0  # refused like an unreachable goal
+    assert statuses[-1].level == "warn" and "base_link" in statuses[-1].message

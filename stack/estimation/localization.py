@@ -28,6 +28,10 @@ Particles are poses (x, y, θ) in `map` with normalised weights. One cycle, driv
      follows KLD-sampling (Fox 2003) between `particles` and `max_particles`.
 3. `estimate()`: the weighted mean (circular mean for θ) and covariance of the heaviest
    cluster, so a multi-modal cloud yields its best hypothesis, not the average of several.
+   On a map that looks the same after a turn about some point (`rotational_symmetry`: an
+   empty rectangular room, twice; a square one, four times) a belief that began as the
+   uniform prior is never reported converged: its cluster is one of k poses that no reading
+   can tell apart. A prior around a given pose (`init_pose`) lifts that.
    `map_to_odom()` is the correction T_map_odom = T_map_base ⊕ T_odom_base⁻¹.
 """
 
@@ -36,7 +40,7 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -112,6 +116,7 @@ class MonteCarloLocalizer:
     def __init__(self, grid: GridMap, params: MCLParams | None = None) -> None:
         self.params = params or MCLParams()
         self.rng = np.random.default_rng(self.params.seed)
+        self._from_global = True  # the belief began as the uniform prior
         self.set_map(grid)
         self.particles: FloatArray = np.zeros((0, 3))
         self.weights: FloatArray = np.zeros(0)
@@ -134,6 +139,14 @@ class MonteCarloLocalizer:
         if len(free_xy) == 0:
             raise ConfigError("localization: the map has no free cell with the required clearance")
         self.field, self._free_xy = field, free_xy
+        self.symmetry = rotational_symmetry(field)
+        self._estimate = None
+
+    @property
+    def ambiguous(self) -> bool:
+        """Whether the map's symmetry keeps a global localization from being sure: it looks
+        the same from `symmetry` poses and the belief was not started at a given pose."""
+        return self._from_global and self.symmetry > 1
 
     # -- initialisation -------------------------------------------------------------------
 
@@ -144,6 +157,7 @@ class MonteCarloLocalizer:
         true pose's basin of attraction; the first resampling brings the count down.
         """
         self._set(self.random_poses(n or self.params.global_particles))
+        self._from_global = True
 
     def init_pose(
         self, pose: npt.ArrayLike, covariance: npt.ArrayLike, n: int | None = None
@@ -154,6 +168,7 @@ class MonteCarloLocalizer:
         samples = self.rng.multivariate_normal(mean, cov, size=n or self.params.particles)
         samples[:, 2] = wrap_angle(samples[:, 2])
         self._set(samples)
+        self._from_global = False
 
     def random_poses(self, n: int) -> FloatArray:
         """n poses uniform over the free cells (jittered within a cell), uniform heading."""
@@ -296,7 +311,8 @@ class MonteCarloLocalizer:
     def estimate(self) -> MCLEstimate:
         """Best-cluster pose (at the last applied odometry pose) with covariance."""
         if self._estimate is None:
-            self._estimate = cluster_estimate(self.particles, self.weights, self.params)
+            est = cluster_estimate(self.particles, self.weights, self.params)
+            self._estimate = replace(est, converged=False) if self.ambiguous else est
         return self._estimate
 
     def map_to_odom(self) -> FloatArray:
@@ -475,6 +491,31 @@ def weighted_mean_cov(poses: FloatArray, weights: FloatArray) -> tuple[FloatArra
     r[:, 2] = wrap_angle(r[:, 2])
     cov = (r * w[:, None]).T @ r
     return mean, 0.5 * (cov + cov.T)
+
+
+def rotational_symmetry(
+    field: LikelihoodField, max_order: int = 8, tolerance_cells: float = 1.5, share: float = 0.97
+) -> int:
+    """The largest k in 2..max_order for which the map's obstacles, turned by 2π/k about their
+    centroid, land on obstacles again (`share` of the occupied cells within `tolerance_cells`
+    of one); 1 if no turn does. A turn that maps a bounded set onto itself must keep its
+    centroid, so these turns are the only rigid motions to test. Global localization on a
+    map with k > 1 cannot tell k poses apart.
+    """
+    grid = field.grid
+    rows, cols = np.nonzero(grid.occupied_mask())
+    if len(rows) < 3:
+        return 1
+    x, y = grid.cell_to_world(rows, cols)
+    cx, cy = float(x.mean()), float(y.mean())
+    dx, dy = x - cx, y - cy
+    tolerance = tolerance_cells * grid.resolution
+    for k in range(max_order, 1, -1):
+        c, s = math.cos(2.0 * math.pi / k), math.sin(2.0 * math.pi / k)
+        near = field.distance_at(cx + c * dx - s * dy, cy + s * dx + c * dy) <= tolerance
+        if float(near.mean()) >= share:
+            return k
+    return 1
 
 
 def cluster_estimate(particles: FloatArray, weights: FloatArray, params: MCLParams) -> MCLEstimate:

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from omnizen.planners.synthetic import add_box, walled_box
 from omnizen.stack.core.geometry import compose, inverse_pose, wrap_angle
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.estimation.likelihood import BeamModel, Beams, LikelihoodField
@@ -18,6 +19,7 @@ from omnizen.stack.estimation.localization import (
     cluster_estimate,
     kld_bound,
     low_variance_indices,
+    rotational_symmetry,
     sample_motion,
 )
 from omnizen.stack.runtime.errors import ConfigError
@@ -324,3 +326,39 @@ def test_pose_history_interpolates_across_the_yaw_cut() -> None:
     assert len(h) == 1
     h.add(0.2, [0.0, 0.0, 0.0])  # the clock went back: start over
     assert len(h) == 1 and h.latest is not None and h.latest[0] == 0.2
+
+
+# -- symmetric maps -----------------------------------------------------------------------------
+
+
+def walled(width: float, height: float, box: tuple[float, float, float, float] | None = None) -> GridMap:
+    """An empty room (walls 0.1 m thick), with an optional box x0, y0, x1, y1."""
+    grid = walled_box(width, height, 0.05)
+    if box is not None:
+        add_box(grid, *box)
+    return grid
+
+
+def test_rotational_symmetry_of_maps() -> None:
+    assert rotational_symmetry(LikelihoodField(walled(6.0, 6.0))) == 4  # a square: 4 look-alike poses
+    assert rotational_symmetry(LikelihoodField(walled(7.0, 5.0))) == 2  # a rectangle: 2
+    assert rotational_symmetry(LikelihoodField(walled(6.0, 6.0, (2.8, 2.8, 3.2, 3.2)))) == 4  # centred pillar
+    assert rotational_symmetry(LikelihoodField(walled(6.0, 6.0, (1.0, 1.0, 1.6, 1.4)))) == 1  # a box in a corner
+    assert rotational_symmetry(LikelihoodField(GRID)) == 1
+
+
+def test_a_global_belief_on_a_symmetric_map_is_never_converged_but_a_given_pose_is() -> None:
+    mcl = MonteCarloLocalizer(walled(6.0, 6.0), MCLParams(particles=500, clearance=0.2, seed=4))
+    assert mcl.symmetry == 4 and mcl.ambiguous
+    # the belief collapsed onto one of the four poses that see the same: still not localized
+    rng = np.random.default_rng(4)
+    mcl.particles = np.array([1.5, 1.0, 0.3]) + rng.normal(0.0, 0.02, (500, 3))
+    mcl.weights = np.full(500, 1.0 / 500)
+    mcl.update([], force=True)
+    est = mcl.estimate()
+    assert est.mass > 0.99 and not est.converged
+    assert cluster_estimate(mcl.particles, mcl.weights, mcl.params).converged  # (by the cluster alone)
+    mcl.init_pose([1.5, 1.0, 0.3], np.diag([0.02**2, 0.02**2, 0.02**2]))  # told where it is
+    assert not mcl.ambiguous and mcl.estimate().converged
+    mcl.init_global()
+    assert mcl.ambiguous

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from omnizen.planners.synthetic import walled_box
 from omnizen.stack.core.geometry import compose
 from omnizen.stack.core.mapio import save_map
 from omnizen.stack.estimation.localization_node import LocalizationNode
@@ -101,3 +102,27 @@ def test_an_initial_pose_message_restarts_the_filter_there(probe: Probe) -> None
     assert np.allclose(np.cov(p.T), cov, atol=3e-3)
     probe.publish(initial, msgs.PoseEstimate(pose=[3.0, 2.0, 1.0]))  # zero covariance: the default
     assert np.allclose(n.mcl.particles[:, 0].std(), 0.1, rtol=0.2)
+
+
+def test_a_change_of_convergence_is_reported_at_once(probe: Probe) -> None:
+    n = probe.start(LocalizationNode, params={"init": "pose", "initial_pose": [1.2, 1.0, 0.3],
+                                              "initial_std": [0.02, 0.02, 0.02], "seed": 5})
+    statuses = probe.record("status/localization")
+    probe.publish("map", GRID.to_msg())
+    feed(probe, 0.5, lidar=False)  # before the 1 Hz report is due
+    assert n.mcl is not None and n.mcl.estimate().converged
+    first = statuses[0]
+    assert first.header.stamp < 0.5 and first.counters["converged"] == 1.0 and first.level == "ok"
+    assert first.counters["symmetry"] == 1.0 and first.counters["ambiguous"] == 0.0
+    assert len(statuses) == 1  # once, not at every update
+
+
+def test_a_symmetric_map_is_reported_ambiguous(probe: Probe) -> None:
+    probe.start(LocalizationNode, params={"global_particles": 2000, "seed": 1})
+    statuses = probe.record("status/localization")
+    probe.publish("map", walled_box(6.0, 6.0, 0.05).to_msg())
+    probe.tick(0.0)
+    probe.advance(1.0, 0.1)
+    status = statuses[-1]
+    assert status.counters["symmetry"] == 4.0 and status.counters["ambiguous"] == 1.0
+    assert status.level == "warn" and "4 poses" in status.message

@@ -382,12 +382,15 @@ class Path(Message):
 class BehaviourStatus(Message):
     """What the active behaviour is doing, and how it ended.
 
-    outcome: "" while running, else reached | unreachable | timed_out | aborted | no_path.
+    outcome: "" while running, else reached | unreachable | timed_out | aborted | no_path |
+    not_localized (navigate: the localizer never found the robot on the map).
     distance_to_goal is NaN when there is no goal.
     """
 
     TYPE: ClassVar[str] = "BehaviourStatus"
-    OUTCOMES: ClassVar[tuple[str, ...]] = ("", "reached", "unreachable", "timed_out", "aborted", "no_path")
+    OUTCOMES: ClassVar[tuple[str, ...]] = (
+        "", "reached", "unreachable", "timed_out", "aborted", "no_path", "not_localized"
+    )
     behaviour: str = ""
     state: str = ""
     outcome: str = ""

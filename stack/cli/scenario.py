@@ -1,4 +1,4 @@
-"""`omnizen scenario WORLD --behaviour bug2|wallfollow|plan|explore ...`: the main job."""
+"""`omnizen scenario WORLD --behaviour bug2|wallfollow|plan|explore|navigate ...`: the main job."""
 
 from __future__ import annotations
 
@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wall-timeout", type=float, default=ScenarioOptions.wall_timeout,
                    help="give up after S wall seconds (default %(default)g)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--map", dest="map_file", help="a map_server YAML for --behaviour plan")
+    p.add_argument("--map", dest="map_file", help="a map_server YAML for --behaviour plan or navigate")
     p.add_argument("--lidar", action="store_true", help="simulate the optional lidar")
     p.add_argument("--laps", type=int, default=0,
                    help="wallfollow: follow the first wall round N times instead of seeking a goal")

@@ -11,6 +11,11 @@ coordinates, so odom and world coincide at t = 0 up to that sensor noise (with G
 odom stays anchored to the world frame) and goals are given in world coordinates. With GPS
 off the position starts at odom's origin, not at the world's start. `pose_rmse_m` measures
 how far the estimate drifted from truth over the run.
+
+`navigate` is the exception: the robot is not told where it starts, the goal is given in
+`map` (the world's frame), and the estimate scored is the localizer's `state/pose_map`: its
+error at the end of the run (`pose_error_m`), its RMSE from the moment it converged for good,
+and that moment (`localization_time_s`, from the localizer's status).
 """
 
 from __future__ import annotations
@@ -44,7 +49,7 @@ from omnizen.stack.runtime.node import Node, endpoint_token_key
 from omnizen.stack.runtime.supervisor import Supervisor
 from omnizen.stack.runtime.transport import TransportConfig, tcp_endpoint_open
 
-BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore")
+BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore", "navigate")
 SUCCESS = {"reached"}
 # behaviour -> (the node that must be alive before the run starts, the `behaviour` field of
 # the status that ends the run, the nodes that act on the runner's goal, whose subscriptions
@@ -54,7 +59,13 @@ MAIN_STATUS: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "wallfollow": ("wallfollow", "wallfollow", ("wallfollow",)),
     "plan": ("follower", "follow_path", ("planner", "follower")),
     "explore": ("explore", "explore", ()),
+    "navigate": ("navigate", "navigate", ("navigate",)),
 }
+# behaviour -> the frame its goal is given in, and the pose estimate the run is scored on
+# (others: odom, state/pose)
+GOAL_FRAME = {"navigate": "map"}
+ESTIMATE_TOPIC = {"navigate": "state/pose_map"}
+LOCALIZER_STATUS = "status/localization"  # the group's localizer, if it has one
 
 
 @dataclass
@@ -109,6 +120,14 @@ class ScenarioResult:
     min_clearance_at: list[float] | None = None  # the robot's (x, y) at its closest approach
     lockstep: bool = True
     in_process: bool = False
+    # With a localizer in the group (navigate): sim s from the start until the localizer
+    # converged for the last time (it stayed converged to the end; None: not converged at
+    # the end), how often it lost convergence after first having it, and the distance from
+    # the final estimate to the true position then. (pose_rmse_m then counts from the
+    # convergence on: before it the estimate is a search.)
+    localization_time_s: float | None = None
+    localization_breaks: int | None = None
+    pose_error_m: float | None = None
 
     @property
     def success(self) -> bool:
@@ -142,18 +161,21 @@ class ScenarioObserver(Node):
 
     def __init__(self, behaviour: str, goal: tuple[float, float] | None, max_sim_time: float,
                  wait_for: set[str] | frozenset[str] = frozenset(), name: str = "scenario",
-                 **kw: Any) -> None:
+                 goal_frame: str = "odom", estimate_topic: str = "state/pose",
+                 localizer_status: str | None = None, **kw: Any) -> None:
         super().__init__(name, **kw)
         self.behaviour = behaviour
         self.goal = goal
         self.goal_id = 1
         self.max_sim_time = max_sim_time
+        self.goal_frame = goal_frame
         self.lock = threading.Lock()  # the runner's thread reads what the callbacks write
         self.truth: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
         self.estimate: list[tuple[float, float, float]] = []  # t, x, y
         self.contacts: list[msgs.Contacts] = []
         self.maps: list[msgs.OccupancyGrid] = []
         self.paths: list[msgs.Path] = []
+        self.converged: list[tuple[float, bool]] = []  # the localizer's reports: t, converged
         self.status: msgs.BehaviourStatus | None = None
         self.sim_time = 0.0  # the newest stamp heard
         self.ready = threading.Event()  # set by the runner once the goal takers listen
@@ -165,10 +187,12 @@ class ScenarioObserver(Node):
         self._wait_for = set(wait_for) | {name}  # itself too: its goal must be counted
         self._members: set[str] = set()
         self.goal_pub = self.publisher("goal")
-        for topic, handler in (("sim/truth", self._on_truth), ("state/pose", self._on_pose),
+        for topic, handler in (("sim/truth", self._on_truth), (estimate_topic, self._on_pose),
                                ("behaviour/status", self._on_status), ("sim/contacts", self._on_contacts),
                                ("plan/path", self._on_path), ("map", self._on_map)):
             self.subscribe(topic, handler, in_lockstep=False)
+        if localizer_status:
+            self.subscribe(localizer_status, self._on_localizer, msgs.Status, in_lockstep=False)
         if self.lockstep is not None:
             self.bus.watch_tokens(member_prefix(self.ns) + "**", self._on_member)
         else:
@@ -193,7 +217,7 @@ class ScenarioObserver(Node):
         elif time.monotonic() - self._goal_sent_wall < 0.5:
             return
         msg = msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=self.goal_id)
-        msg.header.frame = "odom"
+        msg.header.frame = self.goal_frame
         self.goal_pub.publish(msg)
         self._goal_sent_wall = time.monotonic()
         self.sim_start = self.now()
@@ -228,9 +252,13 @@ class ScenarioObserver(Node):
             self.truth.append((m.header.stamp, *m.pose.tolist()))
         self._heard(m.header.stamp)
 
-    def _on_pose(self, m: msgs.Odometry) -> None:
+    def _on_pose(self, m: msgs.Odometry | msgs.PoseEstimate) -> None:
         with self.lock:
             self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
+
+    def _on_localizer(self, m: msgs.Status) -> None:
+        with self.lock:
+            self.converged.append((m.header.stamp, m.counters.get("converged", 0.0) > 0.5))
 
     def _on_status(self, m: msgs.BehaviourStatus) -> None:
         if m.behaviour != self.behaviour or self.finished.is_set():
@@ -264,10 +292,11 @@ class ScenarioObserver(Node):
             truth = np.asarray(sorted(self.truth), dtype=float).reshape(-1, 4)
             est = np.asarray(sorted(self.estimate), dtype=float).reshape(-1, 3)
             contacts, maps, paths = during(self.contacts), during(self.maps), during(self.paths)
+            converged = sorted(c for c in self.converged if start <= c[0] <= end)
         truth = truth[(truth[:, 0] >= start) & (truth[:, 0] <= end)]
         est = est[(est[:, 0] >= start) & (est[:, 0] <= end)]
         return RunRecord(start, end, truth, est, contacts, maps[-1] if maps else None,
-                         paths[-1].poses.copy() if paths else None)
+                         paths[-1].poses.copy() if paths else None, converged)
 
 
 @dataclass
@@ -281,6 +310,32 @@ class RunRecord:
     contacts: list[msgs.Contacts]
     map: msgs.OccupancyGrid | None
     path: np.ndarray | None
+    converged: list[tuple[float, bool]] = field(default_factory=list)  # the localizer's reports
+
+    def localization(self) -> tuple[float | None, int | None]:
+        """When the localizer converged for the last time (s after the start; None if it was
+        not converged at the end), and how often it lost convergence after first having it
+        (None: no localizer reports)."""
+        if not self.converged:
+            return None, None
+        onset: float | None = None
+        breaks, was = 0, False
+        for t, now in self.converged:
+            if now and not was:
+                onset = t
+            elif was and not now:
+                breaks += 1
+                onset = None
+            was = now
+        return (None if onset is None else onset - self.start), breaks
+
+    def final_error(self) -> float | None:
+        """Distance from the last estimate to the true position at its stamp (None: none)."""
+        if len(self.estimate) == 0 or len(self.truth) == 0:
+            return None
+        t, x, y = self.estimate[-1]
+        tx, ty = np.interp(t, self.truth[:, 0], self.truth[:, 1]), np.interp(t, self.truth[:, 0], self.truth[:, 2])
+        return float(math.hypot(x - tx, y - ty))
 
     def robot_xy(self, t: float) -> list[float] | None:
         """The robot's true (x, y) at the last truth sample up to `t`, to the mm."""
@@ -436,6 +491,8 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
         overrides["sim"]["lockstep_wait_for"] = [*names, "scenario"]
         if "planner" in group.nodes:  # RRT* on a fixed iteration count, seeded: the same paths
             overrides["planner"] = {"seed": opts.seed, **overrides.get("planner", {})}
+        if "localization" in group.nodes:  # the same particle draws
+            overrides["localization"] = {"seed": opts.seed, **overrides.get("localization", {})}
     group = load_group(group_file, overrides)
     group.lockstep = opts.lockstep
     return group
@@ -483,7 +540,7 @@ class ScenarioRunner:
             raise ConfigError("--laps N (N > 0) goes with --behaviour wallfollow and no --goal")
         self.sends_goal = sends_goal(opts)
         goal = (opts.goal or self.world.goal) if self.sends_goal else None
-        if goal is None and opts.behaviour in ("bug2", "plan"):
+        if goal is None and opts.behaviour in ("bug2", "plan", "navigate"):
             raise ConfigError(f"{self.world_path}: the world has no [goal]; pass --goal X,Y")
         self.goal = goal
         self.transport = transport or TransportConfig.from_env()
@@ -519,9 +576,13 @@ class ScenarioRunner:
             for name in self.goal_takers)
 
     def _observer(self, **kw: Any) -> ScenarioObserver:
+        b = self.opts.behaviour
         return ScenarioObserver(self.status_name, self.goal, self.opts.max_sim_time, ns=self.group.namespace,
                                 use_sim_time=True, lockstep=self.group.lockstep,
-                                wait_for=set(self.group.nodes), **kw)
+                                wait_for=set(self.group.nodes), goal_frame=GOAL_FRAME.get(b, "odom"),
+                                estimate_topic=ESTIMATE_TOPIC.get(b, "state/pose"),
+                                localizer_status=LOCALIZER_STATUS if "localization" in self.group.nodes else None,
+                                **kw)
 
     def _progress(self, obs: ScenarioObserver, wall: float) -> None:
         if self.progress is None:
@@ -646,6 +707,10 @@ class ScenarioRunner:
         reached = outcome == "reached" and goal is not None and math.dist(final[:2], goal) < 0.5
         collisions, collision_points = run.collisions()
         min_clearance, min_clearance_at = run.closest_approach()
+        localized, breaks = run.localization()
+        if ESTIMATE_TOPIC.get(self.opts.behaviour) == "state/pose_map":  # scored once converged
+            est = est[est[:, 0] >= run.start + localized] if localized is not None else est[:0]
+        final_error = run.final_error()
         self.truth_xy = truth[:, 1:3]
         self.estimate_xy = est[:, 1:3]
         self.planned_path = run.path
@@ -674,6 +739,9 @@ class ScenarioRunner:
             map_agreement=None if scores is None else {k: round(v, 4) for k, v in scores.items()},
             lockstep=self.group.lockstep,
             in_process=self.opts.in_process,
+            localization_time_s=None if localized is None else round(localized, 3),
+            localization_breaks=breaks,
+            pose_error_m=None if final_error is None else round(final_error, 4),
         )
 
     def plot(self, result: ScenarioResult, out: str | Path) -> Path:
@@ -690,7 +758,8 @@ class ScenarioRunner:
         if self.planned_path is not None and len(self.planned_path):
             plot.plot_path(ax, self.planned_path[:, :2])
         if len(self.estimate_xy):
-            plot.plot_trajectory(ax, self.estimate_xy, label="estimate (fused)", color="#ff7f0e", lw=1.0, ls="--")
+            label = f"estimate ({ESTIMATE_TOPIC.get(self.opts.behaviour, 'state/pose')})"
+            plot.plot_trajectory(ax, self.estimate_xy, label=label, color="#ff7f0e", lw=1.0, ls="--")
         plot.plot_trajectory(ax, self.truth_xy, label="trajectory (truth)", color="#1f77b4")
         if result.hit_points:
             plot.plot_points(ax, result.hit_points, "hit")

@@ -4,6 +4,7 @@ where they were, and nothing after the run ended."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from omnizen.stack.evaluation.scenario import ScenarioObserver
 from omnizen.stack.runtime import msgs
@@ -68,6 +69,38 @@ def test_a_run_that_goes_on_too_long_times_out_at_the_limit() -> None:
         for t in (5.0, 9.99, 10.0, 10.5):
             clock_pub.publish(msgs.Clock(time=t), stamp=t)
         assert obs.outcome == "timed_out" and obs.end_time == 10.0
+    finally:
+        sim.close()
+        obs.close()
+
+
+def test_localization_time_breaks_and_final_error_of_a_navigate_run() -> None:
+    net = MemoryNetwork()
+    obs = ScenarioObserver("navigate", goal=(5.0, 5.0), max_sim_time=30.0, ns="rec", bus=net.bus(),
+                           goal_frame="map", estimate_topic="state/pose_map",
+                           localizer_status="status/localization")
+    sim = Node("fake_sim", ns="rec", bus=net.bus())
+    truth_pub, pose_pub = sim.publisher("sim/truth"), sim.publisher("state/pose_map")
+    status_pub = sim.publisher("status/localization")
+    goals: list[msgs.Goal] = []
+    sim.subscribe("goal", goals.append)
+    try:
+        obs.sim_start = 2.0
+        assert obs.record().localization() == (None, None)  # no localizer reports
+        for t, converged in ((2.0, False), (3.0, True), (4.0, False), (5.5, True), (6.0, True)):
+            status_pub.publish(msgs.Status(node="localization", counters={"converged": float(converged)}), stamp=t)
+        for t in (5.0, 6.0, 7.0):
+            truth_pub.publish(msgs.Truth(pose=np.array([t, 1.0, 0.0])), stamp=t)
+        pose_pub.publish(msgs.PoseEstimate(pose=[6.03, 1.04, 0.0]), stamp=6.5)  # truth then: (6.5, 1)
+        run = obs.record()
+        assert run.localization() == (3.5, 1)  # converged for good 3.5 s after the start, after 1 break
+        assert run.final_error() == pytest.approx(np.hypot(6.03 - 6.5, 0.04))
+        status_pub.publish(msgs.Status(node="localization", counters={"converged": 0.0}), stamp=7.0)
+        assert obs.record().localization() == (None, 2)  # not converged at the end
+        obs.sim_start = None  # the goal goes in the frame the behaviour takes it in
+        obs.ready.set()
+        obs.send_goal()
+        assert goals[-1].header.frame == "map"
     finally:
         sim.close()
         obs.close()

@@ -32,6 +32,10 @@ Particles are poses (x, y, θ) in `map` with normalised weights. One cycle, driv
    empty rectangular room, twice; a square one, four times) a belief that began as the
    uniform prior is never reported converged: its cluster is one of k poses that no reading
    can tell apart. A prior around a given pose (`init_pose`) lifts that.
+   `jumps` counts updates across which the converged estimate moved to another hypothesis
+   (farther than `cluster_radius` / `cluster_yaw` from where the motion took the previous
+   one): the convergence before such a jump was on the wrong place, so its duration says
+   nothing about the new one.
    `map_to_odom()` is the correction T_map_odom = T_map_base ⊕ T_odom_base⁻¹.
 """
 
@@ -130,6 +134,7 @@ class MonteCarloLocalizer:
         self.updates = 0
         self.resamples = 0
         self.injected = 0
+        self.jumps = 0
         self.init_global()
 
     def set_map(self, grid: GridMap) -> None:
@@ -233,7 +238,8 @@ class MonteCarloLocalizer:
             return True
         n_terms = sum(b.used * b.model.weight for b in sets)
         ll = np.zeros(len(self.particles))
-        converged = self.estimate().converged
+        before = self.estimate()  # (moved by the odometry already)
+        converged = before.converged
         scale = 1.0 if converged else self.params.search_sigma_scale
         for b in sets:
             ll += self.field.log_likelihood(self.particles, b, scale)
@@ -256,6 +262,12 @@ class MonteCarloLocalizer:
             self.inject_probability > self.params.inject_threshold
         ):
             self.resample()
+        after = self.estimate()
+        if converged and after.converged and (
+            math.hypot(*(after.pose[:2] - before.pose[:2])) > self.params.cluster_radius
+            or abs(wrap_angle(after.pose[2] - before.pose[2])) > self.params.cluster_yaw
+        ):
+            self.jumps += 1
         return True
 
     def _track_likelihood(self, per_beam: float, converged: bool) -> None:

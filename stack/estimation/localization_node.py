@@ -10,8 +10,10 @@
                                  odometry received since the last filter update
     status/<name>     ← 1 Hz     particles, updates, resamples, injected, converged (0 or 1;
                                  also sent at once when it changes, for the navigate node),
-                                 symmetry (k: the map looks the same from k poses), ambiguous
-                                 (1: k > 1 and no pose was given, so it cannot converge)
+                                 jumps (the converged estimate moved to another hypothesis;
+                                 also sent at once), symmetry (k: the map looks the same from
+                                 k poses), ambiguous (1: k > 1 and no pose was given, so it
+                                 cannot converge)
 
 Every `1 / update_rate` s the latest unused reading of each sensor joins one filter update
 (which runs only once the robot has moved, see `localization.py`). Readings carry their own
@@ -103,7 +105,7 @@ class LocalizationNode(Node):
         self.initial_pose = np.asarray(initial_pose, dtype=np.float64)
         self.initial_cov = np.diag(np.square(np.asarray(initial_std, dtype=np.float64)))
         self.timed: TimedLocalizer | None = None  # exists once the map is known
-        self._converged = False  # as last reported on the status topic
+        self._reported = (False, 0)  # (converged, jumps) as last reported on the status topic
 
         self.pose_pub = self.publisher("state/pose_map", frame=MAP_FRAME)
         self.status_pub = self.publisher(f"status/{name}", msgs.Status)
@@ -190,9 +192,9 @@ class LocalizationNode(Node):
 
     def on_update(self) -> None:
         if self.timed is not None and self.timed.step() and (
-            self.timed.mcl.estimate().converged != self._converged
+            (self.timed.mcl.estimate().converged, self.timed.mcl.jumps) != self._reported
         ):
-            self.on_status()  # a change of convergence is reported at once
+            self.on_status()  # a change of convergence, or a jump, is reported at once
 
     def estimate_message(self) -> msgs.PoseEstimate | None:
         """The current estimate: the filter's, carried forward to the latest odometry."""
@@ -226,10 +228,11 @@ class LocalizationNode(Node):
             "stale_readings": self.timed.stale,
             "std_xy": math.sqrt(max(float(np.linalg.eigvalsh(est.covariance[:2, :2])[-1]), 0.0)),
             "converged": float(est.converged),
+            "jumps": float(m.jumps),
             "symmetry": float(m.symmetry),
             "ambiguous": float(m.ambiguous),
         }
-        self._converged = est.converged
+        self._reported = (est.converged, m.jumps)
         level, text = ("ok", "localized") if est.converged else ("warn", "not converged")
         if m.ambiguous:
             text = f"the map looks the same from {m.symmetry} poses: give an initial pose"

@@ -362,3 +362,20 @@ def test_a_global_belief_on_a_symmetric_map_is_never_converged_but_a_given_pose_
     assert not mcl.ambiguous and mcl.estimate().converged
     mcl.init_global()
     assert mcl.ambiguous
+
+
+def test_a_move_of_the_converged_estimate_to_another_hypothesis_is_counted_as_a_jump() -> None:
+    mcl = MonteCarloLocalizer(GRID, MCLParams(particles=500, adaptive=False, clearance=0.2, seed=8))
+    rng = np.random.default_rng(8)
+    a, b = np.array([2.2, 1.2, 0.3]), np.array([6.2, 4.2, 1.2])  # (off the cluster histogram's cell edges)
+    mcl.particles = np.vstack([a + rng.normal(0.0, 0.02, (320, 3)), b + rng.normal(0.0, 0.02, (180, 3))])
+    mcl.weights = np.full(500, 1.0 / 500)
+    mcl.set_odom(np.zeros(3))
+    mcl.update(sensor_beams(a, rng, lidar=False), force=True)  # the readings of a: a stays
+    assert mcl.estimate().converged and np.hypot(*(mcl.estimate().pose[:2] - a[:2])) < 0.1
+    assert mcl.jumps == 0
+    mcl.particles = np.vstack([a + rng.normal(0.0, 0.02, (320, 3)), b + rng.normal(0.0, 0.02, (180, 3))])
+    mcl.weights = np.full(500, 1.0 / 500)
+    mcl.update(sensor_beams(b, rng, lidar=False), force=True)  # the robot is at b after all
+    assert mcl.estimate().converged and np.hypot(*(mcl.estimate().pose[:2] - b[:2])) < 0.1
+    assert mcl.jumps == 1

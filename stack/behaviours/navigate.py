@@ -23,9 +23,11 @@ this map (a symmetric one: it looks the same from several poses), with outcome
 `not_localized`.
 
 While navigating, the follower's outcome for the goal is the navigation's. If the localizer
-loses convergence for `lost_time`, the goal is withdrawn from the planner (the robot stops)
-and the look-around resumes (wall following) until it is back, then the goal is released
-again: driving on a pose the localizer no longer vouches for would be driving blind.
+loses convergence for `lost_time`, or its estimate jumps to another hypothesis (the path was
+planned from the wrong place), the goal is withdrawn from the planner (the robot stops) and
+the look-around resumes (wall following) until the convergence has settled again, then the
+goal is released again: driving on a pose the localizer no longer vouches for would be
+driving blind. A jump while looking around restarts the settling as a break does.
 
 Whether the localizer has converged, and whether it can, are its own decisions
 (`MonteCarloLocalizer.estimate`, `.ambiguous`, reported on its status); this module only
@@ -103,6 +105,7 @@ class Navigator:
         self._converged_since = math.nan  # start of the current unbroken convergence
         self._travel_then = 0.0  # `travelled` at that start
         self._lost_since = math.nan  # while navigating: start of the current loss
+        self._jumps: int | None = None  # the localizer's jump count, as last reported
         self._turned = 0.0
         self._last_pose: FloatArray | None = None
         self._last_t: float | None = None
@@ -127,16 +130,21 @@ class Navigator:
             self.phase, self.outcome = DONE, ABORTED
         self._release = False
 
-    def localized(self, converged: bool, t: float, ambiguous: bool = False) -> None:
+    def localized(self, converged: bool, t: float, ambiguous: bool = False, jumps: int = 0) -> None:
         """The localizer's report at time `t`: converged or not (any break restarts the wait);
-        `ambiguous`: it cannot converge on this map (looking around will not help)."""
+        `ambiguous`: it cannot converge on this map (looking around will not help); `jumps`:
+        its count of jumps to another hypothesis (a new one restarts the wait too)."""
+        jumped = self._jumps is not None and jumps != self._jumps
+        self._jumps = jumps
         if ambiguous and self.driving:
             self.phase, self.outcome = DONE, NOT_LOCALIZED
             self.reason = "the map looks the same from several poses: the start cannot be told"
         if not converged:
             self._converged_since = math.nan
-        elif math.isnan(self._converged_since):
+        elif math.isnan(self._converged_since) or jumped:
             self._converged_since, self._travel_then = t, self.travelled
+        if jumped and self.phase == NAVIGATING:
+            self._relocalize(t)
         if self.phase != NAVIGATING or converged:
             self._lost_since = math.nan
         elif math.isnan(self._lost_since):

@@ -7,9 +7,9 @@
                                     taken back (a stop there) if the localizer loses the robot
                                     for `lost_time`, and released again once it is back
     goal (command "stop")           stop looking around, or pass the stop on to the planner
-    status/<localizer>              the localizer's report: counters `converged` and
-                                    `ambiguous` (0 or 1; the map is symmetric, see
-                                    `localization.rotational_symmetry`)
+    status/<localizer>              the localizer's report: counters `converged`, `jumps`
+                                    (to another hypothesis) and `ambiguous` (0 or 1; the map
+                                    is symmetric, see `localization.rotational_symmetry`)
     behaviour/status (follow_path)  the path follower's outcome for the goal
     → cmd/twist (only while looking around), `plan_goal_topic`, behaviour/status (behaviour
       "navigate": state idle | spin | wander | navigating | done, the follower's distance
@@ -40,7 +40,7 @@ from omnizen.stack.runtime.errors import ConfigError
 
 BEHAVIOUR = "navigate"
 FOLLOWER_BEHAVIOUR = "follow_path"
-CONVERGED, AMBIGUOUS = "converged", "ambiguous"  # the localizer's status counters
+CONVERGED, JUMPS, AMBIGUOUS = "converged", "jumps", "ambiguous"  # the localizer's status counters
 
 
 class NavigateNode(BehaviourNode):
@@ -124,11 +124,12 @@ class NavigateNode(BehaviourNode):
 
     def on_localizer(self, msg: msgs.Status) -> None:
         was = self.nav.phase
-        self.nav.localized(msg.counters.get(CONVERGED, 0.0) > 0.5, msg.header.stamp,
-                           msg.counters.get(AMBIGUOUS, 0.0) > 0.5)
+        c = msg.counters
+        self.nav.localized(c.get(CONVERGED, 0.0) > 0.5, msg.header.stamp, c.get(AMBIGUOUS, 0.0) > 0.5,
+                           int(c.get(JUMPS, 0.0)))
         if self.nav.withdrawn():
-            self.log.warning("the localizer lost the robot: goal withdrawn, looking around again",
-                             times=self.nav.relocalizations)
+            self.log.warning("the localizer lost the robot (or jumped): goal withdrawn, looking around "
+                             "again", times=self.nav.relocalizations)
             self.plan_goal_pub.publish(msgs.Goal(command="stop", goal_id=self.nav.goal_id))
         elif self.nav.phase != was:
             self.log.warning("giving up", reason=self.nav.reason)

@@ -121,8 +121,9 @@ class ScenarioResult:
     lockstep: bool = True
     in_process: bool = False
     # With a localizer in the group (navigate): sim s from the start until the localizer
-    # converged for the last time (it stayed converged to the end; None: not converged at
-    # the end), how often it lost convergence after first having it, and the distance from
+    # converged for the last time (it stayed converged, on one hypothesis, to the end; None:
+    # not converged at the end), how often it lost convergence or jumped to another
+    # hypothesis after first having it, and the distance from
     # the final estimate to the true position then. (pose_rmse_m then counts from the
     # convergence on: before it the estimate is a search.)
     localization_time_s: float | None = None
@@ -175,7 +176,7 @@ class ScenarioObserver(Node):
         self.contacts: list[msgs.Contacts] = []
         self.maps: list[msgs.OccupancyGrid] = []
         self.paths: list[msgs.Path] = []
-        self.converged: list[tuple[float, bool]] = []  # the localizer's reports: t, converged
+        self.converged: list[tuple[float, bool, int]] = []  # the localizer's reports: t, converged, jumps
         self.status: msgs.BehaviourStatus | None = None
         self.sim_time = 0.0  # the newest stamp heard
         self.ready = threading.Event()  # set by the runner once the goal takers listen
@@ -258,7 +259,8 @@ class ScenarioObserver(Node):
 
     def _on_localizer(self, m: msgs.Status) -> None:
         with self.lock:
-            self.converged.append((m.header.stamp, m.counters.get("converged", 0.0) > 0.5))
+            self.converged.append((m.header.stamp, m.counters.get("converged", 0.0) > 0.5,
+                                   int(m.counters.get("jumps", 0.0))))
 
     def _on_status(self, m: msgs.BehaviourStatus) -> None:
         if m.behaviour != self.behaviour or self.finished.is_set():
@@ -310,23 +312,25 @@ class RunRecord:
     contacts: list[msgs.Contacts]
     map: msgs.OccupancyGrid | None
     path: np.ndarray | None
-    converged: list[tuple[float, bool]] = field(default_factory=list)  # the localizer's reports
+    converged: list[tuple[float, bool, int]] = field(default_factory=list)  # the localizer's reports
 
     def localization(self) -> tuple[float | None, int | None]:
         """When the localizer converged for the last time (s after the start; None if it was
-        not converged at the end), and how often it lost convergence after first having it
-        (None: no localizer reports)."""
+        not converged at the end), and how often it lost convergence, or jumped to another
+        hypothesis, after first having it (None: no localizer reports)."""
         if not self.converged:
             return None, None
         onset: float | None = None
-        breaks, was = 0, False
-        for t, now in self.converged:
-            if now and not was:
+        breaks, was, jumps_before = 0, False, self.converged[0][2]
+        for t, now, jumps in self.converged:
+            jumped = jumps != jumps_before
+            if now and (not was or jumped):
+                breaks += int(was)
                 onset = t
             elif was and not now:
                 breaks += 1
                 onset = None
-            was = now
+            was, jumps_before = now, jumps
         return (None if onset is None else onset - self.start), breaks
 
     def final_error(self) -> float | None:

@@ -87,16 +87,20 @@ def test_localization_time_breaks_and_final_error_of_a_navigate_run() -> None:
     try:
         obs.sim_start = 2.0
         assert obs.record().localization() == (None, None)  # no localizer reports
-        for t, converged in ((2.0, False), (3.0, True), (4.0, False), (5.5, True), (6.0, True)):
-            status_pub.publish(msgs.Status(node="localization", counters={"converged": float(converged)}), stamp=t)
+        for t, converged, jumps in ((2.0, False, 0), (3.0, True, 0), (4.0, False, 0), (4.5, True, 0),
+                                    (5.5, True, 1), (6.0, True, 1)):
+            status_pub.publish(msgs.Status(node="localization", counters={
+                "converged": float(converged), "jumps": float(jumps)}), stamp=t)
         for t in (5.0, 6.0, 7.0):
             truth_pub.publish(msgs.Truth(pose=np.array([t, 1.0, 0.0])), stamp=t)
         pose_pub.publish(msgs.PoseEstimate(pose=[6.03, 1.04, 0.0]), stamp=6.5)  # truth then: (6.5, 1)
         run = obs.record()
-        assert run.localization() == (3.5, 1)  # converged for good 3.5 s after the start, after 1 break
+        # converged for good 3.5 s after the start, after a break and a jump to another place
+        assert run.localization() == (3.5, 2)
         assert run.final_error() == pytest.approx(np.hypot(6.03 - 6.5, 0.04))
-        status_pub.publish(msgs.Status(node="localization", counters={"converged": 0.0}), stamp=7.0)
-        assert obs.record().localization() == (None, 2)  # not converged at the end
+        status_pub.publish(msgs.Status(node="localization", counters={"converged": 0.0, "jumps": 1.0}),
+                           stamp=7.0)
+        assert obs.record().localization() == (None, 3)  # not converged at the end
         obs.sim_start = None  # the goal goes in the frame the behaviour takes it in
         obs.ready.set()
         obs.send_goal()

@@ -145,6 +145,20 @@ def test_a_lost_localizer_takes_the_goal_back_and_the_look_around_resumes() -> N
     assert nav.released() and nav.phase == NAVIGATING and nav.localized_at == 8.0
 
 
+def test_a_jump_to_another_hypothesis_restarts_the_wait_and_withdraws_a_released_goal() -> None:
+    nav = navigator(settle_time=2.0, settle_distance=0.0)
+    nav.start(goal_id=1, t=0.0)
+    nav.localized(True, 0.0, jumps=4)  # (the count so far is the baseline)
+    nav.step(np.zeros(3), 1.5)
+    nav.localized(True, 1.5, jumps=5)  # still converged, but somewhere else
+    nav.step(np.zeros(3), 2.5)
+    assert not nav.released() and nav.converged_for(2.5) == pytest.approx(1.0)
+    nav.step(np.zeros(3), 3.5)
+    assert nav.released()
+    nav.localized(True, 9.0, jumps=6)  # while navigating: the path was planned from the wrong place
+    assert nav.withdrawn() and nav.phase == WANDER and nav.relocalizations == 1
+
+
 def test_a_new_goal_while_localized_is_released_at_once() -> None:
     nav = navigator(settle_time=2.0, settle_distance=0.0)
     nav.start(goal_id=1, t=0.0)

@@ -122,10 +122,10 @@ class ScenarioResult:
     in_process: bool = False
     # With a localizer in the group (navigate): sim s from the start until the localizer
     # converged for the last time (it stayed converged, on one hypothesis, to the end; None:
-    # not converged at the end), how often it lost convergence or jumped to another
-    # hypothesis after first having it, and the distance from
-    # the final estimate to the true position then. (pose_rmse_m then counts from the
-    # convergence on: before it the estimate is a search.)
+    # not converged at the end) and how often it lost convergence or jumped to another
+    # hypothesis after first having it. pose_error_m: the distance from the last estimate
+    # (the scored one: state/pose_map for navigate, else state/pose) to the true position.
+    # (For navigate pose_rmse_m counts from the convergence on: before it is a search.)
     localization_time_s: float | None = None
     localization_breaks: int | None = None
     pose_error_m: float | None = None

@@ -107,3 +107,19 @@ def test_wallfollow_goes_once_round_the_room(run_scenario: Scenario) -> None:
     assert result["message"] == "completed 1 of 1 laps"
     # Along the room's walls (7 m x 5 m, furniture adds a little): about the perimeter.
     assert 16.0 < result["path_length_m"] < 2 * (7.0 + 5.0) + 6.0
+
+
+def test_navigate_localizes_on_the_map_then_reaches_the_goal(run_scenario: Scenario) -> None:
+    # Not told where it starts: global MCL on sonar + IR while it looks around, then plan + follow.
+    code, result = run_scenario("room", "--behaviour", "navigate", "--max-sim-time", "90")
+    assert_reached(code, result)
+    assert math.dist(result["final_pose"][:2], result["goal"]) <= 0.25
+    assert result["localization_time_s"] is not None and result["localization_time_s"] <= 30.0
+    assert result["pose_error_m"] <= 0.10
+
+
+def test_navigate_gives_up_at_once_in_a_symmetric_room(run_scenario: Scenario) -> None:
+    # A square empty room looks the same from four poses: the start cannot be found.
+    code, result = run_scenario("empty", "--behaviour", "navigate", "--max-sim-time", "60")
+    assert result["outcome"] == "not_localized" and code == 1, result
+    assert result["sim_time_s"] < 5.0 and result["collisions"] == 0

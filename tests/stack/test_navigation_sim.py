@@ -1,10 +1,12 @@
-"""Map-based navigation in the MuJoCo simulator, in-process: plan + follow, explore → save → plan.
+"""Map-based navigation in the MuJoCo simulator, in-process: plan + follow, explore → save → plan,
+and navigate (the same map, the start pose not given).
 
 Each run is `ScenarioRunner(..., in_process=True)`: the group's own node classes
 (configs/plan.toml: map server, planner, follower; configs/explore.toml: mapper, planner,
 follower, explore) with the sim group and the fusion node (encoders + GPS + compass), in this
 process on the in-memory bus, in lockstep. The robot navigates on the fused pose; ground
-truth only judges the run.
+truth only judges the run. configs/navigate.toml has no fusion: global MCL on encoders,
+sonar and IR, the planner and follower on its map pose.
 """
 
 from __future__ import annotations
@@ -58,3 +60,15 @@ def test_explore_then_save_then_plan_on_the_saved_map(tmp_path):
 
     result, _ = run(world, "plan", map_file=str(saved.with_suffix(".yaml")), max_sim_time=60.0)
     assert result.outcome == "reached" and result.collisions == 0, result.summary()
+
+
+@pytest.mark.timeout(180)
+def test_navigate_finds_itself_on_the_map_then_reaches_the_goal():
+    # The room: the robot is not told where it starts; it turns, follows walls until the
+    # localizer has converged (and stayed so over 2 s and 1 m), then plans and drives.
+    result, runner = run("room", "navigate", max_sim_time=90.0, seed=0)
+    assert result.outcome == "reached", result.summary()
+    assert result.localization_time_s is not None and result.localization_time_s <= 30.0, result
+    assert math.dist(result.final_pose[:2], runner.goal) <= 0.25  # the true position
+    assert result.collisions == 0
+    assert result.pose_error_m is not None and result.pose_error_m <= 0.10

@@ -1,4 +1,4 @@
-"""`omnizen scenario WORLD --behaviour bug2|wallfollow|plan|explore ...`: the main job."""
+"""`omnizen scenario WORLD --behaviour bug2|wallfollow|plan|explore|navigate ...`: the main job."""
 
 from __future__ import annotations
 
@@ -44,13 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wall-timeout", type=float, default=ScenarioOptions.wall_timeout,
                    help="give up after S wall seconds (default %(default)g)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--map", dest="map_file", help="a map_server YAML for --behaviour plan")
+    p.add_argument("--map", dest="map_file", help="a map_server YAML for --behaviour plan or navigate")
     p.add_argument("--sensors", default="",
                    help="the sensors the robot has: a set of robot.toml [sensors.sets] (robot, lidar, compass, "
                         "webots, all) or a '+' sum; default: the robot's own (encoders, sonar, IR)")
     p.add_argument("--lidar", action="store_true", help="add the optional lidar (same as --sensors robot+lidar)")
     p.add_argument("--no-initial-pose", action="store_true",
-                   help="do not tell the estimators the world's start pose (odom starts at 0, 0, 0)")
+                   help="do not tell the estimators the world's start pose (odom starts at 0, 0, 0; "
+                        "navigate never tells it: it localizes globally)")
     p.add_argument("--laps", type=int, default=0,
                    help="wallfollow: follow the first wall round N times instead of seeking a goal")
     p.add_argument("--save-map", help="write the final map as map_server files PATH.yaml + PATH.pgm")
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         world=args.world, behaviour=args.behaviour, goal=args.goal, speed=args.speed,
         max_sim_time=args.max_sim_time, seed=args.seed, map_file=args.map_file,
         wall_timeout=args.wall_timeout, sensors=args.sensors, lidar=args.lidar,
-        initial_pose=not args.no_initial_pose, laps=args.laps, save_map=args.save_map, group_file=args.group,
+        initial_pose=False if args.no_initial_pose else None, laps=args.laps, save_map=args.save_map, group_file=args.group,
         extra_params=extra, in_process=args.in_process, lockstep=not args.free_run,
     )
     log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run

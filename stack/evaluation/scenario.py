@@ -14,6 +14,11 @@ Frames: the world frame is `map`. The runner tells the estimators where the robo
 Estimate or `omnizen pose set`) unless `initial_pose` is off, and sends goals in `map`; the
 behaviours put them into their pose's frame. Without GPS, odom then coincides with map at
 t = 0 and drifts with the wheels; `pose_rmse_m` measures that drift against truth.
+
+`navigate` is the exception: the robot is not told where it starts, the goal is given in
+`map` (the world's frame), and the estimate scored is the localizer's `state/pose_map`: its
+error at the end of the run (`pose_error_m`), its RMSE from the moment it converged for good,
+and that moment (`localization_time_s`, from the localizer's status).
 """
 
 from __future__ import annotations
@@ -47,7 +52,7 @@ from omnizen.stack.runtime.node import Node, endpoint_token_key
 from omnizen.stack.runtime.supervisor import Supervisor
 from omnizen.stack.runtime.transport import TransportConfig, tcp_endpoint_open
 
-BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore")
+BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore", "navigate")
 SUCCESS = {"reached"}
 REACHED_TOLERANCE = 0.25  # m: a goal counts as reached when the true final position is this close
 # Nodes that take the runner's initial pose (they must listen before it is sent).
@@ -61,7 +66,13 @@ MAIN_STATUS: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "wallfollow": ("wallfollow", "wallfollow", ("wallfollow",)),
     "plan": ("follower", "follow_path", ("planner", "follower")),
     "explore": ("explore", "explore", ()),
+    "navigate": ("navigate", "navigate", ("navigate",)),
 }
+# behaviour -> the frame its goal is given in, and the pose estimate the run is scored on
+# (others: odom, state/pose)
+GOAL_FRAME = {"navigate": "map"}
+ESTIMATE_TOPIC = {"navigate": "state/pose_map"}
+LOCALIZER_STATUS = "status/localization"  # the group's localizer, if it has one
 
 
 @dataclass
@@ -80,7 +91,9 @@ class ScenarioOptions:
     save_map: str | None = None  # write the last `map` as map_server files NAME.yaml/.pgm
     sensors: str = ""  # robot.toml sensor set or '+' sum; "": its default (the robot's own)
     lidar: bool = False  # shorthand for sensors "+lidar"
-    initial_pose: bool = True  # tell the estimators the world's start pose (initialpose, frame map)
+    # Tell the estimators the world's start pose (initialpose, frame map)? None: yes, except for
+    # navigate, whose point is global localization.
+    initial_pose: bool | None = None
     laps: int = 0  # wallfollow: end after this many laps round the first boundary (no goal)
     group_file: str | None = None  # default configs/<behaviour>.toml
     # Sim time waits for every node (omnizen.stack.runtime.lockstep): the same seed, the same run.
@@ -120,6 +133,15 @@ class ScenarioResult:
     in_process: bool = False
     sensors: list[str] = field(default_factory=list)  # robot.toml names of the sensors the run used
     initial_pose: bool = True  # the estimators were told the start pose
+    # With a localizer in the group (navigate): sim s from the start until the localizer
+    # converged for the last time (it stayed converged, on one hypothesis, to the end; None:
+    # not converged at the end) and how often it lost convergence or jumped to another
+    # hypothesis after first having it. pose_error_m: the distance from the last estimate
+    # (the scored one: state/pose_map for navigate, else state/pose) to the true position.
+    # (For navigate pose_rmse_m counts from the convergence on: before it is a search.)
+    localization_time_s: float | None = None
+    localization_breaks: int | None = None
+    pose_error_m: float | None = None
 
     @property
     def success(self) -> bool:
@@ -153,7 +175,8 @@ class ScenarioObserver(Node):
 
     def __init__(self, behaviour: str, goal: tuple[float, float] | None, max_sim_time: float,
                  wait_for: set[str] | frozenset[str] = frozenset(), name: str = "scenario",
-                 initial_pose: tuple[float, float, float] | None = None, **kw: Any) -> None:
+                 initial_pose: tuple[float, float, float] | None = None, goal_frame: str = "map",
+                 estimate_topic: str = "state/pose", localizer_status: str | None = None, **kw: Any) -> None:
         super().__init__(name, **kw)
         self.behaviour = behaviour
         self.goal = goal
@@ -161,12 +184,14 @@ class ScenarioObserver(Node):
         self._initial_pose_sent = False
         self.goal_id = 1
         self.max_sim_time = max_sim_time
+        self.goal_frame = goal_frame
         self.lock = threading.Lock()  # the runner's thread reads what the callbacks write
         self.truth: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
         self.estimate: list[tuple[float, float, float]] = []  # t, x, y
         self.contacts: list[msgs.Contacts] = []
         self.maps: list[msgs.OccupancyGrid] = []
         self.paths: list[msgs.Path] = []
+        self.converged: list[tuple[float, bool, int]] = []  # the localizer's reports: t, converged, jumps
         self.status: msgs.BehaviourStatus | None = None
         self.sim_time = 0.0  # the newest stamp heard
         self.ready = threading.Event()  # set by the runner once the goal takers listen
@@ -179,10 +204,12 @@ class ScenarioObserver(Node):
         self._members: set[str] = set()
         self.goal_pub = self.publisher("goal", frame="map")
         self.initial_pose_pub = self.publisher("initialpose", frame="map")
-        for topic, handler in (("sim/truth", self._on_truth), ("state/pose", self._on_pose),
+        for topic, handler in (("sim/truth", self._on_truth), (estimate_topic, self._on_pose),
                                ("behaviour/status", self._on_status), ("sim/contacts", self._on_contacts),
                                ("plan/path", self._on_path), ("map", self._on_map)):
             self.subscribe(topic, handler, in_lockstep=False)
+        if localizer_status:
+            self.subscribe(localizer_status, self._on_localizer, msgs.Status, in_lockstep=False)
         if self.lockstep is not None:
             self.bus.watch_tokens(member_prefix(self.ns) + "**", self._on_member)
         else:
@@ -217,7 +244,9 @@ class ScenarioObserver(Node):
         elif time.monotonic() - self._goal_sent_wall < 0.5:
             return
         self._send_initial_pose(once=False)
-        self.goal_pub.publish(msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=self.goal_id))
+        msg = msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=self.goal_id)
+        msg.header.frame = self.goal_frame
+        self.goal_pub.publish(msg)
         self._goal_sent_wall = time.monotonic()
         self.sim_start = self.now()
 
@@ -258,9 +287,14 @@ class ScenarioObserver(Node):
             self.truth.append((m.header.stamp, *m.pose.tolist()))
         self._heard(m.header.stamp)
 
-    def _on_pose(self, m: msgs.Odometry) -> None:
+    def _on_pose(self, m: msgs.Odometry | msgs.PoseEstimate) -> None:
         with self.lock:
             self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
+
+    def _on_localizer(self, m: msgs.Status) -> None:
+        with self.lock:
+            self.converged.append((m.header.stamp, m.counters.get("converged", 0.0) > 0.5,
+                                   int(m.counters.get("jumps", 0.0))))
 
     def _on_status(self, m: msgs.BehaviourStatus) -> None:
         if m.behaviour != self.behaviour or self.finished.is_set():
@@ -294,10 +328,11 @@ class ScenarioObserver(Node):
             truth = np.asarray(sorted(self.truth), dtype=float).reshape(-1, 4)
             est = np.asarray(sorted(self.estimate), dtype=float).reshape(-1, 3)
             contacts, maps, paths = during(self.contacts), during(self.maps), during(self.paths)
+            converged = sorted(c for c in self.converged if start <= c[0] <= end)
         truth = truth[(truth[:, 0] >= start) & (truth[:, 0] <= end)]
         est = est[(est[:, 0] >= start) & (est[:, 0] <= end)]
         return RunRecord(start, end, truth, est, contacts, maps[-1] if maps else None,
-                         paths[-1].poses.copy() if paths else None)
+                         paths[-1].poses.copy() if paths else None, converged)
 
 
 @dataclass
@@ -311,6 +346,34 @@ class RunRecord:
     contacts: list[msgs.Contacts]
     map: msgs.OccupancyGrid | None
     path: np.ndarray | None
+    converged: list[tuple[float, bool, int]] = field(default_factory=list)  # the localizer's reports
+
+    def localization(self) -> tuple[float | None, int | None]:
+        """When the localizer converged for the last time (s after the start; None if it was
+        not converged at the end), and how often it lost convergence, or jumped to another
+        hypothesis, after first having it (None: no localizer reports)."""
+        if not self.converged:
+            return None, None
+        onset: float | None = None
+        breaks, was, jumps_before = 0, False, self.converged[0][2]
+        for t, now, jumps in self.converged:
+            jumped = jumps != jumps_before
+            if now and (not was or jumped):
+                breaks += int(was)
+                onset = t
+            elif was and not now:
+                breaks += 1
+                onset = None
+            was, jumps_before = now, jumps
+        return (None if onset is None else onset - self.start), breaks
+
+    def final_error(self) -> float | None:
+        """Distance from the last estimate to the true position at its stamp (None: none)."""
+        if len(self.estimate) == 0 or len(self.truth) == 0:
+            return None
+        t, x, y = self.estimate[-1]
+        tx, ty = np.interp(t, self.truth[:, 0], self.truth[:, 1]), np.interp(t, self.truth[:, 0], self.truth[:, 2])
+        return float(math.hypot(x - tx, y - ty))
 
     def robot_xy(self, t: float) -> list[float] | None:
         """The robot's true (x, y) at the last truth sample up to `t`, to the mm."""
@@ -432,6 +495,11 @@ def load_world_bounds(world_path: Path) -> tuple[float, float, float, float]:
     return load_world(world_path).bounds()
 
 
+def tells_start_pose(opts: ScenarioOptions) -> bool:
+    """Whether the runner sends the world's start pose (navigate localizes globally instead)."""
+    return opts.initial_pose if opts.initial_pose is not None else opts.behaviour != "navigate"
+
+
 def sends_goal(opts: ScenarioOptions) -> bool:
     """Whether the runner gives the behaviour a goal (a wall-follow lap run starts by itself)."""
     return bool(MAIN_STATUS[opts.behaviour][2]) and not opts.laps
@@ -441,7 +509,7 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
     group_file = Path(opts.group_file) if opts.group_file else config_path(f"{opts.behaviour}.toml")
     if not group_file.exists():
         raise ConfigError(f"no group file for behaviour '{opts.behaviour}' ({group_file})")
-    start_on = "goal" if sends_goal(opts) else ("initialpose" if opts.initial_pose else "")
+    start_on = "goal" if sends_goal(opts) else ("initialpose" if tells_start_pose(opts) else "")
     overrides: dict[str, dict[str, Any]] = {
         "sim": {"world": str(world_path), "speed": opts.speed, "seed": opts.seed,
                 # Sim time starts with the goal (or the start pose): the same seed gives the
@@ -468,6 +536,8 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
         overrides["sim"]["lockstep_wait_for"] = [*names, "scenario"]
         if "planner" in group.nodes:  # RRT* on a fixed iteration count, seeded: the same paths
             overrides["planner"] = {"seed": opts.seed, **overrides.get("planner", {})}
+        if "localization" in group.nodes:  # the same particle draws
+            overrides["localization"] = {"seed": opts.seed, **overrides.get("localization", {})}
     group = load_group(group_file, overrides)
     group.lockstep = opts.lockstep
     group.sensors = "+".join(run_sensors(opts, group))
@@ -525,7 +595,7 @@ class ScenarioRunner:
             raise ConfigError("--laps N (N > 0) goes with --behaviour wallfollow and no --goal")
         self.sends_goal = sends_goal(opts)
         goal = (opts.goal or self.world.goal) if self.sends_goal else None
-        if goal is None and opts.behaviour in ("bug2", "plan"):
+        if goal is None and opts.behaviour in ("bug2", "plan", "navigate"):
             raise ConfigError(f"{self.world_path}: the world has no [goal]; pass --goal X,Y")
         self.goal = goal
         self.transport = transport or TransportConfig.from_env()
@@ -556,17 +626,21 @@ class ScenarioRunner:
         run would begin with the robot idle while the resent goal is on its way."""
         ns = self.group.namespace
         listening = [(name, msgs.Goal.TYPE, "goal") for name in self.goal_takers] if self.sends_goal else []
-        if self.opts.initial_pose:
+        if tells_start_pose(self.opts):
             listening += [(name, msgs.PoseEstimate.TYPE, "initialpose") for name in POSE_TAKERS
                           if name in self.group.nodes]
         return all(token_alive(session, endpoint_token_key(ns, "sub", name, kind, topic), 0.5)
                    for name, kind, topic in listening)
 
     def _observer(self, **kw: Any) -> ScenarioObserver:
-        start = tuple(float(v) for v in self.world.start) if self.opts.initial_pose else None
+        b = self.opts.behaviour
+        start = tuple(float(v) for v in self.world.start) if tells_start_pose(self.opts) else None
         return ScenarioObserver(self.status_name, self.goal, self.opts.max_sim_time, ns=self.group.namespace,
                                 use_sim_time=True, lockstep=self.group.lockstep,
                                 wait_for=set(self.group.nodes), initial_pose=start,  # type: ignore[arg-type]
+                                goal_frame=GOAL_FRAME.get(b, "map"),
+                                estimate_topic=ESTIMATE_TOPIC.get(b, "state/pose"),
+                                localizer_status=LOCALIZER_STATUS if "localization" in self.group.nodes else None,
                                 **kw)
 
     def _progress(self, obs: ScenarioObserver, wall: float) -> None:
@@ -692,6 +766,10 @@ class ScenarioRunner:
         reached = outcome == "reached" and goal is not None and math.dist(final[:2], goal) <= REACHED_TOLERANCE
         collisions, collision_points = run.collisions()
         min_clearance, min_clearance_at = run.closest_approach()
+        localized, breaks = run.localization()
+        if ESTIMATE_TOPIC.get(self.opts.behaviour) == "state/pose_map":  # scored once converged
+            est = est[est[:, 0] >= run.start + localized] if localized is not None else est[:0]
+        final_error = run.final_error()
         self.truth_xy = truth[:, 1:3]
         self.estimate_xy = est[:, 1:3]
         self.planned_path = run.path
@@ -721,7 +799,10 @@ class ScenarioRunner:
             lockstep=self.group.lockstep,
             in_process=self.opts.in_process,
             sensors=self.group.sensors.split("+"),
-            initial_pose=self.opts.initial_pose,
+            initial_pose=tells_start_pose(self.opts),
+            localization_time_s=None if localized is None else round(localized, 3),
+            localization_breaks=breaks,
+            pose_error_m=None if final_error is None else round(final_error, 4),
         )
 
     def plot(self, result: ScenarioResult, out: str | Path) -> Path:
@@ -738,7 +819,8 @@ class ScenarioRunner:
         if self.planned_path is not None and len(self.planned_path):
             plot.plot_path(ax, self.planned_path[:, :2])
         if len(self.estimate_xy):
-            plot.plot_trajectory(ax, self.estimate_xy, label="estimate (fused)", color="#ff7f0e", lw=1.0, ls="--")
+            label = f"estimate ({ESTIMATE_TOPIC.get(self.opts.behaviour, 'state/pose')})"
+            plot.plot_trajectory(ax, self.estimate_xy, label=label, color="#ff7f0e", lw=1.0, ls="--")
         plot.plot_trajectory(ax, self.truth_xy, label="trajectory (truth)", color="#1f77b4")
         if result.hit_points:
             plot.plot_points(ax, result.hit_points, "hit")

@@ -131,6 +131,22 @@ class OccupancyGrid:
         """The same raster as the stack's GridMap (occupied 100, free 0, frame map)."""
         return GridMap.from_occupancy(self.grid, self.resolution, (self.origin[0], self.origin[1], 0.0))
 
+    def connects(self, a: npt.ArrayLike, b: npt.ArrayLike) -> bool:
+        """Whether the free cells join the points a and b (x, y): both free and 4-connected.
+
+        On `inflated(r)`, whether a disc of radius r can move from a to b. Points off the
+        grid are not free.
+        """
+        from scipy import ndimage
+
+        labels, _ = ndimage.label(~self.grid)
+        ends = []
+        for p in (a, b):
+            row, col = (int(v) for v in self.cell_of(p))
+            inside = 0 <= row < self.grid.shape[0] and 0 <= col < self.grid.shape[1]
+            ends.append(int(labels[row, col]) if inside else 0)
+        return ends[0] > 0 and ends[0] == ends[1]
+
     def inflated(self, radius: float) -> OccupancyGrid:
         """The grid with every obstacle grown by `radius` (m): the robot's configuration space."""
         from scipy.ndimage import binary_dilation

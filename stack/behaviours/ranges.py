@@ -28,6 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.core.robot import RangeSensorSpec, RobotSpec
@@ -282,3 +285,22 @@ def first_contact(points: FloatArray, heading: float, half_width: float) -> tupl
 def free_distance(points: FloatArray, heading: float, half_width: float) -> float:
     """The distance part of `first_contact`."""
     return first_contact(points, heading, half_width)[0]
+
+
+def segments(points: FloatArray, link: float) -> npt.NDArray[np.intp]:
+    """Label the points (N, 2) by obstacle: two points closer than `link` (m) are on the same
+    one, and so is every chain of such points (single linkage). Labels are 0..k-1.
+
+    With `link` the width of the narrowest passage a robot fits through, two points with
+    different labels have a passage at least that wide between them (along the chains the
+    memory holds), and a gap between points with one label is too narrow to pass.
+    """
+    n = int(points.shape[0])
+    if n == 0:
+        return np.zeros(0, dtype=np.intp)
+    if not (math.isfinite(link) and link > 0):
+        raise ValueError(f"segments: link = {link!r}: expected a positive distance")
+    pairs = cKDTree(points).query_pairs(link, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return labels.astype(np.intp)

@@ -2,12 +2,17 @@
 
 The controller works on the obstacle memory (`ranges.ObstacleMemory`) in the robot frame:
 
-1. **Which wall.** Only points on the followed side count: with the right-hand rule, those
-   whose bearing relative to the travel direction τ lies in [-180°, +view_ahead]; the nearest
-   of them is the wall point p*. Points on the other side only push back when closer than
-   the set distance (narrow corridors), unless one of them is in the swept path within
-   `block_gap`: then it closes the passage and joins the followed side. So whether a gap
-   between two obstacles is passed through is decided the same way from either side.
+1. **Which wall.** The IR points within reach are split into obstacles at every gap of at
+   least `passage` = 2·(chassis radius + `passage_gap`) = 0.7 m (`ranges.segments`): a gap
+   the robot fits through. The followed obstacle is the one holding last step's p*. Of its
+   points, those on the followed side count: with the right-hand rule, those whose bearing
+   relative to the travel direction τ lies in [-180°, +view_ahead]; the nearest of them is
+   the wall point p*. Every other point (the open side, other obstacles) only pushes back
+   when closer than the set distance (narrow corridors, doorways), unless a point of the
+   followed obstacle is in the swept path within `block_gap`: then it closes the passage
+   and joins the followed side. So a gap between two obstacles is passed through when it
+   is at least `passage` wide and passed by when narrower, decided the same way from either
+   side and whatever the set distance.
 2. **Wall line.** The points within `line_radius` of p* are the recent echoes of the side
    rangers (IR at ∓60° and ∓120°, sonar at ∓60°). When they lie on a line (small residual)
    and the foot of the perpendicular from the robot falls inside them, the wall is that
@@ -26,10 +31,13 @@ The controller works on the obstacle memory (`ranges.ObstacleMemory`) in the rob
 
 Corners need no special states: at a concave corner the wall ahead becomes the nearest
 point and t̂ turns along it; at a convex corner (or the end of a thin wall) p* stays at the
-corner and the law above orbits it at d_ref. A gap narrower than 2·d_ref is never entered:
-across it the two edges stay within d_ref, so the robot goes on past. When every point of
-the wall has been forgotten the follower turns towards the wall side on an arc (`lost`);
-with nothing in memory at all it drives straight along τ until it finds a wall (`seek`).
+corner and the law above orbits it at d_ref. A doorway narrower than 2·d_ref (a 0.8–0.9 m
+door at the default 0.45 m) is a convex corner with the far jamb within d_ref: there the
+travel direction is across the line from the nearest far-side point to p* (straight
+through the opening; the orbit's tangent would head into the far jamb) and both sides push
+back, which centres the robot. When every point of the wall has been forgotten the
+follower turns towards the wall side on an arc (`lost`); with nothing in memory at all it
+drives straight along τ until it finds a wall (`seek`).
 """
 
 from __future__ import annotations
@@ -42,11 +50,14 @@ import numpy.typing as npt
 
 from omnizen.stack.behaviours.limits import STOP, Twist, TwistLimiter, TwistLimits
 from omnizen.stack.behaviours.ranges import (
+    BoolArray,
     FloatArray,
     ObstacleMemory,
     first_contact,
     free_distance,
+    segments,
     to_body,
+    to_odom,
 )
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics
@@ -69,6 +80,7 @@ class WallFollowParams:
     k_heading: float = 3.0  # 1/s, heading loop gain
     view_ahead: float = math.radians(20.0)  # rad: how far round to the open side the wall may reach
     block_gap: float = 0.12  # m: an open-side obstacle this close in the path joins the wall
+    passage_gap: float = param(0.1, "m each side: a gap the chassis fits through with this to spare is a passage")
     line_radius: float = 0.35  # m, neighbourhood of the wall point used for the line fit
     line_residual: float = 0.025  # m, RMS distance to the line below which the wall is straight
     acquire_gap: float = 0.5  # m: seek stops when something is this close to the chassis
@@ -83,7 +95,7 @@ class WallFollowParams:
         if self.side not in SIDES:
             raise ConfigError(f"wallfollow: side = {self.side!r}: expected one of {SIDES}")
         for name in ("clearance", "speed", "k_distance", "max_normal_speed", "k_heading",
-                     "line_radius", "line_residual", "brake_accel"):
+                     "line_radius", "line_residual", "brake_accel", "passage_gap"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"wallfollow: {name} = {value!r}: expected a positive number")
@@ -140,6 +152,9 @@ class WallFollower:
         self.limiter = TwistLimiter(limits or TwistLimits(), kinematics or OmniKinematics.from_robot(robot))
         self.radius = robot.chassis_radius
         self.d_ref = self.radius + self.params.clearance
+        # The narrowest gap the robot goes through: gaps between obstacles this wide or
+        # wider are passages, narrower ones close the boundary (see `_followed_obstacle`).
+        self.passage = 2.0 * (self.radius + self.params.passage_gap)
         self.reset()
 
     def reset(self, travel: float | None = None) -> None:
@@ -148,6 +163,7 @@ class WallFollower:
         self.state = "seek"
         self.travel = travel  # τ, rad in odom
         self.wall = WallEstimate("none")
+        self.followed: FloatArray | None = None  # p* of the last step (odom): the obstacle followed
         self.distance_travelled = 0.0
         self._last_t: float | None = None
         self._last_xy: FloatArray | None = None
@@ -191,6 +207,7 @@ class WallFollower:
             if not pts.shape[0]:
                 return
             target = pts[int(np.argmin(np.einsum("ij,ij->i", pts, pts)))]
+        self.followed = to_odom(target.reshape(1, 2), pose)[0]
         normal = math.atan2(target[1], target[0])
         self.travel = wrap_angle(float(pose[2]) + normal - self.params.side_sign * math.pi / 2)
 
@@ -215,52 +232,100 @@ class WallFollower:
                 self.travel = wrap_angle(yaw + travel_b)
                 return self._drive(pts, travel_b, np.zeros(2), travel_b)
 
-        wall, other = self._estimate(pts, travel_b)
+        followed_b = None if self.followed is None else to_body(self.followed.reshape(1, 2), pose)[0]
+        wall, other, star = self._estimate(pts, travel_b, followed_b)
         self.wall = wall
         if wall.mode == "none" or wall.distance > self.radius + p.lost_gap:
             return self._lost(pts, travel_b, dt)
         self.state = "follow"
+        assert star is not None
+        self.followed = to_odom(star.reshape(1, 2), pose)[0]
 
         s = p.side_sign
         n_hat = _unit(wall.normal)
-        tangent = wrap_angle(wall.normal - s * math.pi / 2)
+        across = wall.normal
+        narrow = other is not None and other[0] < self.d_ref
+        if narrow and wall.mode == "point":
+            # A doorway narrower than 2 d_ref: the far jamb is closer than d_ref, so the
+            # orbit round p* (the near jamb) would head into it. Travel across the line
+            # from the far side to p* instead: straight through the opening.
+            assert other is not None
+            gap = star - other[0] * _unit(other[1])
+            across = math.atan2(gap[1], gap[0])
+        tangent = wrap_angle(across - s * math.pi / 2)
         v_n = np.clip(p.k_distance * (wall.distance - self.d_ref), -p.max_normal_speed, p.max_normal_speed)
         push = v_n * n_hat
-        if other is not None and other[0] < self.d_ref:
+        if narrow:
             # Narrow passage: the far side pushes back, which centres the robot.
+            assert other is not None
             push += np.clip(p.k_distance * (other[0] - self.d_ref), -p.max_normal_speed, 0.0) * _unit(
                 other[1]
             )
         self.travel = wrap_angle(yaw + tangent)
         return self._drive(pts, tangent, push, tangent)
 
+    def _followed_obstacle(self, pts: FloatArray, dist: FloatArray, followed_b: FloatArray | None) -> BoolArray | None:
+        """Which points (body) belong to the obstacle followed so far, or None if unknown.
+
+        The IR points within reach of the wall estimate (radius + lost_gap) are split into
+        obstacles at every gap of at least `passage` (`ranges.segments`); the followed one
+        is that holding the point nearest to last step's p* (`followed_b`), if one lies
+        within half a passage of it. Across a gap that wide the robot fits, so the far side
+        (the other jamb of a doorway, the far wall of a corridor) is never taken for the
+        followed wall: it only pushes back.
+        """
+        if followed_b is None:
+            return None
+        reach = np.flatnonzero(dist <= self.radius + self.params.lost_gap)
+        if not reach.size:
+            return None
+        near = pts[reach]
+        d2 = np.sum((near - followed_b) ** 2, axis=1)
+        j = int(np.argmin(d2))
+        if d2[j] > (0.5 * self.passage) ** 2:
+            return None
+        labels = segments(near, self.passage)
+        mine = np.zeros(pts.shape[0], dtype=bool)
+        mine[reach[labels == labels[j]]] = True
+        return mine
+
     def _estimate(
-        self, pts: FloatArray, travel_b: float
-    ) -> tuple[WallEstimate, tuple[float, float] | None]:
-        """The followed wall, and (distance, bearing) of the nearest point on the other side."""
+        self, pts: FloatArray, travel_b: float, followed_b: FloatArray | None = None
+    ) -> tuple[WallEstimate, tuple[float, float] | None, FloatArray | None]:
+        """The followed wall, (distance, bearing) of the nearest point not on it, and p*
+        (body), from the points `pts` (body) while travelling along `travel_b`; `followed_b`
+        is last step's p* (body), None when there is none."""
         p = self.params
         if pts.shape[0] == 0:
-            return WallEstimate("none"), None
+            return WallEstimate("none"), None, None
         dist = np.hypot(pts[:, 0], pts[:, 1])
         bearing = np.arctan2(pts[:, 1], pts[:, 0])
         rel = wrap_angle(bearing - travel_b)
+        mine = self._followed_obstacle(pts, dist, followed_b)
         on_side = p.side_sign * rel >= -p.view_ahead
-        if (~on_side).any():
+        if mine is not None:
+            on_side &= mine
+        open_side = ~on_side if mine is None else mine & ~on_side
+        if open_side.any():
             # Something on the open side right in the way closes the passage: it becomes
             # part of the followed boundary (a concave corner), else the robot would stop.
             # "In the way" is in the swept path, or ahead and that close to the chassis: an
             # obstacle in the blind strips beside the front IR is first seen from the side.
-            free, k = first_contact(pts[~on_side], travel_b, self.radius + p.side_margin)
+            # Only the followed obstacle's points close a passage: another obstacle is a
+            # passage's width away, and the robot goes between the two.
+            free, k = first_contact(pts[open_side], travel_b, self.radius + p.side_margin)
             if free < p.block_gap:
-                on_side[np.flatnonzero(~on_side)[k]] = True
+                on_side[np.flatnonzero(open_side)[k]] = True
             ahead = pts[:, 0] * math.cos(travel_b) + pts[:, 1] * math.sin(travel_b) > 0.0
-            on_side |= ahead & (dist - self.radius < p.block_gap)
+            on_side |= open_side & ahead & (dist - self.radius < p.block_gap)
+        if mine is not None and not on_side.any():
+            return self._estimate(pts, travel_b)  # none of it on the wall side: start afresh
         other = None
         if (~on_side).any():
             j = int(np.flatnonzero(~on_side)[np.argmin(dist[~on_side])])
             other = (float(dist[j]), float(bearing[j]))
         if not on_side.any():
-            return WallEstimate("none"), other
+            return WallEstimate("none"), other, None
         idx = np.flatnonzero(on_side)
         i = int(idx[np.argmin(dist[idx])])
         star = pts[i]
@@ -277,8 +342,8 @@ class WallFollower:
             d_foot = float(np.hypot(*foot))
             if residual < p.line_residual and inside and d_foot > 1e-6:
                 normal = math.atan2(foot[1], foot[0])
-                return WallEstimate("line", d_foot, normal, residual), other
-        return WallEstimate("point", float(dist[i]), float(bearing[i])), other
+                return WallEstimate("line", d_foot, normal, residual), other, star
+        return WallEstimate("point", float(dist[i]), float(bearing[i])), other, star
 
     def _seek_direction(self, pose: FloatArray, travel_b: float) -> float:
         """Head for the nearest sonar echo (walls up to 4 m away), else keep going."""
@@ -292,6 +357,7 @@ class WallFollower:
         """No wall nearby: curve towards the wall side, as if round the end of a wall."""
         self.state = "lost"
         self.wall = WallEstimate("none")
+        self.followed = None
         cmd = self._drive(pts, travel_b, np.zeros(2), travel_b)
         rate = self.params.side_sign * math.hypot(cmd.vx, cmd.vy) / self.d_ref
         if self.travel is not None:

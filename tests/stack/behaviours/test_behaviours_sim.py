@@ -19,6 +19,7 @@ import pytest
 
 from omnizen.sim.maze import maze_world
 from omnizen.sim.world import Mover, load_world
+from omnizen.sim.worldgen import rooms_layout
 from omnizen.stack.evaluation.scenario import ScenarioResult
 from tests.stack.sim_worlds import pen, run, small_world, world_file
 
@@ -57,6 +58,24 @@ def test_bug2_reports_a_goal_inside_a_closed_pen_as_unreachable(tmp_path: Path) 
     assert result.goal_reachable is False
     assert len(result.hit_points) == 1
     assert result.collisions == 0
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("width", [0.8, 1.0])
+def test_bug2_goes_through_a_door_off_the_m_line(width: float, tmp_path: Path) -> None:
+    # Issue 15: two 4 m rooms, the M-line (y = 1.5) meets the wall between them 1.6 m below
+    # a door. With the 0.8 m door Bug2 used to turn back in the doorway (the far jamb came
+    # within 0.12 m and was taken for the wall), walk the left room and report unreachable.
+    door = (3.1, round(3.1 + width, 6))
+    world = rooms_layout((4.0, 4.0), 5.0, [door], (1.0, 1.5, 0.0), (7.0, 1.5), name=f"door_{width:g}")
+    result, runner = run(world_file(tmp_path, world), max_sim_time=120.0)
+    assert_reached(result)
+    assert len(result.hit_points) == 1 and len(result.leave_points) == 1, result.hit_points
+    xy = runner.truth_xy
+    crossing = xy[np.abs(xy[:, 0] - 4.0) < 0.03, 1]  # where the robot passed the wall's line
+    assert crossing.size and door[0] + 0.25 < crossing.min() and crossing.max() < door[1] - 0.25
+    assert result.min_clearance_m > 0.05
+    assert result.path_length_m < 2.0 * result.shortest_path_m  # no lap of the left room
 
 
 @pytest.mark.timeout(120)

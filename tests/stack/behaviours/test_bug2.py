@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from omnizen.sim.worldgen import rooms_layout
 from omnizen.stack.behaviours.bug2 import (
     ABORTED,
     BOUNDARY_FOLLOWING,
@@ -83,6 +84,50 @@ def test_a_goal_inside_a_closed_pen_is_reported_unreachable_after_one_lap() -> N
     assert np.hypot(*(run.poses[-1, :2] - st.hit_points[0])) < bug.params.return_radius
     # It went all the way round the pen: past its far side.
     assert run.poses[:, 0].max() > 7.5
+    assert run.clearance.min() > 0.1
+
+
+ROOMS_START, ROOMS_GOAL = (1.0, 2.5, 0.0), (7.0, 2.5)
+
+
+def two_rooms(door: tuple[float, float]) -> Arena:
+    """8 m x 5 m, the wall x = 4 between two rooms with a door whose faces are at y = door;
+    the M-line ROOMS_START -> ROOMS_GOAL meets that wall at y = 2.5."""
+    return Arena.of(rooms_layout((4.0, 4.0), 5.0, [door], ROOMS_START, ROOMS_GOAL))
+
+
+@pytest.mark.parametrize(("side", "door", "clearance"), [
+    ("right", (3.3, 4.1), 0.2),  # the right-hand rule turns up: the door 0.8 m above the M-line
+    ("right", (3.3, 4.3), 0.2),  # 1.0 m
+    ("left", (0.9, 1.7), 0.2),   # the left-hand rule turns down: the door below
+    ("left", (0.7, 1.7), 0.2),
+    ("right", (3.3, 4.1), 0.3),  # d_ref = 0.55 m: the door is narrower than 2 d_ref
+    ("left", (0.9, 1.7), 0.3),
+])
+def test_goes_through_a_door_off_the_m_line(side: str, door: tuple[float, float], clearance: float) -> None:
+    from omnizen.stack.behaviours.wallfollow import WallFollowParams
+
+    bug = Bug2(ROBOT, follow=WallFollowParams(side=side, clearance=clearance))
+    bug.set_goal(ROOMS_GOAL, ROOMS_START, 0.0)
+    run = drive(bug, two_rooms(door), ROOMS_START, 200.0, until=lambda t, p: not bug.active)
+    st = bug.status
+    assert st.outcome == REACHED, st.message
+    assert len(st.hit_points) == 1 and len(st.leave_points) == 1
+    assert st.leave_points[0][0] > 4.0  # left the wall on the goal's side of it
+    # through the door: between its jambs where it crossed x = 4
+    at_wall = run.poses[np.abs(run.poses[:, 0] - 4.0) < 0.02, 1]
+    assert at_wall.size and door[0] + 0.25 < at_wall.min() and at_wall.max() < door[1] - 0.25
+    assert run.clearance.min() > 0.1
+
+
+def test_a_door_narrower_than_the_robot_leaves_the_goal_unreachable() -> None:
+    # 0.4 m: the 0.5 m chassis does not fit. The boundary walk passes the gap by both ways
+    # and closes its loop round the left room.
+    bug = Bug2(ROBOT)
+    bug.set_goal(ROOMS_GOAL, ROOMS_START, 0.0)
+    run = drive(bug, two_rooms((3.3, 3.7)), ROOMS_START, 300.0, until=lambda t, p: not bug.active)
+    assert bug.status.outcome == UNREACHABLE, bug.status.message
+    assert run.poses[:, 0].max() < 4.0
     assert run.clearance.min() > 0.1
 
 

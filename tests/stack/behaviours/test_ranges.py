@@ -13,6 +13,7 @@ from omnizen.stack.behaviours.ranges import (
     RangeRing,
     first_contact,
     free_distance,
+    segments,
 )
 from omnizen.stack.core.robot import load_robot
 
@@ -125,3 +126,33 @@ def test_first_contact_of_a_sliding_disc() -> None:
     assert first_contact(np.zeros((0, 2)), 0.0, 0.3) == (math.inf, -1)
     # Along +y the point at (0.5, 0.5) is outside the strip (|across| = 0.5 > 0.3); at 45° it is hit.
     assert free_distance(pts[2:3], math.pi / 4, 0.3) == pytest.approx(math.sqrt(0.5) - 0.3)
+
+
+def _wall(x0: float, x1: float, y: float = 0.0) -> np.ndarray:
+    """Points every 2-3 cm along y = const from x0 to x1 (both ends included)."""
+    xs = np.linspace(x0, x1, int(round((x1 - x0) / 0.025)) + 1)
+    return np.stack([xs, np.full_like(xs, y)], axis=-1)
+
+
+@pytest.mark.parametrize(("gap", "pieces"), [(0.4, 1), (0.69, 1), (0.72, 2), (0.8, 2), (1.0, 2)])
+def test_segments_split_a_wall_at_a_gap_as_wide_as_the_link(gap: float, pieces: int) -> None:
+    pts = np.concatenate([_wall(-2.0, 0.0), _wall(gap, gap + 2.0)])
+    labels = segments(pts, 0.7)
+    assert len(set(labels.tolist())) == pieces
+    # Each side is one piece, whatever the order of the points.
+    order = np.random.default_rng(1).permutation(len(pts))
+    shuffled = segments(pts[order], 0.7)
+    left = pts[order][:, 0] <= 0.0
+    assert len(set(shuffled[left].tolist())) == 1 and len(set(shuffled[~left].tolist())) == 1
+
+
+def test_segments_join_through_chains_and_handle_no_points() -> None:
+    # Two jambs 0.8 m apart are one obstacle when a chain of points links them (a room's
+    # far wall seen by the memory): the gap is then no passage through to anything else.
+    jambs = np.concatenate([_wall(-1.0, 0.0), _wall(0.8, 1.8)])
+    chain = np.stack([np.linspace(-1.0, 1.8, 20), np.full(20, 1.0)], axis=-1)
+    links = np.array([[-1.0, 0.5], [1.8, 0.5]])
+    assert len(set(segments(np.concatenate([jambs, chain, links]), 0.7).tolist())) == 1
+    assert segments(np.zeros((0, 2)), 0.7).shape == (0,)
+    with pytest.raises(ValueError, match="link"):
+        segments(jambs, 0.0)

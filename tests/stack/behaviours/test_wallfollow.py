@@ -11,6 +11,7 @@ from omnizen.stack.behaviours.limits import Twist
 from omnizen.stack.behaviours.wallfollow import WallFollower, WallFollowParams
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.runtime.errors import ConfigError
+from tests.stack.mcl_world import ring_reading
 
 from .synthetic import ROBOT, Arena, drive, world
 
@@ -85,9 +86,12 @@ def test_turns_along_the_new_wall_at_a_concave_corner() -> None:
     assert run.clearance.min() > 0.1
 
 
-def test_a_gap_narrower_than_the_robot_is_passed_by_and_a_wide_one_is_entered() -> None:
+@pytest.mark.parametrize("gap", [0.35, 0.6])
+def test_a_gap_narrower_than_the_robot_is_passed_by_and_a_wide_one_is_entered(gap: float) -> None:
+    # 0.6 m: the 0.5 m chassis would fit with 5 cm each side, but a passage needs
+    # passage_gap (0.1 m) each side: the gap closes the boundary.
     narrow = Arena.of(
-        world(walls=[((0.0, WALL_Y), (3.0, WALL_Y)), ((3.4, WALL_Y), (10.0, WALL_Y))], outer=False)
+        world(walls=[((0.0, WALL_Y), (3.0, WALL_Y)), ((3.05 + gap, WALL_Y), (10.0, WALL_Y))], outer=False)
     )
     run = drive(WallFollower(ROBOT), narrow, (1.0, FACE + 0.45, 0.0), 25.0)
     assert run.poses[:, 1].min() > WALL_Y + 0.2
@@ -98,6 +102,65 @@ def test_a_gap_narrower_than_the_robot_is_passed_by_and_a_wide_one_is_entered() 
     run = drive(WallFollower(ROBOT), wide, (1.0, FACE + 0.45, 0.0), 25.0)
     assert run.poses[-1, 1] < WALL_Y - 0.3  # the right-hand rule took it through
     assert run.clearance.min() > 0.1
+
+
+DOOR_X = 5.0  # centre of the doorway in the wall along y = WALL_Y
+
+
+def doorway(width: float) -> Arena:
+    """The wall along y = WALL_Y with a doorway `width` wide (clear) centred on x = DOOR_X."""
+    lo, hi = DOOR_X - 0.5 * width - 0.025, DOOR_X + 0.5 * width + 0.025
+    return Arena.of(world(walls=[((0.0, WALL_Y), (lo, WALL_Y)), ((hi, WALL_Y), (10.0, WALL_Y))],
+                          outer=False, size=(10.0, 4.0)))
+
+
+def through(p: np.ndarray) -> bool:
+    return bool(p[1] < WALL_Y - 0.3)
+
+
+@pytest.mark.parametrize("scan_rate", [0.0, 1.0], ids=["facing", "spinning"])
+@pytest.mark.parametrize("width", [0.8, 0.9])
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_goes_through_a_doorway_narrower_than_twice_the_set_distance(side: str, width: float, scan_rate: float) -> None:
+    # clearance 0.3 m: d_ref = 0.55 m, so across these doorways both jambs are within
+    # d_ref. The wall follower used to take the far jamb for the next stretch of wall and go
+    # past; now the far jamb lies a passage away (>= 0.7 m) from the followed one, so it only
+    # pushes back, and the robot crosses the line between the jambs, centred.
+    params = WallFollowParams(side=side, clearance=0.3, scan_rate=scan_rate)
+    wf = WallFollower(ROBOT, params)
+    y0 = FACE + wf.d_ref
+    start = (3.0, y0, 0.0) if side == "right" else (7.0, y0, math.pi)
+    run = drive(wf, doorway(width), start, 40.0, until=lambda t, p: through(p))
+    assert through(run.poses[-1]), f"went past the doorway to x = {run.poses[-1, 0]:.2f}"
+    spare = 0.5 * (width - 2 * ROBOT.chassis_radius)  # each side, when centred
+    assert run.clearance.min() > spare - 0.04
+    in_door = np.abs(run.poses[:, 1] - WALL_Y) < 0.03
+    assert np.abs(run.poses[in_door, 0] - DOOR_X).max() < 0.04  # centred between the jambs
+    assert run.times[-1] < 12.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_off_centre_in_a_doorway_it_keeps_the_near_jamb(seed: int) -> None:
+    # What the simulator showed (issue 15): orbiting the near jamb of a 0.8 m doorway the
+    # robot came within 0.12 m of the far jamb, which then "closed the passage" (an
+    # open-side point ahead within block_gap), became the wall and turned the robot back.
+    arena = doorway(0.8)
+    wf = WallFollower(ROBOT)
+    rng = np.random.default_rng(seed)
+    for x in np.arange(3.0, 4.6, 0.1):  # the memory of the approach along the wall
+        approach = np.array([x, FACE + wf.d_ref, 0.0])
+        for name, spec in (("sonar", ROBOT.sonar), ("ir", ROBOT.ir)):
+            wf.observe(name, *ring_reading(arena.grid, approach, spec, rng), approach, 0.0)
+    # Entering the doorway heading down, 0.09 m from the far jamb's end face (x = DOOR_X + 0.4)
+    # and 0.21 m from the near one's (x = DOOR_X - 0.4), following the near jamb on the right.
+    start = np.array([DOOR_X + 0.4 - ROBOT.chassis_radius - 0.09, WALL_Y + 0.1, -math.pi / 2])
+    wf.engage(start, (DOOR_X - 0.41, WALL_Y))
+    followed = []
+    run = drive(wf, arena, start, 20.0, seed=seed, until=lambda t, p: through(p),
+                before_step=lambda t, p: followed.append(wf.followed[0]))
+    assert through(run.poses[-1]), run.poses[-1]
+    assert max(followed) < DOOR_X - 0.35  # the wall point stayed on the near jamb
+    assert run.clearance.min() > 0.06
 
 
 def test_seeks_the_nearest_wall_with_the_sonars_when_no_ir_sees_one() -> None:

@@ -261,9 +261,29 @@ class OccupancyMapper:
         # cell: widen the angular test by half a cell so the apex region is not skipped.
         in_cone = off <= 0.5 * cone + np.arctan2(0.5 * self.config.resolution, np.maximum(d, 1e-9))
         weight = np.exp(-0.5 * (off / (0.25 * cone)) ** 2)
-        free = in_cone & (d < (rng - half_band if echo else rng))
+        free = in_cone & (d < (rng - half_band if echo else rng)) & ~self._shadowed(idx, cx, cy, x, y, heading, cone, d)
         occ = in_cone & (np.abs(d - rng) <= half_band) if echo else np.zeros_like(free)
         self._apply(idx[free], idx[occ], model.l_free * weight[free], model.l_occ * weight[occ])
+
+    SHADOW_BINS = 15  # angular bins across a cone for the occlusion test
+    SHADOW_LOGODDS = 1.5  # a cell this sure to be occupied (p ≈ 0.8: an IR hit, or sonar echoes that agree) hides what lies behind it
+
+    def _shadowed(self, idx: IntArray, cx: FloatArray, cy: FloatArray, x: float, y: float, heading: float,
+                  cone: float, d: FloatArray) -> npt.NDArray[np.bool_]:
+        """Cells of a cone at or behind a cell already believed occupied, seen from the apex.
+
+        An HC-SR04 hears nothing from a surface met at a steep angle, so its echo can come from
+        past a nearer wall: the cone's free space must not run through (and erase) an obstacle
+        the map already holds, from IR, lidar or earlier echoes met square on.
+        """
+        occupied = self.logodds.reshape(-1)[idx] > self.SHADOW_LOGODDS
+        if not occupied.any():
+            return np.zeros(d.shape, dtype=bool)
+        signed = wrap_angle(np.arctan2(cy - y, cx - x) - heading)
+        bins = np.clip(((signed / cone + 0.5) * self.SHADOW_BINS).astype(np.intp), 0, self.SHADOW_BINS - 1)
+        nearest = np.full(self.SHADOW_BINS, np.inf)
+        np.minimum.at(nearest, bins[occupied], d[occupied])
+        return d >= nearest[bins] - 0.5 * self.config.resolution
 
     def _rays(
         self,

@@ -161,3 +161,31 @@ def test_invalid_scan_readings_leave_the_map_alone():
     reference = _mapper()
     reference.update_scan(pose, angles[[0, 2]], np.array([1.0, np.inf]), 0.12, 8.0)
     assert np.array_equal(mapper.to_gridmap().data, reference.to_gridmap().data)
+
+
+def test_a_sonar_echo_from_past_a_known_wall_does_not_clear_it_or_what_lies_behind() -> None:
+    # The HC-SR04 misses a wall met steeply and hears a farther one: its cone must not erase the
+    # nearer wall that the IR (or an echo met square on) put in the map, nor clear behind it.
+    spec = ROBOT.sonar
+    pose = np.array([2.0, 3.0, -spec.yaw[0]])  # sonar 1 looking along +x
+    apex_x = 2.0 + spec.mount_radius
+    wall_x = apex_x + 1.0
+    for told in (True, False):
+        m = _mapper()
+        grid = m.to_gridmap()
+        if told:
+            for y in np.arange(2.6, 3.4, 0.05):  # the wall, certain: several decisive IR hits
+                cell = grid.world_to_cell(wall_x, y)
+                m.logodds[cell], m.seen[cell] = m.config.l_max, True
+        r = np.full(spec.count, spec.max_range)
+        valid = np.zeros(spec.count, dtype=bool)
+        r[0], valid[0] = 2.5, True  # an echo 1.5 m past the wall
+        for _ in range(3):
+            m.update_ranges(pose, spec, r, valid)
+        out = m.to_gridmap()
+        assert out.value_at(apex_x + 0.5, 3.0) <= 25  # before the wall: cleared either way
+        if told:
+            assert out.value_at(wall_x, 3.0) >= 65  # the wall stands
+            assert out.value_at(wall_x + 0.7, 3.0) == -1  # behind it: not cleared
+        else:
+            assert out.value_at(wall_x + 0.7, 3.0) <= 25  # nothing known there: the cone clears

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from omnizen.stack.behaviours.ranges import (
     MemoryParams,
@@ -156,3 +158,23 @@ def test_segments_join_through_chains_and_handle_no_points() -> None:
     assert segments(np.zeros((0, 2)), 0.7).shape == (0,)
     with pytest.raises(ValueError, match="link"):
         segments(jambs, 0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 60), st.floats(0.05, 1.0), st.integers(0, 2**32 - 1))
+def test_segments_are_the_components_of_the_link_graph(n: int, link: float, seed: int) -> None:
+    pts = np.random.default_rng(seed).uniform(0.0, 3.0, size=(n, 2))
+    labels = segments(pts, link)
+    # reference: flood fill over pairs at most link apart
+    near = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)) <= link
+    ref = -np.ones(n, dtype=int)
+    for k in range(n):
+        if ref[k] < 0:
+            ref[k], todo = k, [k]
+            while todo:
+                for m in np.flatnonzero(near[todo.pop()] & (ref < 0)):
+                    ref[m] = k
+                    todo.append(int(m))
+    same = labels[:, None] == labels[None, :]
+    assert np.array_equal(same, ref[:, None] == ref[None, :])
+    assert sorted(set(labels.tolist())) == list(range(len(set(labels.tolist()))))

@@ -2,7 +2,8 @@
 length against A*, collisions, wall time.
 
 Each run is the behaviour's group (configs/bug2.toml, configs/wallfollow.toml: simulator,
-kinematics, fusion on encoders + GPS + compass, the behaviour node on sonar + IR) run
+kinematics, fusion on the robot's own sensors, encoders + sonar + IR, told the start pose;
+the behaviour node on sonar + IR) run
 in-process by `ScenarioRunner(in_process=True)`: the group's node classes on the in-memory
 bus, in lockstep; ground truth only for scoring. Worlds: perfect mazes from
 `omnizen.sim.maze` and random obstacle fields (boxes at random angles, cylinders, short
@@ -13,6 +14,13 @@ occupancy inflated by the chassis radius.
 Run: .venv/bin/python benchmarks/bench_behaviours.py [--mazes N] [--fields N] [--quick]
      → benchmarks/results/behaviours.md and behaviours.json (--quick: behaviours_quick.*,
      one 4x4 maze and one 6 m x 5 m field of 5 obstacles)
+     .venv/bin/python benchmarks/bench_behaviours.py --generated N [--first K]
+     → behaviours_generated.*: Bug2 on N worlds of `omnizen.sim.worldgen.benchmark_worlds`
+     (rooms joined by 0.8-1.0 m doors off the M-line, 0.8-0.9 m corridors, clutter; 4 in 24
+     with an unreachable goal, where success is reporting it unreachable); --first K runs
+     only the first K of them. --wheel-scale 1.015: the simulated wheels 1.5 % larger than
+     robot.toml says (the stack keeps robot.toml), results *_wheel1.015.*
+Reached means the true final position within 0.25 m of the goal (ScenarioResult.reached).
 """
 
 from __future__ import annotations
@@ -30,7 +38,8 @@ from omnizen.planners.astar import astar_grid
 from omnizen.sim.maze import maze_world
 from omnizen.sim.shapes import Box
 from omnizen.sim.world import Cylinder, Wall, World, dump_world
-from omnizen.stack.behaviours.bug2 import REACHED
+from omnizen.sim.worldgen import benchmark_worlds
+from omnizen.stack.behaviours.bug2 import UNREACHABLE
 from omnizen.stack.behaviours.wallfollow import WallFollowParams
 from omnizen.stack.core.robot import load_robot
 from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioResult, ScenarioRunner
@@ -97,19 +106,24 @@ def obstacle_field(seed: int, size: tuple[float, float] = (10.0, 8.0), count: in
     raise RuntimeError(f"no passable field for seed {seed}")
 
 
+WHEEL_SCALE = 1.0  # the simulated wheels' radius / robot.toml's (--wheel-scale)
+
+
 def run_group(world: World, behaviour: str, seed: int, max_time: float, folder: Path,
               extra: dict | None = None) -> ScenarioResult:
     """The behaviour's group (configs/<behaviour>.toml) in-process on `world`, to its goal."""
     path = folder / f"{world.name}.toml"
     path.write_text(dump_world(world))
+    params = {k: dict(v) for k, v in (extra or {}).items()}
+    params.setdefault("sim", {})["wheel_radius_scale"] = WHEEL_SCALE
     opts = ScenarioOptions(world=str(path), behaviour=behaviour, seed=seed, in_process=True,
-                           max_sim_time=max_time, extra_params=extra or {})
+                           max_sim_time=max_time, extra_params=params)
     return ScenarioRunner(opts).run()
 
 
 def row_of(world: World, res: ScenarioResult) -> dict:
     best = shortest_path(world, ROBOT.chassis_radius)
-    reached = res.outcome == REACHED
+    reached = res.reached  # judged on truth: within 0.25 m of the goal
     return {
         "world": world.name,
         "outcome": res.outcome or "running",
@@ -123,6 +137,7 @@ def row_of(world: World, res: ScenarioResult) -> dict:
         "collisions": res.collisions,
         "min_clearance_m": round(res.min_clearance_m, 3),
         "pose_rmse_m": round(res.pose_rmse_m, 3),
+        "sensors": "+".join(res.sensors),
         "hits": len(res.hit_points),
         "leaves": len(res.leave_points),
     }
@@ -144,7 +159,7 @@ def summary(rows: list[dict]) -> dict:
     ratios = [r["ratio"] for r in rows if r["ratio"] is not None]
     return {
         "runs": len(rows),
-        "success_rate": sum(r["reached"] for r in rows) / len(rows),
+        "success_rate": sum(r.get("correct", r["reached"]) for r in rows) / len(rows),
         "collisions": sum(r["collisions"] for r in rows),
         "min_clearance_m": min(r["min_clearance_m"] for r in rows),
         "ratio_median": float(np.median(ratios)) if ratios else None,
@@ -152,6 +167,8 @@ def summary(rows: list[dict]) -> dict:
         "wall_time_mean_s": float(np.mean([r["wall_time_s"] for r in rows])),
         "wall_time_max_s": max(r["wall_time_s"] for r in rows),
         "sim_time_mean_s": float(np.mean([r["sim_time_s"] for r in rows])),
+        "pose_rmse_median_m": float(np.median([r["pose_rmse_m"] for r in rows])),
+        "pose_rmse_max_m": max(r["pose_rmse_m"] for r in rows),
     }
 
 
@@ -160,7 +177,17 @@ def main() -> None:
     ap.add_argument("--mazes", type=int, default=10)
     ap.add_argument("--fields", type=int, default=10)
     ap.add_argument("--quick", action="store_true", help="one 4x4 maze, one small field")
+    ap.add_argument("--generated", type=int, metavar="N",
+                    help="instead: Bug2 on N worlds of omnizen.sim.worldgen.benchmark_worlds")
+    ap.add_argument("--first", type=int, metavar="K", help="with --generated: only the first K")
+    ap.add_argument("--wheel-scale", type=float, default=1.0,
+                    help="simulated wheel radius / robot.toml's (1.015: a +1.5 %% wheel)")
     args = ap.parse_args()
+    global WHEEL_SCALE
+    WHEEL_SCALE = args.wheel_scale
+    if args.generated:
+        generated(args.generated, args.first)
+        return
     if args.quick:
         worlds = [maze_world(4, 4, 0, cell=1.0), obstacle_field(0, size=(6.0, 5.0), count=5)]
         args.mazes = args.fields = 1
@@ -209,8 +236,8 @@ def main() -> None:
         "wall-follow node from the start until its estimate is within 0.3 m of the exit cell's centre.",
         "Wall time is on a shared 2-core machine (other jobs were running).",
         "",
-        "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | wall s mean | wall s max |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | pose RMSE median / max (m) | wall s mean | wall s max |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, s in groups.items():
         if s is None:
@@ -218,7 +245,8 @@ def main() -> None:
         lines.append(
             f"| {name} | {s['runs']} | {100 * s['success_rate']:.0f}% | {s['collisions']} | "
             f"{s['min_clearance_m']:.3f} | {s['ratio_median'] or float('nan'):.2f} | "
-            f"{s['ratio_max'] or float('nan'):.2f} | {s['wall_time_mean_s']:.1f} | {s['wall_time_max_s']:.1f} |"
+            f"{s['ratio_max'] or float('nan'):.2f} | {s['pose_rmse_median_m']:.3f} / {s['pose_rmse_max_m']:.3f} | "
+            f"{s['wall_time_mean_s']:.1f} | {s['wall_time_max_s']:.1f} |"
         )
     lines += [
         "",
@@ -233,6 +261,70 @@ def main() -> None:
         )
     (RESULTS / f"behaviours{suffix}.md").write_text("\n".join(lines) + "\n")
     print(json.dumps(groups["all"], indent=1))
+
+
+def generated(count: int, first: int | None) -> None:
+    """Bug2 on the seeded world families: reached where the goal is reachable, reported
+    unreachable where it is not (which `reference_path`, the planner's A*, confirms)."""
+    folder = Path(tempfile.mkdtemp(prefix="bench_behaviours_"))
+    rows = []
+    for i, (world, reachable) in enumerate(benchmark_worlds(count)[:first]):
+        row = run(world, seed=i, folder=folder)
+        row["goal_reachable"] = reachable
+        row["correct"] = row["reached"] if reachable else row["outcome"] == UNREACHABLE
+        rows.append(row)
+        print(f"{row['world']:22s} {row['outcome']:11s} {row['sim_time_s']:7.1f} s sim "
+              f"{row['wall_time_s']:6.1f} s wall  ratio {row['ratio']}  collisions {row['collisions']}",
+              flush=True)
+    groups = {
+        "reachable": summary([r for r in rows if r["goal_reachable"]]),
+        "unreachable": summary([r for r in rows if not r["goal_reachable"]]),
+    }
+    for family in ("two_rooms", "three_rooms", "corridor", "clutter"):
+        sel = [r for r in rows if r["world"].startswith(family + "_seed")]
+        if sel:
+            groups[family] = summary(sel)
+    groups = {k: v for k, v in groups.items() if v["runs"]}
+    machine = f"{platform.machine()}, Python {platform.python_version()}"
+    RESULTS.mkdir(exist_ok=True)
+    tag = "" if WHEEL_SCALE == 1.0 else f"_wheel{WHEEL_SCALE:g}"
+    (RESULTS / f"behaviours_generated{tag}.json").write_text(
+        json.dumps({"machine": machine, "summary": groups, "runs": rows}, indent=1))
+    lines = [
+        "# Behaviours benchmark: Bug2 in the generated world families",
+        "",
+        f"Sensors: {rows[0]['sensors'] if rows else '?'} (the robot's own; fusion told the start pose). "
+        f"Simulated wheel radius x {WHEEL_SCALE:g} of robot.toml's.",
+        "",
+        f"`benchmarks/bench_behaviours.py --generated {count}` on {machine}: the group configs/bug2.toml",
+        "in-process, as for behaviours.md, on `omnizen.sim.worldgen.benchmark_worlds` (doors 0.8-1.0 m",
+        "and corridors 0.8-0.9 m off the M-line, clutter). Success: reached where the goal is reachable,",
+        "reported `unreachable` where it is not (a 0.3-0.45 m opening, or a pen round the goal).",
+        "",
+        "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | pose RMSE median / max (m) | wall s mean | wall s max |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, s in groups.items():
+        lines.append(
+            f"| {name} | {s['runs']} | {100 * s['success_rate']:.0f}% | {s['collisions']} | "
+            f"{s['min_clearance_m']:.3f} | {s['ratio_median'] or float('nan'):.2f} | "
+            f"{s['ratio_max'] or float('nan'):.2f} | {s['pose_rmse_median_m']:.3f} / {s['pose_rmse_max_m']:.3f} | "
+            f"{s['wall_time_mean_s']:.1f} | {s['wall_time_max_s']:.1f} |"
+        )
+    lines += [
+        "",
+        "| world | goal reachable | outcome | true miss m | sim s | wall s | path m | A* m | ratio | pose RMSE m | hits | leaves | collisions | min clear m |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['world']} | {r['goal_reachable']} | {r['outcome']} | {r['true_miss_m']} | {r['sim_time_s']} | "
+            f"{r['wall_time_s']} | {r['path_length_m']} | {r['shortest_m']} | {r['ratio']} | {r['pose_rmse_m']} | "
+            f"{r['hits']} | {r['leaves']} | "
+            f"{r['collisions']} | {r['min_clearance_m']} |"
+        )
+    (RESULTS / f"behaviours_generated{tag}.md").write_text("\n".join(lines) + "\n")
+    print(json.dumps(groups, indent=1))
 
 
 if __name__ == "__main__":

@@ -13,6 +13,11 @@ occupancy inflated by the chassis radius.
 Run: .venv/bin/python benchmarks/bench_behaviours.py [--mazes N] [--fields N] [--quick]
      → benchmarks/results/behaviours.md and behaviours.json (--quick: behaviours_quick.*,
      one 4x4 maze and one 6 m x 5 m field of 5 obstacles)
+     .venv/bin/python benchmarks/bench_behaviours.py --generated N [--first K]
+     → behaviours_generated.*: Bug2 on N worlds of `omnizen.sim.worldgen.benchmark_worlds`
+     (rooms joined by 0.8-1.0 m doors off the M-line, 0.8-0.9 m corridors, clutter; 4 in 24
+     with an unreachable goal, where success is reporting it unreachable); --first K runs
+     only the first K of them.
 """
 
 from __future__ import annotations
@@ -30,7 +35,8 @@ from omnizen.planners.astar import astar_grid
 from omnizen.sim.maze import maze_world
 from omnizen.sim.shapes import Box
 from omnizen.sim.world import Cylinder, Wall, World, dump_world
-from omnizen.stack.behaviours.bug2 import REACHED
+from omnizen.sim.worldgen import benchmark_worlds
+from omnizen.stack.behaviours.bug2 import REACHED, UNREACHABLE
 from omnizen.stack.behaviours.wallfollow import WallFollowParams
 from omnizen.stack.core.robot import load_robot
 from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioResult, ScenarioRunner
@@ -144,7 +150,7 @@ def summary(rows: list[dict]) -> dict:
     ratios = [r["ratio"] for r in rows if r["ratio"] is not None]
     return {
         "runs": len(rows),
-        "success_rate": sum(r["reached"] for r in rows) / len(rows),
+        "success_rate": sum(r.get("correct", r["reached"]) for r in rows) / len(rows),
         "collisions": sum(r["collisions"] for r in rows),
         "min_clearance_m": min(r["min_clearance_m"] for r in rows),
         "ratio_median": float(np.median(ratios)) if ratios else None,
@@ -160,7 +166,13 @@ def main() -> None:
     ap.add_argument("--mazes", type=int, default=10)
     ap.add_argument("--fields", type=int, default=10)
     ap.add_argument("--quick", action="store_true", help="one 4x4 maze, one small field")
+    ap.add_argument("--generated", type=int, metavar="N",
+                    help="instead: Bug2 on N worlds of omnizen.sim.worldgen.benchmark_worlds")
+    ap.add_argument("--first", type=int, metavar="K", help="with --generated: only the first K")
     args = ap.parse_args()
+    if args.generated:
+        generated(args.generated, args.first)
+        return
     if args.quick:
         worlds = [maze_world(4, 4, 0, cell=1.0), obstacle_field(0, size=(6.0, 5.0), count=5)]
         args.mazes = args.fields = 1
@@ -233,6 +245,64 @@ def main() -> None:
         )
     (RESULTS / f"behaviours{suffix}.md").write_text("\n".join(lines) + "\n")
     print(json.dumps(groups["all"], indent=1))
+
+
+def generated(count: int, first: int | None) -> None:
+    """Bug2 on the seeded world families: reached where the goal is reachable, reported
+    unreachable where it is not (which `reference_path`, the planner's A*, confirms)."""
+    folder = Path(tempfile.mkdtemp(prefix="bench_behaviours_"))
+    rows = []
+    for i, (world, reachable) in enumerate(benchmark_worlds(count)[:first]):
+        row = run(world, seed=i, folder=folder)
+        row["goal_reachable"] = reachable
+        row["correct"] = row["reached"] if reachable else row["outcome"] == UNREACHABLE
+        rows.append(row)
+        print(f"{row['world']:22s} {row['outcome']:11s} {row['sim_time_s']:7.1f} s sim "
+              f"{row['wall_time_s']:6.1f} s wall  ratio {row['ratio']}  collisions {row['collisions']}",
+              flush=True)
+    groups = {
+        "reachable": summary([r for r in rows if r["goal_reachable"]]),
+        "unreachable": summary([r for r in rows if not r["goal_reachable"]]),
+    }
+    for family in ("two_rooms", "three_rooms", "corridor", "clutter"):
+        sel = [r for r in rows if r["world"].startswith(family + "_seed")]
+        if sel:
+            groups[family] = summary(sel)
+    groups = {k: v for k, v in groups.items() if v["runs"]}
+    machine = f"{platform.machine()}, Python {platform.python_version()}"
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "behaviours_generated.json").write_text(
+        json.dumps({"machine": machine, "summary": groups, "runs": rows}, indent=1))
+    lines = [
+        "# Behaviours benchmark: Bug2 in the generated world families",
+        "",
+        f"`benchmarks/bench_behaviours.py --generated {count}` on {machine}: the group configs/bug2.toml",
+        "in-process, as for behaviours.md, on `omnizen.sim.worldgen.benchmark_worlds` (doors 0.8-1.0 m",
+        "and corridors 0.8-0.9 m off the M-line, clutter). Success: reached where the goal is reachable,",
+        "reported `unreachable` where it is not (a 0.3-0.45 m opening, or a pen round the goal).",
+        "",
+        "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | wall s mean | wall s max |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, s in groups.items():
+        lines.append(
+            f"| {name} | {s['runs']} | {100 * s['success_rate']:.0f}% | {s['collisions']} | "
+            f"{s['min_clearance_m']:.3f} | {s['ratio_median'] or float('nan'):.2f} | "
+            f"{s['ratio_max'] or float('nan'):.2f} | {s['wall_time_mean_s']:.1f} | {s['wall_time_max_s']:.1f} |"
+        )
+    lines += [
+        "",
+        "| world | goal reachable | outcome | sim s | wall s | path m | A* m | ratio | hits | leaves | collisions | min clear m |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['world']} | {r['goal_reachable']} | {r['outcome']} | {r['sim_time_s']} | {r['wall_time_s']} | "
+            f"{r['path_length_m']} | {r['shortest_m']} | {r['ratio']} | {r['hits']} | {r['leaves']} | "
+            f"{r['collisions']} | {r['min_clearance_m']} |"
+        )
+    (RESULTS / "behaviours_generated.md").write_text("\n".join(lines) + "\n")
+    print(json.dumps(groups, indent=1))
 
 
 if __name__ == "__main__":

@@ -180,13 +180,15 @@ def main() -> None:
     ap.add_argument("--generated", type=int, metavar="N",
                     help="instead: Bug2 on N worlds of omnizen.sim.worldgen.benchmark_worlds")
     ap.add_argument("--first", type=int, metavar="K", help="with --generated: only the first K")
+    ap.add_argument("--behaviour", choices=("bug2", "plan"), default="bug2",
+                    help="with --generated: the behaviour to run (plan: on the world's map)")
     ap.add_argument("--wheel-scale", type=float, default=1.0,
                     help="simulated wheel radius / robot.toml's (1.015: a +1.5 %% wheel)")
     args = ap.parse_args()
     global WHEEL_SCALE
     WHEEL_SCALE = args.wheel_scale
     if args.generated:
-        generated(args.generated, args.first)
+        generated(args.generated, args.first, args.behaviour)
         return
     if args.quick:
         worlds = [maze_world(4, 4, 0, cell=1.0), obstacle_field(0, size=(6.0, 5.0), count=5)]
@@ -263,13 +265,17 @@ def main() -> None:
     print(json.dumps(groups["all"], indent=1))
 
 
-def generated(count: int, first: int | None) -> None:
-    """Bug2 on the seeded world families: reached where the goal is reachable, reported
-    unreachable where it is not (which `reference_path`, the planner's A*, confirms)."""
+def generated(count: int, first: int | None, behaviour: str = "bug2") -> None:
+    """Bug2 (or `plan`, on the world's map, its reachable goals only) on the seeded world
+    families: reached where the goal is reachable, reported unreachable where it is not (which
+    `reference_path`, the planner's A*, confirms)."""
     folder = Path(tempfile.mkdtemp(prefix="bench_behaviours_"))
     rows = []
     for i, (world, reachable) in enumerate(benchmark_worlds(count)[:first]):
-        row = run(world, seed=i, folder=folder)
+        if behaviour == "plan" and not reachable:
+            continue
+        row = run(world, seed=i, folder=folder) if behaviour == "bug2" else \
+            row_of(world, run_group(world, "plan", i, 300.0, folder))
         row["goal_reachable"] = reachable
         row["correct"] = row["reached"] if reachable else row["outcome"] == UNREACHABLE
         rows.append(row)
@@ -287,16 +293,17 @@ def generated(count: int, first: int | None) -> None:
     groups = {k: v for k, v in groups.items() if v["runs"]}
     machine = f"{platform.machine()}, Python {platform.python_version()}"
     RESULTS.mkdir(exist_ok=True)
-    tag = "" if WHEEL_SCALE == 1.0 else f"_wheel{WHEEL_SCALE:g}"
+    tag = ("" if behaviour == "bug2" else f"_{behaviour}") + ("" if WHEEL_SCALE == 1.0 else f"_wheel{WHEEL_SCALE:g}")
     (RESULTS / f"behaviours_generated{tag}.json").write_text(
         json.dumps({"machine": machine, "summary": groups, "runs": rows}, indent=1))
     lines = [
-        "# Behaviours benchmark: Bug2 in the generated world families",
+        f"# Behaviours benchmark: {behaviour} in the generated world families",
         "",
         f"Sensors: {rows[0]['sensors'] if rows else '?'} (the robot's own; fusion told the start pose). "
         f"Simulated wheel radius x {WHEEL_SCALE:g} of robot.toml's.",
         "",
-        f"`benchmarks/bench_behaviours.py --generated {count}` on {machine}: the group configs/bug2.toml",
+        f"`benchmarks/bench_behaviours.py --generated {count} --behaviour {behaviour}` on {machine}: "
+        f"the group configs/{behaviour}.toml",
         "in-process, as for behaviours.md, on `omnizen.sim.worldgen.benchmark_worlds` (doors 0.8-1.0 m",
         "and corridors 0.8-0.9 m off the M-line, clutter). Success: reached where the goal is reachable,",
         "reported `unreachable` where it is not (a 0.3-0.45 m opening, or a pen round the goal).",

@@ -7,6 +7,7 @@ import importlib
 import math
 import os
 import sys
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -27,7 +28,9 @@ from omnizen.stack.runtime.introspect import (
     list_topics,
     open_session,
     publish,
+    token_alive,
 )
+from omnizen.stack.runtime.node import endpoint_token_key
 from omnizen.stack.runtime.params import parse_overrides
 from omnizen.stack.runtime.supervisor import Supervisor
 from omnizen.stack.runtime.transport import TransportConfig
@@ -133,6 +136,11 @@ def cmd_pose_set(args: argparse.Namespace) -> int:
                             covariance=np.diag(np.square(np.array(args.std, dtype=float))))
     msg.header.frame = args.frame
     with open_session(_transport(args)) as s:
+        # Sent once: wait (briefly) until an estimator's subscription is known, so it is heard.
+        listener = endpoint_token_key(args.ns, "sub", "*", msgs.PoseEstimate.TYPE, "initialpose")
+        if not token_alive(s, listener, timeout=args.timeout):
+            print(f"warning: no node subscribes to {args.ns}/initialpose; sent anyway", file=sys.stderr)
+        time.sleep(0.2)  # the route to the subscribers, once their tokens are seen
         publish(s, args.ns, "initialpose", msg, rate=0.0, count=1)
     return 0
 
@@ -166,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_argument("--frame", choices=GOAL_FRAMES, default="map", help="frame of the pose (default map)")
     ps.add_argument("--std", type=float, nargs=3, default=[0.05, 0.05, 0.05], metavar=("SX", "SY", "SYAW"),
                     help="standard deviations, m m rad (default 0.05 each)")
+    ps.add_argument("--timeout", type=float, default=3.0, help="s to wait for a node that takes the pose")
     ps.set_defaults(func=cmd_pose_set)
 
     node = nouns.add_parser("node", help="list or run nodes")

@@ -94,7 +94,11 @@ def test_the_bug2_group_runs_on_the_driver_with_the_one_line_swap(network, launc
         assert network.cli("pose", "set", "0", "0", "0").returncode == 0  # the robot is at the room's centre
         goal = msgs.Goal(x=1.2, y=0.6, goal_id=1)
         goal.header.frame = "map"
-        s.put(topic_key(network.ns, "goal"), goal.encode())
+        deadline = time.monotonic() + 30.0
+        while not any(m.behaviour == "bug2" and m.goal_id == 1 for m in status.items):  # sent until heard
+            assert time.monotonic() < deadline, group.output()[-3000:]
+            s.put(topic_key(network.ns, "goal"), goal.encode())
+            time.sleep(0.5)
         done = wait_outcome(status, "bug2", 90)
     assert done.outcome == "reached", done.message
     miss = float(np.hypot(*(emulated_robot.pose[:2] - [1.2, 0.6])))

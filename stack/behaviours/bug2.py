@@ -306,7 +306,7 @@ class Bug2:
             ref_t = t
         return t - ref_t >= p.static_time or t - since >= p.hit_wait
 
-    def _hit(self, pose: FloatArray, d_goal: float, t: float, point: FloatArray) -> Twist:
+    def _hit(self, pose: FloatArray, d_goal: float, t: float, point: FloatArray | None) -> Twist:
         """Start a boundary walk round the obstacle that `point` (odom) belongs to."""
         st = self.status
         self.hit_xy = pose[:2].copy()
@@ -325,11 +325,12 @@ class Bug2:
         self.follower.engage(pose, point)
         return STOP
 
-    def _choose_side(self, xy: FloatArray, point: FloatArray) -> str:
+    def _choose_side(self, xy: FloatArray, point: FloatArray | None) -> str:
         """Which side to keep the obstacle at `point` (odom) on for the walk (see the module
-        docstring): the side it extends to, measured across the M-line from the echoes near it."""
+        docstring): the side it extends to, measured across the M-line from the echoes near it.
+        No point (a hit declared after `hit_wait` with no fresh echo in the way): the default."""
         p, default = self.params, self._follow_params.side
-        if p.side_choice == "fixed":
+        if p.side_choice == "fixed" or point is None:
             return default
         pts = self.memory.points
         near = pts[np.sum((pts - point) ** 2, axis=1) <= p.side_radius**2]

@@ -205,3 +205,9 @@ def test_bad_parameters_are_config_errors() -> None:
         Bug2Params(leave_angle=-1.0)
     with pytest.raises(ConfigError, match="goal_tolerance"):
         Bug2Params(goal_tolerance=0.0)
+
+
+def test_a_hit_with_no_fresh_echo_in_the_way_walks_on_the_followers_side() -> None:
+    # After hit_wait the hit is declared with no point to look at: the configured side, no error.
+    bug = started()
+    assert bug._choose_side(np.array(START[:2]), None) == bug.follower.params.side

@@ -38,7 +38,7 @@ class WallFollowNode(BehaviourNode):
     def __init__(self, name: str = "wallfollow", **kw: Any) -> None:
         super().__init__(name, **kw)
         self.autostart = self.declare_param("autostart", False, "follow from the start, no goal needed")
-        self.goal_tolerance = self.declare_param("goal_tolerance", 0.2, "m, reaching the goal ends the run")
+        self.goal_tolerance = self.declare_param("goal_tolerance", 0.15, "m, reaching the goal ends the run")
         self.timeout = self.declare_param("timeout", 0.0, "s per run; 0: none")
         self.laps = self.declare_param("laps", 0, "laps round the followed boundary that end the run (reached); 0: no limit")
         if not (self.goal_tolerance > 0 and self.timeout >= 0 and self.laps >= 0):

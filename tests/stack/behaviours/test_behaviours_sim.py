@@ -102,7 +102,7 @@ def test_the_right_hand_rule_finds_the_far_corner_of_a_maze(tmp_path: Path) -> N
     maze = maze_world(3, 3, seed=1, cell=1.0)
     path = world_file(tmp_path, maze)
     result, _ = run(path, "wallfollow", max_sim_time=100.0)
-    assert_reached(result)  # within the node's goal_tolerance (0.2 m) of the exit cell's centre
+    assert_reached(result)  # within the node's goal_tolerance (0.15 m) of the exit cell's centre
 
 
 def patrol_phase(mover: Mover, t0: float) -> Mover:

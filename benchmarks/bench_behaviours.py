@@ -172,6 +172,22 @@ def summary(rows: list[dict]) -> dict:
     }
 
 
+def summary_rows(groups: dict[str, dict]) -> list[str]:
+    """The per-set summary table (header and one row per set) of a results file."""
+    lines = [
+        "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | pose RMSE median / max (m) | wall s mean | wall s max |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, s in groups.items():
+        lines.append(
+            f"| {name} | {s['runs']} | {100 * s['success_rate']:.0f}% | {s['collisions']} | "
+            f"{s['min_clearance_m']:.3f} | {s['ratio_median'] or float('nan'):.2f} | "
+            f"{s['ratio_max'] or float('nan'):.2f} | {s['pose_rmse_median_m']:.3f} / {s['pose_rmse_max_m']:.3f} | "
+            f"{s['wall_time_mean_s']:.1f} | {s['wall_time_max_s']:.1f} |"
+        )
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mazes", type=int, default=10)
@@ -238,18 +254,8 @@ def main() -> None:
         "wall-follow node from the start until its estimate is within 0.3 m of the exit cell's centre.",
         "Wall time is on a shared 2-core machine (other jobs were running).",
         "",
-        "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | pose RMSE median / max (m) | wall s mean | wall s max |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for name, s in groups.items():
-        if s is None:
-            continue
-        lines.append(
-            f"| {name} | {s['runs']} | {100 * s['success_rate']:.0f}% | {s['collisions']} | "
-            f"{s['min_clearance_m']:.3f} | {s['ratio_median'] or float('nan'):.2f} | "
-            f"{s['ratio_max'] or float('nan'):.2f} | {s['pose_rmse_median_m']:.3f} / {s['pose_rmse_max_m']:.3f} | "
-            f"{s['wall_time_mean_s']:.1f} | {s['wall_time_max_s']:.1f} |"
-        )
+    lines += summary_rows({k: v for k, v in groups.items() if v is not None})
     lines += [
         "",
         "| world | outcome | sim s | wall s | path m | A* m | ratio | hits | leaves | collisions | min clear m | pose RMSE m |",
@@ -308,16 +314,8 @@ def generated(count: int, first: int | None, behaviour: str = "bug2") -> None:
         "and corridors 0.8-0.9 m off the M-line, clutter). Success: reached where the goal is reachable,",
         "reported `unreachable` where it is not (a 0.3-0.45 m opening, or a pen round the goal).",
         "",
-        "| set | runs | success | collisions | min clearance (m) | ratio median | ratio max | pose RMSE median / max (m) | wall s mean | wall s max |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    for name, s in groups.items():
-        lines.append(
-            f"| {name} | {s['runs']} | {100 * s['success_rate']:.0f}% | {s['collisions']} | "
-            f"{s['min_clearance_m']:.3f} | {s['ratio_median'] or float('nan'):.2f} | "
-            f"{s['ratio_max'] or float('nan'):.2f} | {s['pose_rmse_median_m']:.3f} / {s['pose_rmse_max_m']:.3f} | "
-            f"{s['wall_time_mean_s']:.1f} | {s['wall_time_max_s']:.1f} |"
-        )
+    lines += summary_rows(groups)
     lines += [
         "",
         "| world | goal reachable | outcome | true miss m | sim s | wall s | path m | A* m | ratio | pose RMSE m | hits | leaves | collisions | min clear m |",

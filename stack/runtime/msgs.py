@@ -455,6 +455,29 @@ class Contacts(Message):
 
 
 @dataclass
+class LoopClosure(Message):
+    """A loop closure the SLAM node tried: keyframe `current` seen again from keyframe `match`.
+
+    `relative` is the measured pose of `current` in `match`'s frame (x, y, yaw), from scan
+    matching; the stamps are the two keyframes' times, so an evaluator can compare it with the
+    truth. `accepted` False: rejected, and `reason` says by which test.
+    """
+
+    TYPE: ClassVar[str] = "LoopClosure"
+    current: int = 0
+    match: int = 0
+    current_stamp: float = 0.0
+    match_stamp: float = 0.0
+    relative: np.ndarray = array("f8", 3)
+    covariance: np.ndarray = array("f8", 3, 3)
+    score: float = 0.0  # share of the scan's points that fit the older map
+    accepted: bool = False
+    reason: str = ""
+    accepted_total: int = 0
+    rejected_total: int = 0
+
+
+@dataclass
 class Status(Message):
     """A node's health report (driver link state, counters)."""
 
@@ -477,7 +500,7 @@ MESSAGE_TYPES: dict[str, type[Message]] = {
     cls.TYPE: cls
     for cls in (
         Clock, Twist, WheelSpeeds, Encoders, Ranges, Compass, Gps, LaserScan, Odometry,
-        PoseEstimate, OccupancyGrid, Goal, Path, BehaviourStatus, Truth, Contacts, Status,
+        PoseEstimate, OccupancyGrid, Goal, Path, BehaviourStatus, Truth, Contacts, LoopClosure, Status,
     )
 }
 
@@ -502,6 +525,7 @@ TOPICS: dict[str, type[Message]] = {
     "behaviour/status": BehaviourStatus,
     "sim/truth": Truth,
     "sim/contacts": Contacts,
+    "slam/loops": LoopClosure,  # every loop closure the SLAM node tried, accepted or not
     "status": Status,
 }
 

@@ -30,6 +30,7 @@ from scipy.ndimage import distance_transform_edt
 
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.core.gridmap import GridMap
+from omnizen.stack.core.robot import RobotSpec
 from omnizen.stack.runtime.errors import ConfigError
 
 BoolArray = npt.NDArray[np.bool_]
@@ -98,6 +99,24 @@ class Beams:
         return replace(self, origin=origin, yaw=self.yaw + d[2])
 
     @classmethod
+    def concat(cls, parts: list[Beams]) -> Beams:
+        """One set of the beams of several readings of one sensor kind (same model, cone and
+        max range), each already placed in the same body frame (`moved`)."""
+        if not parts:
+            raise ValueError("Beams.concat: nothing to join")
+        first = parts[0]
+        return cls(
+            np.concatenate([b.origin for b in parts]),
+            np.concatenate([b.yaw for b in parts]),
+            np.concatenate([b.ranges for b in parts]),
+            np.concatenate([b.hit for b in parts]),
+            np.concatenate([b.no_echo for b in parts]),
+            first.max_range,
+            first.cone,
+            first.model,
+        )
+
+    @classmethod
     def from_ring(
         cls,
         ranges: npt.ArrayLike,
@@ -157,6 +176,19 @@ class Beams:
         no_echo = (r == np.inf) | (finite & (r >= range_max))
         o = np.broadcast_to(np.asarray(origin, dtype=np.float64), (len(r), 2)).copy()
         return cls(o, a, np.where(finite, r, range_max), hit, no_echo, float(range_max), 0.0, model)
+
+
+def robot_beam_models(spec: RobotSpec) -> dict[str, BeamModel]:
+    """Beam models for the robot's sensors: noise from the robot description plus ≈ 5 cm for
+    the map's discretisation and the odometry between updates."""
+    return {
+        # weight 0.5: neighbouring readings of one wall are far from independent, and the
+        # softer posterior keeps global localization from locking onto a look-alike place
+        "sonar": BeamModel(sigma=0.05, sigma_rel=spec.sonar.noise_rel, cone_rays=3, weight=0.5),
+        "ir": BeamModel(sigma=0.05, sigma_rel=spec.ir.noise_rel, weight=0.5),
+        # 60 beams see the same walls: a low weight keeps the posterior from collapsing
+        "scan": BeamModel(sigma=0.15, weight=0.3, no_echo="ignore"),
+    }
 
 
 class LikelihoodField:

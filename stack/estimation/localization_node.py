@@ -32,8 +32,8 @@ import numpy as np
 
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import load_map
-from omnizen.stack.core.robot import RobotSpec, declare_robot, node_sensors
-from omnizen.stack.estimation.likelihood import BeamModel, Beams
+from omnizen.stack.core.robot import declare_robot, node_sensors
+from omnizen.stack.estimation.likelihood import Beams, robot_beam_models
 from omnizen.stack.estimation.localization import MCLParams, MonteCarloLocalizer, TimedLocalizer
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
@@ -41,19 +41,6 @@ from omnizen.stack.runtime.node import Node
 
 MAP_FRAME = "map"
 ODOM_TOPICS = ("odom/wheel", "state/pose")
-
-
-def default_models(spec: RobotSpec) -> dict[str, BeamModel]:
-    """Beam models for the robot's sensors: noise from the robot description plus ≈ 5 cm for
-    the map's discretisation and the odometry between updates."""
-    return {
-        # weight 0.5: neighbouring readings of one wall are far from independent, and the
-        # softer posterior keeps global localization from locking onto a look-alike place
-        "sonar": BeamModel(sigma=0.05, sigma_rel=spec.sonar.noise_rel, cone_rays=3, weight=0.5),
-        "ir": BeamModel(sigma=0.05, sigma_rel=spec.ir.noise_rel, weight=0.5),
-        # 60 beams see the same walls: a low weight keeps the posterior from collapsing
-        "scan": BeamModel(sigma=0.15, weight=0.3, no_echo="ignore"),
-    }
 
 
 class LocalizationNode(Node):
@@ -102,7 +89,7 @@ class LocalizationNode(Node):
 
         self.spec = spec
         self.mcl_params = params  # (self.params is the node's own parameter table)
-        self.models = default_models(spec)
+        self.models = robot_beam_models(spec)
         self.init = init
         self.initial_pose = np.asarray(initial_pose, dtype=np.float64)
         self.initial_cov = np.diag(np.square(np.asarray(initial_std, dtype=np.float64)))

@@ -176,6 +176,36 @@ class OccupancyMapper:
             dist = np.where(ok, r, reach if reach is not None else 0.0)
             self._rays(ox[rays], oy[rays], heading[rays], dist[rays], ok[rays], mdl)
 
+    def update_ray_readings(
+        self,
+        poses: npt.ArrayLike,
+        spec: RangeSensorSpec,
+        ranges: npt.ArrayLike,
+        valid: npt.ArrayLike,
+        use: npt.ArrayLike,
+        model: SensorModel | None = None,
+    ) -> None:
+        """Many readings of a ray ring (IR: cone 0) at once: poses (N, 3), ranges, valid and use
+        (N, count). Each cell is updated at most once for the lot (one multiscan, one piece
+        of evidence), where `update_ranges` would count it once per reading."""
+        if spec.cone > 0:
+            raise ValueError("update_ray_readings is for ray sensors (cone 0)")
+        p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        r = np.asarray(ranges, dtype=np.float64).reshape(len(p), spec.count)
+        ok = (np.asarray(valid, dtype=bool).reshape(r.shape) & np.isfinite(r)
+              & (r < spec.max_range) & (r >= spec.min_range))
+        mdl = model or self.config.ir
+        reach = self._no_echo_range(spec.max_range, mdl)
+        rays = np.asarray(use, dtype=bool).reshape(r.shape) & (ok | (reach is not None))
+        yaw = np.asarray(spec.yaw, dtype=np.float64)[None, :]
+        c, s = np.cos(p[:, 2:3]), np.sin(p[:, 2:3])
+        mx, my = spec.mount_radius * np.cos(yaw), spec.mount_radius * np.sin(yaw)
+        ox = p[:, 0:1] + c * mx - s * my
+        oy = p[:, 1:2] + s * mx + c * my
+        heading = np.broadcast_to(p[:, 2:3] + yaw, r.shape)
+        dist = np.where(ok, r, reach if reach is not None else 0.0)
+        self._rays(ox[rays], oy[rays], heading[rays], dist[rays], ok[rays], mdl)
+
     def update_scan(
         self,
         pose: npt.ArrayLike,

@@ -97,8 +97,13 @@ def yaw_quaternion(yaw: float) -> Any:
 
 
 def quaternion_yaw(q: Any) -> float:
-    """Yaw (rad, wrapped) of a quaternion; roll and pitch are ignored."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    """Yaw (rad, wrapped) of a quaternion; roll and pitch are ignored.
+
+    The formula is homogeneous in q, so a quaternion that is not quite unit length (a
+    hand-written YAML origin, float32 round-off) gives the same yaw as its normalised self.
+    """
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y),
+                      q.w * q.w + q.x * q.x - q.y * q.y - q.z * q.z)
 
 
 def planar_pose(x: float, y: float, yaw: float, z: float = 0.0) -> Any:
@@ -276,6 +281,46 @@ def initialpose_from_ros(ros: Any, frames: Frames) -> msgs.PoseEstimate:
     est.header.frame = _omnizen_frame(ros.header.frame_id or frames.map, frames)
     _check_finite("PoseWithCovarianceStamped", (*est.pose, *est.covariance.ravel()))
     return est
+
+
+def grid_from_ros(ros: Any, frames: Frames) -> msgs.OccupancyGrid:
+    """nav_msgs/OccupancyGrid (slam_toolbox's or map_server's /map) -> omnizen OccupancyGrid.
+
+    Same cell values and row order (row-major, row 0 at the origin, the lowest y when the
+    origin's yaw is 0); the origin (x, y, yaw) takes its yaw from the quaternion (roll, pitch
+    and z are dropped: a map is planar). Raises DecodeError, saying what is wrong, on an empty
+    grid, a data length that is not width x height, cells outside -1 (unknown) and 0..100, a
+    resolution that is not a positive number, a non-finite origin, or a grid larger than an
+    omnizen message may carry.
+    """
+    info = ros.info
+    width, height = int(info.width), int(info.height)
+    data = np.asarray(ros.data)
+    if width == 0 or height == 0:
+        raise DecodeError(f"OccupancyGrid: empty map ({width} x {height} cells, width x height)")
+    if data.size != width * height:
+        raise DecodeError(f"OccupancyGrid: {data.size} cells in data for a {width} x {height} map "
+                          f"(width x height = {width * height})")
+    if width * height > msgs.MAX_ARRAY_BYTES:
+        raise DecodeError(f"OccupancyGrid: {width} x {height} cells exceed omnizen's "
+                          f"{msgs.MAX_ARRAY_BYTES} byte message array limit")
+    # float32 on the wire: take the shortest decimal that is that float32 (0.05, not
+    # 0.0500000007), so a 0.05 m map is 0.05 m here as in its map_server YAML.
+    resolution = float(str(np.float32(info.resolution)))
+    if not (math.isfinite(resolution) and resolution > 0.0):
+        raise DecodeError(f"OccupancyGrid: resolution must be a positive number of m/cell, got {resolution}")
+    bad = np.flatnonzero((data < -1) | (data > 100))
+    if bad.size:
+        row, col = divmod(int(bad[0]), width)
+        raise DecodeError(f"OccupancyGrid: {bad.size} cell(s) outside -1 (unknown) and 0..100, "
+                          f"the first {int(data[bad[0]])} at row {row}, column {col}")
+    p, q = info.origin.position, info.origin.orientation
+    _check_finite("OccupancyGrid origin", (p.x, p.y, q.x, q.y, q.z, q.w))
+    grid = msgs.OccupancyGrid(resolution=resolution,
+                              origin=np.array([float(p.x), float(p.y), quaternion_yaw(q)]),
+                              data=data.astype(np.int8).reshape(height, width))
+    grid.header.frame = _omnizen_frame(ros.header.frame_id or frames.map, frames)
+    return grid
 
 
 def _omnizen_frame(ros_frame: str, frames: Frames) -> str:

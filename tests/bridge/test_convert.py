@@ -11,6 +11,7 @@ import pytest
 from omnizen.bridge import convert as cv
 from omnizen.bridge.frames import Frames
 from omnizen.bridge.urdf import fixed_joints, robot_urdf, wheel_joints
+from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.robot import load_robot
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import DecodeError
@@ -284,3 +285,98 @@ def test_bad_cdr_is_a_decode_error() -> None:
     for bad in (b"", raw[:6], b"\x00\x01\x00\x00\xff\xff\xff\x7f"):
         with pytest.raises(DecodeError):
             cv.deserialize(bad, "std_msgs/msg/String")
+
+
+# --------------------------------------------------------------------------- maps in
+def ros_grid(width: int = 5, height: int = 3, yaw: float = 0.7, origin: tuple[float, float] = (1.5, -2.0),
+             resolution: float = 0.05, data: np.ndarray | None = None, frame: str = "map") -> object:
+    """A nav_msgs/OccupancyGrid as slam_toolbox or map_server would send it."""
+    if data is None:  # every cell different where it can be, with -1, 0 and 100 among them
+        data = np.array([(37 * i) % 102 - 1 for i in range(width * height)], dtype=np.int8)
+        data[[0, 1, -1]] = (-1, 0, 100)
+    return cv.OccupancyGrid(
+        header=cv.header(12.5, frame),
+        info=cv.MapMetaData(map_load_time=cv.ros_time(12.5), resolution=resolution, width=width,
+                            height=height, origin=cv.planar_pose(origin[0], origin[1], yaw)),
+        data=np.asarray(data, dtype=np.int8),
+    )
+
+
+def test_occupancy_grid_from_ros_and_back() -> None:
+    """ROS CDR -> omnizen -> ROS CDR on a non-square map with a rotated, offset origin."""
+    sent = ros_grid(width=5, height=3, yaw=0.7)
+    cdr = cv.serialize(sent)
+    grid = cv.grid_from_ros(cv.deserialize(cdr, "nav_msgs/msg/OccupancyGrid"), FRAMES)
+    assert grid.data.shape == (3, 5) and grid.data.dtype == np.int8  # rows = height, cols = width
+    for row in range(3):
+        for col in range(5):
+            assert grid.data[row, col] == sent.data[row * 5 + col]  # type: ignore[attr-defined]
+    assert {-1, 0, 100} <= set(grid.data.ravel().tolist())
+    np.testing.assert_allclose(grid.origin, [1.5, -2.0, 0.7], atol=1e-12)
+    assert grid.resolution == 0.05 and grid.header.frame == "map"  # float32 on the wire, 0.05 here
+    again = msgs.OccupancyGrid.decode(grid.encode())  # a valid omnizen message on the wire
+    np.testing.assert_array_equal(again.data, grid.data)
+
+    back = cv.deserialize(cv.serialize(cv.grid_to_ros(again, FRAMES)), "nav_msgs/msg/OccupancyGrid")
+    assert (back.info.width, back.info.height, back.info.resolution) == (5, 3, np.float32(0.05))
+    np.testing.assert_array_equal(back.data, sent.data)  # type: ignore[attr-defined]
+    assert back.data.tobytes() == sent.data.tobytes()  # type: ignore[attr-defined]
+    p, q = back.info.origin.position, back.info.origin.orientation
+    o = sent.info.origin.orientation  # type: ignore[attr-defined]
+    assert (p.x, p.y, p.z) == (1.5, -2.0, 0.0)
+    np.testing.assert_allclose([q.x, q.y, q.z, q.w], [o.x, o.y, o.z, o.w], atol=1e-15)
+    assert back.header.frame_id == "map"
+
+
+def test_occupancy_grid_to_ros_and_back() -> None:
+    """omnizen -> ROS CDR -> omnizen keeps every cell, a negative yaw and a tall map."""
+    rng = np.random.default_rng(3)
+    data = rng.integers(-1, 101, size=(7, 4)).astype(np.int8)
+    m = msgs.OccupancyGrid(resolution=0.1, origin=[-3.25, 0.5, -2.5], data=data)
+    m.header.frame = "map"
+    ros = cv.deserialize(cv.serialize(cv.grid_to_ros(m, FRAMES)), "nav_msgs/msg/OccupancyGrid")
+    assert (ros.info.width, ros.info.height) == (4, 7)
+    back = cv.grid_from_ros(ros, FRAMES)
+    np.testing.assert_array_equal(back.data, data)
+    np.testing.assert_allclose(back.origin, [-3.25, 0.5, -2.5], atol=1e-12)
+    assert back.resolution == pytest.approx(0.1) and back.header.frame == "map"
+
+
+def test_map_cells_sit_where_ros_puts_them() -> None:
+    """Cell (row j, column i) of a ROS map is centred at origin * ((i + .5) r, (j + .5) r);
+    omnizen's GridMap must place the converted cell at the same point, yaw included."""
+    yaw, r, (ox, oy) = 0.7, 0.05, (1.5, -2.0)
+    grid = GridMap.from_msg(cv.grid_from_ros(roundtrip(ros_grid(yaw=yaw, resolution=r, origin=(ox, oy))), FRAMES))
+    for j, i in ((0, 0), (2, 4), (1, 3)):
+        lx, ly = (i + 0.5) * r, (j + 0.5) * r
+        want = (ox + math.cos(yaw) * lx - math.sin(yaw) * ly, oy + math.sin(yaw) * lx + math.cos(yaw) * ly)
+        got = grid.cell_to_world(j, i)
+        assert (float(got[0]), float(got[1])) == pytest.approx(want, abs=1e-12)
+        assert tuple(int(v) for v in grid.world_to_cell(*want)) == (j, i)
+
+
+def test_map_origin_yaw_from_an_unnormalised_quaternion() -> None:
+    ros = ros_grid(yaw=0.0)
+    ros.info.origin.orientation = cv.Quaternion(x=0.0, y=0.0, z=2 * math.sin(0.6), w=2 * math.cos(0.6))  # type: ignore[attr-defined]
+    assert cv.grid_from_ros(ros, FRAMES).origin[2] == pytest.approx(1.2)
+    renamed = Frames(map="world")
+    assert cv.grid_from_ros(ros_grid(frame="world"), renamed).header.frame == "map"
+
+
+@pytest.mark.parametrize(
+    ("grid", "message"),
+    [
+        (lambda: ros_grid(width=5, height=3, data=np.zeros(14, dtype=np.int8)), r"14 cells in data for a 5 x 3 map"),
+        (lambda: ros_grid(width=0, height=3, data=np.zeros(0, dtype=np.int8)), "empty map"),
+        (lambda: ros_grid(width=2, height=2, data=np.array([0, 101, 5, -2], dtype=np.int8)),
+         r"2 cell\(s\) outside -1 \(unknown\) and 0..100, the first 101 at row 0, column 1"),
+        (lambda: ros_grid(width=2, height=1, data=np.array([0, -128], dtype=np.int8)), "the first -128"),
+        (lambda: ros_grid(resolution=0.0), "resolution must be a positive number"),
+        (lambda: ros_grid(resolution=-0.05), "resolution"),
+        (lambda: ros_grid(resolution=math.nan), "resolution"),
+        (lambda: ros_grid(origin=(math.inf, 0.0)), "NaN or inf"),
+    ],
+)
+def test_malformed_maps_are_rejected(grid, message: str) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(DecodeError, match=message):
+        cv.grid_from_ros(roundtrip(grid()), FRAMES)

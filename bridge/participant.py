@@ -11,12 +11,17 @@ subscriptions that behave like rmw_zenoh_cpp's (0.2.10, Jazzy):
   publisher detection, sporadic heartbeat for reliable ones) and AdvancedSubscriber
   (history with late-publisher detection, heartbeat recovery), which is how rmw_zenoh_cpp
   >= 0.2.2 implements TRANSIENT_LOCAL; volatile ones use plain publishers/subscribers,
-  which interoperate with rmw's advanced ones configured without cache.
+  which interoperate with rmw's advanced ones configured without cache;
+- a subscription drops samples whose attachment names one of the participant's own
+  publishers (by GID), so a topic the bridge carries both ways (`/map`) does not come back
+  in (rmw's `ignore_local_publications`, always on here);
+- `watch_publishers` reports the *other* publishers of a topic from the liveliness graph.
 """
 
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -26,6 +31,7 @@ import zenoh.ext as zext
 
 from omnizen.bridge import convert
 from omnizen.bridge.rmw_zenoh import (
+    Attachment,
     AttachmentStamper,
     Entity,
     EntityKind,
@@ -33,7 +39,9 @@ from omnizen.bridge.rmw_zenoh import (
     NodeInfo,
     QoS,
     TopicInfo,
+    node_liveliness_subscription,
 )
+from omnizen.stack.runtime.errors import DecodeError
 
 HEARTBEAT_PERIOD = 0.5  # s, rmw_zenoh's SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD (500 ms)
 
@@ -47,6 +55,9 @@ class RosPublisher:
         self.entity = Entity(p.zid, p.node_id, p.ids(), EntityKind.PUBLISHER, p.node,
                              TopicInfo(topic, ros_type, convert.type_hash(ros_type), self.qos))
         self.key = self.entity.topic.keyexpr(p.node.domain_id)  # type: ignore[union-attr]
+        # Ours before anything is declared, so that no echo and no graph event beats it.
+        p.own_gids.add(self.entity.gid)
+        p.own_tokens.add(self.entity.token)
         self._stamp = AttachmentStamper(self.entity.gid, legacy=p.legacy_attachment)
         reliability = zenoh.Reliability.RELIABLE if self.qos.reliable else zenoh.Reliability.BEST_EFFORT
         self._pub: Any
@@ -83,7 +94,8 @@ class RosSubscription:
     """One ROS subscription: calls `callback(ros_msg)` on Zenoh's thread for each valid sample.
 
     A payload that is not valid CDR of the type is counted in `errors` and passed to
-    `on_error`, never to `callback`.
+    `on_error`, never to `callback`. A sample whose attachment carries the GID of one of the
+    participant's own publishers is counted in `ignored` and dropped before decoding.
     """
 
     def __init__(self, participant: RosParticipant, topic: str, ros_type: str, qos: QoS,
@@ -97,6 +109,8 @@ class RosSubscription:
         self.key = self.entity.topic.keyexpr(p.node.domain_id)  # type: ignore[union-attr]
         self.received = 0
         self.errors = 0
+        self.ignored = 0
+        self._own_gids = p.own_gids
         self._callback = callback
         self._on_error = on_error
         self._sub: Any
@@ -111,6 +125,14 @@ class RosSubscription:
         self._token = p.session.liveliness().declare_token(self.entity.token)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        if sample.attachment is not None and self._own_gids:
+            try:
+                gid = Attachment.decode(sample.attachment.to_bytes()).gid
+            except DecodeError:
+                gid = b""  # not an rmw attachment: not one of ours either
+            if gid in self._own_gids:
+                self.ignored += 1
+                return
         try:
             msg = convert.deserialize(sample.payload.to_bytes(), self.ros_type)
             self.received += 1
@@ -139,11 +161,53 @@ class RosParticipant:
         self.entity = Entity(self.zid, self.node_id, self.node_id, EntityKind.NODE, node)
         self._token = session.liveliness().declare_token(self.entity.token)
         self._endpoints: list[RosPublisher | RosSubscription] = []
+        self._watches: list[Any] = []
+        # Every publisher this participant ever made (closed ones too: their last samples
+        # may still be in flight or in a peer's cache).
+        self.own_gids: set[bytes] = set()
+        self.own_tokens: set[str] = {self.entity.token}
 
     def publisher(self, topic: str, ros_type: str, qos: QoS) -> RosPublisher:
+        """A publisher on a fully qualified topic (its GID joins `own_gids`)."""
         pub = RosPublisher(self, topic, ros_type, qos)
         self._endpoints.append(pub)
         return pub
+
+    def remove(self, endpoint: RosPublisher | RosSubscription) -> None:
+        """Close one endpoint now (its token goes from the graph); the others stay."""
+        endpoint.close()
+        with contextlib.suppress(ValueError):
+            self._endpoints.remove(endpoint)
+
+    def watch_publishers(self, topic: str, ros_type: str,
+                         on_change: Callable[[frozenset[str]], None]) -> None:
+        """Call `on_change(nodes)` on Zenoh's thread whenever the set of *other* publishers of
+        `topic` with type `ros_type` changes; `nodes` names each by its node (`/namespace/name`)."""
+        others: dict[str, str] = {}  # token -> node name
+        lock = threading.Lock()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            token = str(sample.key_expr)
+            if token in self.own_tokens:
+                return
+            try:
+                e = Entity.parse(token)
+            except DecodeError:
+                return
+            if e.kind != EntityKind.PUBLISHER or e.topic is None or e.topic.name != topic \
+                    or e.topic.ros_type != ros_type:
+                return
+            with lock:
+                before = set(others)
+                if sample.kind == zenoh.SampleKind.PUT:
+                    others[token] = f"{e.node.namespace.rstrip('/')}/{e.node.name}"
+                else:
+                    others.pop(token, None)
+                if set(others) != before:
+                    on_change(frozenset(others.values()))
+
+        self._watches.append(self.session.liveliness().declare_subscriber(
+            node_liveliness_subscription(self.node.domain_id), on_token, history=True))
 
     def subscription(self, topic: str, ros_type: str, qos: QoS, callback: Callable[[Any], None],
                      on_error: Callable[[Exception], None] | None = None) -> RosSubscription:
@@ -158,6 +222,10 @@ class RosParticipant:
 
     def close(self) -> None:
         """Undeclare every endpoint, then the node token (the session stays open)."""
+        for watch in self._watches:
+            with contextlib.suppress(Exception):
+                watch.undeclare()
+        self._watches.clear()
         for ep in reversed(self._endpoints):
             ep.close()
         self._endpoints.clear()

@@ -4,7 +4,14 @@ Out to ROS (by default, see configs/bridge.toml): /odom, /tf (odom->base_link, m
 wheel links), /tf_static and /robot_description (from the robot description, latched),
 /joint_states, /sonar_i, /ir_i, /scan, /map (latched), /plan, /pose, /clock. In from ROS:
 /cmd_vel (Twist and TwistStamped) -> cmd/twist, /goal_pose -> goal, /initialpose ->
-initialpose (a PoseEstimate for the localizer).
+initialpose (a PoseEstimate for the localizer), /map (latched) -> map.
+
+/map goes both ways and must neither loop nor double up (`omnizen.bridge.relay`): the
+bridge drops ROS samples from its own publishers (by GID) and omnizen messages it published
+itself (by content), and each map route yields: it forwards only while no other node
+publishes the destination topic, so a ROS map (slam_toolbox, map_server) reaches omnizen's
+planner and localizer when no omnizen mapper or map server runs, and omnizen's map reaches
+rviz when no ROS node publishes /map.
 
 Run it: `python -m omnizen.stack.runtime.noderun omnizen.bridge.bridge_node:BridgeNode` or from a group
 (configs/ros.toml). Parameters choose the config file, the robot file and override the
@@ -15,6 +22,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import threading
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
@@ -23,13 +31,16 @@ import zenoh
 
 from omnizen.bridge import convert
 from omnizen.bridge.config import BridgeConfig, Route, SessionConfig, load_bridge
-from omnizen.bridge.participant import RosParticipant, RosPublisher
+from omnizen.bridge.participant import RosParticipant, RosPublisher, RosSubscription
+from omnizen.bridge.relay import EchoGuard, YieldingRelay
 from omnizen.bridge.rmw_zenoh import NodeInfo, fully_qualified_name
 from omnizen.bridge.urdf import fixed_joints, robot_urdf, wheel_joints
 from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.bus import Declaration
 from omnizen.stack.runtime.errors import ConfigError
-from omnizen.stack.runtime.node import Node, TypedPublisher
+from omnizen.stack.runtime.log import RateLimited
+from omnizen.stack.runtime.node import Node, TypedPublisher, endpoint_token_key
 from omnizen.stack.runtime.transport import TransportConfig, open_session
 
 ROUTER_LISTEN = "tcp/127.0.0.1:7447"
@@ -95,6 +106,16 @@ class BridgeNode(Node):
         self._statics: list[Callable[[], None]] = []
         self._next_goal_id = 1
         self.inbound_errors = 0
+        self._inbound_log: dict[str, RateLimited] = {}
+        self._watches: list[Declaration] = []
+        #: omnizen messages the bridge published, recognised when they come back to it.
+        self.echoes = EchoGuard()
+        #: The yielding routes, by "out /map" / "in /map".
+        self.relays: dict[str, YieldingRelay] = {}
+        #: The ROS subscriptions, by (fully qualified name, kind).
+        self.ros_subs: dict[tuple[str, str], RosSubscription] = {}
+        self._out_sources = {t for r in cfg.out_routes() for t in r.topics}
+        self._latched_sources = {t for r in cfg.out_routes() if r.qos.transient_local for t in r.topics}
         for route in cfg.out_routes():
             self._wire_out(route)
         for route in cfg.in_routes():
@@ -126,6 +147,9 @@ class BridgeNode(Node):
 
             self._subscribe_sources(route, ranges)
             return
+        if route.yields:
+            self._wire_yielding_out(route)
+            return
         pub = self._ros_publisher(route, route.ros)
         if route.kind == "tf_static":
             joints = fixed_joints(self.spec, self.frames)
@@ -136,6 +160,18 @@ class BridgeNode(Node):
             return
         build = self._builder(route)
         self._subscribe_sources(route, lambda msg: pub.publish(build(msg)))
+
+    def _wire_yielding_out(self, route: Route) -> None:
+        """An out route that publishes on ROS only while no other ROS node publishes there."""
+        kind = convert.OUT_KINDS[route.kind]
+        full = fully_qualified_name(route.ros, self.cfg.namespace)
+        sink = _RosSink(self, full, kind.ros_type, route.qos, self._builder(route))
+        what = f"omnizen {','.join(route.topics)} -> ROS {full}"
+        relay = YieldingRelay(sink, lambda yielding, names: self._yield_changed(what, yielding, names))
+        self.relays[f"out {full}"] = relay
+        self.ros.watch_publishers(full, kind.ros_type,
+                                  lambda names: self.call_soon(lambda: relay.producers(names)))
+        self._subscribe_sources(route, relay.offer)
 
     def _builder(self, route: Route) -> Callable[[Any], Any]:
         f = self.frames
@@ -174,7 +210,11 @@ class BridgeNode(Node):
             handlers: list[Callable[[Any], None]] = []
             self._handlers[topic] = handlers
 
+            echoes = self.echoes
+
             def fan_out(msg: Any) -> None:
+                if echoes.watches(topic) and echoes.is_echo(topic, msg):
+                    return  # the bridge's own import from ROS: never send it back
                 failure: Exception | None = None
                 for h in handlers:
                     try:
@@ -184,24 +224,77 @@ class BridgeNode(Node):
                 if failure is not None:
                     raise failure
 
-            self.subscribe(topic, fan_out, msg_type)
+            self.subscribe(topic, fan_out, msg_type, latched=True if topic in self._latched_sources else None)
         self._handlers[topic].append(handler)
 
     # ------------------------------------------------------------------ ROS -> omnizen
     def _wire_in(self, route: Route) -> None:
         kind = convert.IN_KINDS[route.kind]
         topic = route.topics[0]
-        if topic not in self._omnizen_pubs:  # /cmd_vel as Twist and TwistStamped share cmd/twist
-            self._omnizen_pubs[topic] = self.publisher(topic, kind.omnizen_type)
-        out = self._omnizen_pubs[topic]
+        full = fully_qualified_name(route.ros, self.cfg.namespace)
+        latched = True if route.qos.transient_local else None  # transient_local <-> latched
+        deliver: Callable[[msgs.Message], None]
+        if route.yields:
+            sink = _OmnizenSink(self, topic, kind.omnizen_type, latched)
+            what = f"ROS {full} -> omnizen {topic}"
+            relay = YieldingRelay(sink, lambda yielding, names: self._yield_changed(what, yielding, names))
+            self.relays[f"in {full}"] = relay
+            self._watch_omnizen_publishers(topic, relay.producers)
+            deliver = relay.offer
+        else:
+            if topic not in self._omnizen_pubs:  # /cmd_vel as Twist and TwistStamped share cmd/twist
+                self._omnizen_pubs[topic] = self.publisher(topic, kind.omnizen_type, latched=latched)
+            out = self._omnizen_pubs[topic]
+
+            def deliver(msg: msgs.Message) -> None:
+                self._publish_in(topic, out, msg)
+
         to_omnizen = self._reader(route)
 
         def on_ros(ros_msg: Any) -> None:  # on a Zenoh thread: convert here, publish on ours
             msg = to_omnizen(ros_msg)
-            self.call_soon(lambda: out.publish(msg))
+            self.call_soon(lambda: deliver(msg))
 
-        self.ros.subscription(fully_qualified_name(route.ros, self.cfg.namespace), kind.ros_type,
-                              route.qos, on_ros, self._on_inbound_error)
+        self._inbound_log.setdefault(full, RateLimited(2.0))
+        self.ros_subs[(full, route.kind)] = self.ros.subscription(
+            full, kind.ros_type, route.qos, on_ros, lambda exc: self._on_inbound_error(full, exc))
+
+    def _publish_in(self, topic: str, pub: TypedPublisher[Any], msg: msgs.Message) -> None:
+        """Publish a message from ROS on omnizen, remembered if an out route reads the topic."""
+        if topic in self._out_sources:
+            self.echoes.sent(topic, msg)
+        pub.publish(msg)
+
+    def _watch_omnizen_publishers(self, topic: str, on_change: Callable[[frozenset[str]], None]) -> None:
+        """Call `on_change(nodes)` on the executor whenever the set of omnizen nodes other than
+        this one announcing a publisher on `topic` changes."""
+        prefix = f"{self.ns.strip('/')}/@pub/"  # endpoint_token_key: {ns}/@pub/{node}/{type}/{topic}
+        others: dict[str, str] = {}  # token -> node name
+        lock = threading.Lock()
+
+        def on_token(key: str, alive: bool) -> None:
+            node = key[len(prefix):].split("/", 1)[0]
+            if node == self.name:
+                return
+            with lock:
+                before = set(others)
+                if alive:
+                    others[key] = node
+                else:
+                    others.pop(key, None)
+                if set(others) == before:
+                    return
+                names = frozenset(others.values())
+            self.call_soon(lambda: on_change(names))
+
+        self._watches.append(self.bus.watch_tokens(endpoint_token_key(self.ns, "pub", "*", "*", topic), on_token))
+
+    def _yield_changed(self, what: str, yielding: bool, names: frozenset[str]) -> None:
+        if yielding:
+            self.log.warning("not forwarding: another node publishes the destination", route=what,
+                             publishers=",".join(sorted(names)))
+        else:
+            self.log.info("forwarding again: no other publisher at the destination", route=what)
 
     def _reader(self, route: Route) -> Callable[[Any], msgs.Message]:
         f = self.frames
@@ -211,16 +304,24 @@ class BridgeNode(Node):
             return lambda r: convert.twist_stamped_from_ros(r, "base_link")
         if route.kind == "goal":
             return lambda r: convert.goal_from_ros(r, self._goal_id(), f)
+        if route.kind == "map":
+            return lambda r: convert.grid_from_ros(r, f)
         return lambda r: convert.initialpose_from_ros(r, f)
 
     def _goal_id(self) -> int:
         gid, self._next_goal_id = self._next_goal_id, self._next_goal_id + 1
         return gid
 
-    def _on_inbound_error(self, exc: Exception) -> None:
+    def _on_inbound_error(self, ros_topic: str, exc: Exception) -> None:
+        """A ROS message that could not be read or converted (on a Zenoh thread): counted,
+        and logged at most once per 2 s per topic with the number left unsaid."""
         self.inbound_errors += 1
-        self.call_soon(lambda: self.log.warning("dropped a ROS message", error=str(exc),
-                                                total=self.inbound_errors))
+        total = self.inbound_errors
+        limiter = self._inbound_log[ros_topic]
+        if limiter.ready():
+            suppressed = limiter.take_suppressed()
+            self.call_soon(lambda: self.log.warning("dropped a ROS message", topic=ros_topic, error=str(exc),
+                                                    total=total, suppressed=suppressed))
 
     # ------------------------------------------------------------------ lifecycle
     def on_start(self) -> None:
@@ -228,10 +329,58 @@ class BridgeNode(Node):
             publish_static()
 
     def on_shutdown(self) -> None:
+        for watch in self._watches:
+            with contextlib.suppress(Exception):
+                watch.undeclare()
         self.ros.close()
         if self._own_session is not None:
             with contextlib.suppress(Exception):
                 self._own_session.close()
+
+
+class _OmnizenSink:
+    """A yielding in route's destination: the bridge's omnizen publisher on one topic."""
+
+    def __init__(self, bridge: BridgeNode, topic: str, msg_type: Any, latched: bool | None) -> None:
+        self.bridge, self.topic, self.msg_type, self.latched = bridge, topic, msg_type, latched
+        self.pub: TypedPublisher[Any] | None = None
+
+    def open(self) -> None:
+        if self.pub is None:
+            self.pub = self.bridge.publisher(self.topic, self.msg_type, latched=self.latched)
+
+    def close(self) -> None:
+        if self.pub is not None:
+            self.pub.close()
+            self.pub = None
+
+    def send(self, msg: msgs.Message) -> None:
+        assert self.pub is not None, "send on a closed sink"
+        self.bridge._publish_in(self.topic, self.pub, msg)
+
+
+class _RosSink:
+    """A yielding out route's destination: the bridge's ROS publisher on one topic."""
+
+    def __init__(self, bridge: BridgeNode, topic: str, ros_type: str, qos: Any,
+                 build: Callable[[Any], Any]) -> None:
+        self.bridge, self.topic, self.ros_type, self.qos, self.build = bridge, topic, ros_type, qos, build
+        self.pub: RosPublisher | None = None
+
+    def open(self) -> None:
+        if self.pub is None:
+            self.pub = self.bridge.ros.publisher(self.topic, self.ros_type, self.qos)
+            self.bridge._ros_pubs[self.topic] = self.pub
+
+    def close(self) -> None:
+        if self.pub is not None:
+            self.bridge.ros.remove(self.pub)
+            self.bridge._ros_pubs.pop(self.topic, None)
+            self.pub = None
+
+    def send(self, msg: Any) -> None:
+        assert self.pub is not None, "send on a closed sink"
+        self.pub.publish(self.build(msg))
 
 
 def _with_overrides(cfg: BridgeConfig, domain: int, mode: str, connect: list[Any],

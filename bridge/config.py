@@ -6,6 +6,12 @@ which fixes both message types, so types are never retyped in the config. Severa
 may feed one ROS topic (`/tf` gets odom->base_link, map->odom and the wheel links); they
 share one ROS publisher and must agree on its QoS. `{i}` in a ROS name or frame expands to
 the sensor index (1-based) for the per-sensor kinds (sonar, IR).
+
+Route `options`: `field_of_view` (rad, IR/sonar routes: drawn for single-ray sensors) and
+`yield` (true: forward only while no one else publishes the destination topic; the bridge
+then fills a gap and never becomes a second producer, see `omnizen.bridge.relay`). A
+yielding route must be the only route to its destination (one ROS name for `[[out]]`, one
+omnizen topic for `[[in]]`), since the bridge closes its publisher there while it yields.
 """
 
 from __future__ import annotations
@@ -37,6 +43,11 @@ class Route:
     qos: QoS
     frame: str = ""  # per-sensor frame pattern for ranges routes; "" = from [frames]
     options: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @property
+    def yields(self) -> bool:
+        """Whether the route yields to other producers of its destination (option `yield`)."""
+        return bool(self.options.get("yield", False))
 
     def ros_names(self, count: int = 1) -> list[str]:
         """The ROS topic name(s): one per sensor when the name contains `{i}`."""
@@ -205,6 +216,7 @@ def parse_bridge(doc: dict[str, Any], source: str = "<bridge>") -> BridgeConfig:
         source=source,
     )
     _check_shared_topics(cfg)
+    _check_yielding(cfg)
     return cfg
 
 
@@ -218,6 +230,30 @@ def _check_shared_topics(cfg: BridgeConfig) -> None:
                               f"({first.kind} and {r.kind})")
         if first.qos != r.qos:
             raise ConfigError(f"{cfg.source}: routes to {r.ros} disagree on QoS")
+
+
+def _check_yielding(cfg: BridgeConfig) -> None:
+    """`yield` is a boolean, on a route that alone feeds its destination."""
+    for r in cfg.routes:
+        value = r.options.get("yield", False)
+        here = f"{cfg.source}: [[{r.direction}]] {r.ros}"
+        if not isinstance(value, bool):
+            raise ConfigError(f"{here}: options.yield must be true or false, got {value!r}")
+        if not value:
+            continue
+        kinds = OUT_KINDS if r.direction == "out" else IN_KINDS
+        kind = kinds[r.kind]
+        if kind.per_sensor or not kind.needs_source:
+            raise ConfigError(f"{here}: kind {r.kind!r} cannot yield (only single-topic routes with a source)")
+        if r.direction == "out":
+            sharing = [o for o in cfg.out_routes() if o.ros == r.ros and o is not r]
+            what = f"ROS topic {r.ros!r}"
+        else:
+            sharing = [o for o in cfg.in_routes() if o.topics == r.topics and o is not r]
+            what = f"omnizen topic {r.topics[0]!r}"
+        if sharing:
+            raise ConfigError(f"{here}: a yielding route must be the only route to {what} "
+                              f"(also fed by kind {sharing[0].kind!r})")
 
 
 def load_bridge(path: str | Path | None = None) -> BridgeConfig:

@@ -370,4 +370,5 @@ IN_KINDS: dict[str, Kind] = {
     "twist_stamped": Kind("geometry_msgs/msg/TwistStamped", msgs.Twist),
     "goal": Kind("geometry_msgs/msg/PoseStamped", msgs.Goal),
     "initialpose": Kind("geometry_msgs/msg/PoseWithCovarianceStamped", msgs.PoseEstimate),
+    "map": Kind("nav_msgs/msg/OccupancyGrid", msgs.OccupancyGrid),
 }

@@ -40,6 +40,13 @@ def test_shipped_config_routes() -> None:
     ins = {(r.ros, r.kind): r.topics for r in cfg.in_routes()}
     assert ins[("cmd_vel", "twist")] == ins[("cmd_vel", "twist_stamped")] == ("cmd/twist",)
     assert ins[("goal_pose", "goal")] == ("goal",)
+    # /map both ways, latched both ways, each direction yielding to other producers
+    maps = {r.direction: r for r in cfg.routes if r.kind == "map"}
+    assert maps["in"].topics == ("map",) and maps["out"].topics == ("map",)
+    assert maps["in"].ros == maps["out"].ros == "map"
+    for r in maps.values():
+        assert r.qos.durability == Durability.TRANSIENT_LOCAL and r.qos.depth == 1 and r.yields
+    assert [r.ros for r in cfg.routes if r.yields] == ["map", "map"]
 
 
 @pytest.mark.parametrize(
@@ -55,6 +62,11 @@ def test_shipped_config_routes() -> None:
         (lambda d: d["out"][0].update(qos={"reliability": "mostly"}), "unknown QoS"),
         (lambda d: d["in"][0].update(to=["a", "b"]), "exactly one"),
         (lambda d: d["frames"].update(map=""), "non-empty"),
+        (lambda d: _route(d, "in", "map").update(options={"yield": "yes"}), "true or false"),
+        (lambda d: _route(d, "in", "twist").update(options={"yield": True}), "only route to omnizen topic 'cmd/twist'"),
+        (lambda d: _route(d, "out", "map_tf").update(options={"yield": True}), "only route to ROS topic 'tf'"),
+        (lambda d: _route(d, "out", "sonar").update(options={"yield": True}), "cannot yield"),
+        (lambda d: _route(d, "out", "tf_static").update(options={"yield": True}), "cannot yield"),
     ],
 )
 def test_config_errors(edit, message: str) -> None:  # type: ignore[no-untyped-def]
@@ -62,6 +74,18 @@ def test_config_errors(edit, message: str) -> None:  # type: ignore[no-untyped-d
     edit(doc)
     with pytest.raises(ConfigError, match=message):
         parse_bridge(doc, "test.toml")
+
+
+def _route(doc: dict, direction: str, kind: str) -> dict:  # type: ignore[type-arg]
+    (route,) = [r for r in doc[direction] if r["kind"] == kind]
+    return route  # type: ignore[no-any-return]
+
+
+def test_an_inbound_map_can_go_to_another_topic_without_yielding() -> None:
+    doc = shipped()
+    _route(doc, "in", "map").update(to="map/ros", options={})
+    (r,) = [r for r in parse_bridge(doc).in_routes() if r.kind == "map"]
+    assert r.topics == ("map/ros",) and not r.yields
 
 
 def test_two_types_on_one_topic_is_an_error() -> None:

@@ -140,7 +140,8 @@ def test_graph_tokens(net: Net) -> None:
     assert pubs["/scan"].qos.to_keyexpr() == "2::,5:,:,:,,"
     assert {("/cmd_vel", "geometry_msgs/msg/Twist"), ("/cmd_vel", "geometry_msgs/msg/TwistStamped"),
             ("/goal_pose", "geometry_msgs/msg/PoseStamped"),
-            ("/initialpose", "geometry_msgs/msg/PoseWithCovarianceStamped")} == subs
+            ("/initialpose", "geometry_msgs/msg/PoseWithCovarianceStamped"),
+            ("/map", "nav_msgs/msg/OccupancyGrid")} == subs
 
 
 # --------------------------------------------------------------------------- out

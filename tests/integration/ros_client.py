@@ -85,9 +85,22 @@ class RosClient:
         self._keep.append(sub)
         return inbox
 
-    def publisher(self, topic: str, ros_type: str) -> Publisher:
-        self._token("MP", topic, ros_type, "::,10:,:,:,,")
-        return Publisher(self.session, data_key(self.domain, topic, ros_type))
+    def publisher(self, topic: str, ros_type: str, transient_local: bool = False) -> Publisher:
+        """A publisher; transient_local caches the last sample for late joiners, as
+        rmw_zenoh_cpp does (AdvancedPublisher, publisher detection, 500 ms sporadic heartbeat)."""
+        key = data_key(self.domain, topic, ros_type)
+        if not transient_local:
+            self._token("MP", topic, ros_type, "::,10:,:,:,,")
+            return Publisher(self.session, key)
+        pub = zext.declare_advanced_publisher(
+            self.session, key, congestion_control=zenoh.CongestionControl.DROP,
+            reliability=zenoh.Reliability.RELIABLE, cache=zext.CacheConfig(max_samples=1),
+            publisher_detection=True,
+            sample_miss_detection=zext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=0.5),
+        )
+        self._keep.append(pub)
+        self._token("MP", topic, ros_type, ":1:,1:,:,:,,")
+        return Publisher(self.session, key, pub)
 
     def close(self) -> None:
         for thing in reversed(self._keep):
@@ -122,16 +135,21 @@ class Inbox:
 class Publisher:
     """Puts CDR messages with an rmw_zenoh attachment (sequence from 1, a random GID)."""
 
-    def __init__(self, session: zenoh.Session, key: str) -> None:
+    def __init__(self, session: zenoh.Session, key: str, advanced: Any = None) -> None:
         self.session = session
         self.key = key
+        self.advanced = advanced
         self.gid = os.urandom(16)
         self.seq = 0
 
     def publish(self, msg: Any) -> None:
         self.seq += 1
         attachment = struct.pack("<qqB", self.seq, time.time_ns(), 16) + self.gid
-        self.session.put(self.key, bytes(TYPES.serialize_cdr(msg, msg.__msgtype__)), attachment=attachment)
+        payload = bytes(TYPES.serialize_cdr(msg, msg.__msgtype__))
+        if self.advanced is not None:
+            self.advanced.put(payload, attachment=attachment)
+        else:
+            self.session.put(self.key, payload, attachment=attachment)
 
 
 def twist(vx: float, vy: float = 0.0, wz: float = 0.0) -> Any:

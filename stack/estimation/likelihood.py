@@ -194,8 +194,10 @@ def robot_beam_models(spec: RobotSpec) -> dict[str, BeamModel]:
 class LikelihoodField:
     """Distance-to-nearest-obstacle lookup on a grid, and beam scoring against it."""
 
-    def __init__(self, grid: GridMap, max_distance: float = 1.0) -> None:
-        """`max_distance` (m) caps the field; points off the map read it too."""
+    def __init__(self, grid: GridMap, max_distance: float = 1.0, interpolate: bool = False) -> None:
+        """`max_distance` (m) caps the field; points off the map read it too. `interpolate`:
+        read the field bilinearly between cell centres instead of per cell (smooth in the
+        pose, for a scan matcher that must place a scan to better than a cell)."""
         if not max_distance > 0:
             raise ConfigError(f"likelihood field: max_distance must be > 0, got {max_distance}")
         self.grid = grid
@@ -210,15 +212,31 @@ class LikelihoodField:
         else:
             d = np.full(grid.data.shape, max_distance)
         self.distance: npt.NDArray[np.float32] = d.astype(np.float32)
+        self.interpolate = interpolate
         self._free = grid.free_mask()
 
     def distance_at(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
-        """Field value at world points (nearest cell); max_distance off the map."""
+        """Field value at world points (nearest cell, or bilinear); max_distance off the map."""
+        if self.interpolate:
+            return self._bilinear(x, y)
         r, c = self.grid.world_to_cell(x, y)
         inside = self.grid.in_bounds(r, c)
         rows, cols = self.distance.shape
         d = self.distance[np.clip(r, 0, rows - 1), np.clip(c, 0, cols - 1)]
         return np.where(inside, d, self.max_distance)
+
+    def _bilinear(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
+        gc, gr = self.grid.world_to_grid(x, y)
+        gc, gr = gc - 0.5, gr - 0.5  # cell centres at integer coordinates
+        c0, r0 = np.floor(gc).astype(np.intp), np.floor(gr).astype(np.intp)
+        fc, fr = gc - c0, gr - r0
+        rows, cols = self.distance.shape
+        inside = (r0 >= 0) & (r0 < rows - 1) & (c0 >= 0) & (c0 < cols - 1)
+        r0, c0 = np.clip(r0, 0, rows - 2), np.clip(c0, 0, cols - 2)
+        d = self.distance
+        top = d[r0, c0] * (1 - fc) + d[r0, c0 + 1] * fc
+        bottom = d[r0 + 1, c0] * (1 - fc) + d[r0 + 1, c0 + 1] * fc
+        return np.where(inside, top * (1 - fr) + bottom * fr, self.max_distance)
 
     def free_cells(self, clearance: float = 0.0) -> tuple[FloatArray, FloatArray]:
         """World (x, y) centres of known-free cells at least `clearance` from any obstacle."""

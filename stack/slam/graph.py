@@ -17,8 +17,6 @@ import numpy.typing as npt
 
 from omnizen.stack.core.geometry import FloatArray
 
-LOOP_KERNEL_SCALE = 1.0  # Cauchy scale in whitened units (σ): residuals beyond a few σ fade out
-
 
 def _pose2(p: npt.ArrayLike) -> gtsam.Pose2:
     x, y, th = (float(v) for v in np.asarray(p, dtype=np.float64).reshape(3))
@@ -64,15 +62,25 @@ class PoseGraph:
         return key
 
     def add_between(self, a: int, b: int, measured: npt.ArrayLike, covariance: npt.ArrayLike,
-                    robust: bool = False) -> None:
-        """Pose of `b` in `a`'s frame was measured (odometry, a scan match, a loop closure)."""
+                    robust_scale: float | None = None) -> None:
+        """Pose of `b` in `a`'s frame was measured (odometry, a scan match, a loop closure).
+
+        `robust_scale` (whitened units, σ of `covariance`): a Cauchy kernel of that scale, so
+        a residual far beyond it fades out. A loop closure passes the residual it had when it
+        was accepted (the drift it corrects, which may be many of its own σ): it is trusted
+        as far as it was checked, and down-weighted only if the graph later disagrees more.
+        """
         noise = _noise(covariance)
-        if robust:
-            kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(LOOP_KERNEL_SCALE)
+        if robust_scale is not None:
+            kernel = gtsam.noiseModel.mEstimator.Cauchy.Create(max(1.0, float(robust_scale)))
             noise = gtsam.noiseModel.Robust.Create(kernel, noise)
-        self._new_factors.add(gtsam.BetweenFactorPose2(a, b, _pose2(measured), noise))
-        if robust:
             self.loops += 1
+        self._new_factors.add(gtsam.BetweenFactorPose2(a, b, _pose2(measured), noise))
+
+    def whitened_residual(self, a: int, b: int, measured: npt.ArrayLike, covariance: npt.ArrayLike) -> float:
+        """‖error‖ in σ units that a between factor a → b would have at the current estimate."""
+        factor = gtsam.BetweenFactorPose2(a, b, _pose2(measured), _noise(covariance))
+        return float(np.sqrt(2.0 * factor.error(self._estimate)))
 
     def optimise(self, iterations: int = 1) -> None:
         """Fold the new factors in; extra iterations after a loop closure let it settle."""

@@ -63,12 +63,14 @@ def _grid(centre: FloatArray, xy: FloatArray, yaw: FloatArray) -> FloatArray:
     return poses
 
 
-def score(field: LikelihoodField, beams: list[Beams], poses: npt.ArrayLike) -> FloatArray:
-    """Σ of the beams' log-likelihoods at each of `poses` (N, 3)."""
+def score(field: LikelihoodField, beams: list[Beams], poses: npt.ArrayLike,
+          sigma_scale: float = 1.0) -> FloatArray:
+    """Σ of the beams' log-likelihoods at each of `poses` (N, 3); `sigma_scale` > 1 blurs
+    the field (a coarse grid must not step over a narrow peak)."""
     p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     total = np.zeros(len(p))
     for b in beams:
-        total += field.log_likelihood(p, b)
+        total += field.log_likelihood(p, b, sigma_scale)
     return total
 
 
@@ -104,12 +106,15 @@ def fit_share(field: LikelihoodField, beams: list[Beams], pose: FloatArray,
 
 
 def match(field: LikelihoodField, beams: list[Beams], guess: npt.ArrayLike, window: SearchWindow,
-          fit_distance: float = 0.1) -> Match:
-    """Best pose of `beams` (all in one body frame) on the field, searched round `guess`."""
+          fit_distance: float = 0.1, final_xy_step: float = 0.0125) -> Match:
+    """Best pose of `beams` (all in one body frame) on the field, searched round `guess`:
+    the coarse grid of `window`, then finer grids (± one step, halving it) round the best
+    pose until the position step is `final_xy_step`."""
     g = np.asarray(guess, dtype=np.float64).reshape(3)
     xy, yaw = _offsets(window.xy, window.xy_step), _offsets(window.yaw, window.yaw_step)
     coarse = _grid(g, xy, yaw)
-    ll = score(field, beams, coarse)
+    blur = max(1.0, window.xy_step / (2.0 * min(b.model.sigma for b in beams))) if beams else 1.0
+    ll = score(field, beams, coarse, blur)
     i = int(np.argmax(ll))
     best = coarse[i]
     off = coarse[i] - g
@@ -118,17 +123,24 @@ def match(field: LikelihoodField, beams: list[Beams], guess: npt.ArrayLike, wind
         or (len(yaw) > 1 and abs(wrap_angle(off[2])) >= yaw[-1] - 1e-9)
     )
     _, coarse_cov = _posterior(coarse, ll, best)
+    step_xy, step_yaw = window.xy_step, window.yaw_step
     k = window.fine_divisions
-    fine_xy = _offsets(0.5 * window.xy_step, window.xy_step / k)
-    fine_yaw = _offsets(0.5 * window.yaw_step, window.yaw_step / k)
-    fine = _grid(best, fine_xy, fine_yaw)
-    fll = score(field, beams, fine)
-    j = int(np.argmax(fll))
-    pose, fine_cov = _posterior(fine, fll, fine[j])
+    fine_cov = np.zeros((3, 3))
+    best_ll = float(ll[i])
+    while True:
+        fine = _grid(best, _offsets(0.5 * step_xy, step_xy / k), _offsets(0.5 * step_yaw, step_yaw / k))
+        fll = score(field, beams, fine)
+        j = int(np.argmax(fll))
+        best, best_ll = fine[j], float(fll[j])
+        step_xy, step_yaw = step_xy / k, step_yaw / k
+        if step_xy <= final_xy_step + 1e-12:
+            _, fine_cov = _posterior(fine, fll, best)
+            break
+    pose = best.copy()
     pose[2] = wrap_angle(pose[2])
     # The coarse grid sees other lumps and long ridges, the fine one the peak's width; a
     # covariance no smaller than a fine step's quantisation either way.
-    floor = np.diag([(window.xy_step / k) ** 2 / 12.0] * 2 + [(window.yaw_step / k) ** 2 / 12.0])
+    floor = np.diag([step_xy**2 / 12.0] * 2 + [step_yaw**2 / 12.0])
     cov = coarse_cov + fine_cov + floor
     fit, hits = fit_share(field, beams, pose, fit_distance)
-    return Match(pose, cov, float(fll[j]), fit, hits, at_edge)
+    return Match(pose, cov, best_ll, fit, hits, at_edge)

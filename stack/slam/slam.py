@@ -23,15 +23,15 @@ for the source's own odom frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from omnizen.stack.core.geometry import FloatArray, compose, inverse_pose, relative, wrap_angle
 from omnizen.stack.core.gridmap import GridMap
-from omnizen.stack.core.robot import RangeSensorSpec
-from omnizen.stack.estimation.likelihood import Beams, LikelihoodField
+from omnizen.stack.core.robot import RangeSensorSpec, RobotSpec
+from omnizen.stack.estimation.likelihood import BeamModel, Beams, LikelihoodField, robot_beam_models
 from omnizen.stack.estimation.pose_history import PoseHistory
 from omnizen.stack.mapping.mapping import MapperConfig
 from omnizen.stack.runtime.params import param
@@ -47,6 +47,20 @@ from omnizen.stack.slam.keyframes import (
 from omnizen.stack.slam.matcher import Match, SearchWindow, match
 
 CHI2_3DOF_999 = 16.27  # 99.9 % quantile of χ²(3): the loop-closure consistency gate
+
+
+def matching_models(spec: RobotSpec) -> dict[str, BeamModel]:
+    """Beam models for scan matching: the localizer's, with two changes.
+
+    - A sonar that hears nothing is ignored: it says little (a wall met obliquely gives no
+      echo), and walking its 4 m cone would be the dearest part of a match.
+    - The lidar is as sharp as the map (σ 5 cm, not the localizer's 15 cm, which keeps a
+      global search from locking on too early): a match's covariance must say how well the
+      scan pins the pose, or the graph trusts the odometry instead.
+    """
+    models = robot_beam_models(spec)
+    return {**models, "sonar": replace(models["sonar"], no_echo="ignore"),
+            "scan": replace(models["scan"], sigma=0.05, weight=0.5)}
 
 
 @dataclass(frozen=True)
@@ -72,13 +86,14 @@ class SlamConfig:
     match_min_fit: float = 0.6
     match_cov_scale: float = 4.0  # the beams are not independent: widen the match's covariance
     # Loop closures.
-    loop_every: int = param(2, "keyframes between loop-closure searches")
+    loop_every: int = param(3, "keyframes between loop-closure searches")
     loop_min_travel: float = param(5.0, "m of travel since an older visit before it may close a loop")
     loop_radius: float = 1.0  # m (plus 3 σ of the current estimate) round the estimate
     loop_scan_travel: float = 2.0  # m of the newest keyframes that make the query
     loop_reference_travel: float = 3.0  # m of an older visit either side of its keyframe
     loop_window: SearchWindow = field(default_factory=lambda: SearchWindow(
-        xy=0.4, yaw=math.radians(10.0), xy_step=0.05, yaw_step=math.radians(2.0)))
+        xy=0.375, yaw=math.radians(10.0), xy_step=0.075, yaw_step=math.radians(2.0)))
+    loop_max_window: float = 1.0  # m: the widest loop search, however unsure the estimate
     loop_min_hits: int = 25
     loop_min_fit: float = param(0.7, "share of echoes that must fit the older map to close a loop")
     loop_max_std_xy: float = param(0.06, "m, largest position σ of a loop-closure match")
@@ -135,6 +150,7 @@ class PoseGraphSlam:
         self.skipped = 0  # readings without odometry at their stamp
         self.odom_resets = 0
         self.matches = 0  # front-end matches used
+        self.match_misses: dict[str, int] = {}  # front-end matches not used, by reason
         self.reset(np.zeros(3))
 
     # ----------------------------------------------------------------- state
@@ -297,8 +313,13 @@ class PoseGraphSlam:
         if cfg.scan_match:
             m = self._match_recent(kf, guess)
             if m is not None:
-                measured = relative(self.poses[prev.key], m.pose)
-                self.graph.add_between(prev.key, key, measured,
+                # The match places kf on the map, which the older keyframes made: tie it to
+                # the nearest of them (Karto's "closest scan"), so the map's anchoring is kept
+                # rather than only the step from the previous keyframe.
+                near = self.poses[:, :2] - m.pose[:2]
+                anchor = int(np.argmin(np.einsum("ij,ij->i", near, near)))
+                measured = relative(self.poses[anchor], m.pose)
+                self.graph.add_between(anchor, key, measured,
                                        cfg.match_cov_scale * _rotate_cov(m.covariance, m.pose[2]))
                 self.matches += 1
         self.graph.optimise()
@@ -357,15 +378,18 @@ class PoseGraphSlam:
     def _match_recent(self, kf: Keyframe, guess: FloatArray) -> Match | None:
         cfg = self.config
         beams = list(kf.beams.values())
-        if sum(int(b.hit.sum()) for b in beams) < cfg.match_min_hits:
-            return None
-        field_ = _field(self.recent.crop(guess, self._radius(beams)))
-        if field_ is None:
-            return None
+        field_ = _field(self.map.crop(guess, self._radius(beams)))
+        if sum(int(b.hit.sum()) for b in beams) < cfg.match_min_hits or field_ is None:
+            return self._miss("too few echoes or no map yet")
         m = match(field_, beams, guess, cfg.match_window, cfg.fit_distance)
-        if m.at_edge or m.fit < cfg.match_min_fit or m.hits < cfg.match_min_hits:
-            return None
+        if m.at_edge:
+            return self._miss("on the window's edge")
+        if m.fit < cfg.match_min_fit:
+            return self._miss("poor fit")
         return m
+
+    def _miss(self, reason: str) -> None:
+        self.match_misses[reason] = self.match_misses.get(reason, 0) + 1
 
     @staticmethod
     def _radius(beams: list[Beams]) -> float:
@@ -396,10 +420,10 @@ class PoseGraphSlam:
         if hits < cfg.loop_min_hits:
             return False
         keys = [k.key for k in old if abs(k.travel - candidate.travel) <= cfg.loop_reference_travel]
-        field_ = self._reference(keys, pose, self._radius(beams) + cfg.loop_window.xy)
+        field_ = self._reference(keys, pose, self._radius(beams) + cfg.loop_max_window)
         if field_ is None:
             return False
-        m = match(field_, beams, pose, cfg.loop_window, cfg.fit_distance)
+        m = match(field_, beams, pose, self._loop_window(cov_k, candidate.key), cfg.fit_distance)
         reason = self._loop_verdict(m, pose, cov_k, candidate.key)
         rel = relative(self.poses[candidate.key], m.pose)
         rel_cov = _rotate_cov(m.covariance, m.pose[2])
@@ -410,10 +434,24 @@ class PoseGraphSlam:
             self.rejected += 1
             return False
         self.accepted += 1
-        self.graph.add_between(candidate.key, kf.key, rel, rel_cov, robust=True)
+        scale = self.graph.whitened_residual(candidate.key, kf.key, rel, rel_cov)
+        self.graph.add_between(candidate.key, kf.key, rel, rel_cov, robust_scale=scale)
         self.graph.optimise(cfg.loop_iterations)
         self._graph_changed()
         return True
+
+    def _loop_window(self, cov_k: FloatArray, other: int) -> SearchWindow:
+        """The loop search window: the configured one, widened to 3 σ of how far the two
+        keyframes may be off each other (up to `loop_max_window`), its grid kept as coarse
+        as the configured one's step count."""
+        base = self.config.loop_window
+        cov = cov_k + _rotate_cov(self.graph.covariance(other), -self.poses[other][2])
+        sxy = 3.0 * math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2])[-1], 0.0))
+        syaw = 3.0 * math.sqrt(max(cov[2, 2], 0.0))
+        xy = min(max(base.xy, sxy), self.config.loop_max_window)
+        yaw = min(max(base.yaw, syaw), math.radians(30.0))
+        steps_xy, steps_yaw = base.xy / base.xy_step, base.yaw / base.yaw_step
+        return replace(base, xy=xy, yaw=yaw, xy_step=xy / steps_xy, yaw_step=yaw / steps_yaw)
 
     def _loop_verdict(self, m: Match, pose: FloatArray, cov_k: FloatArray, other: int) -> str:
         """Why a loop-closure match is not trusted ("" if it is)."""
@@ -440,7 +478,7 @@ class PoseGraphSlam:
 
 def _field(grid: GridMap) -> LikelihoodField | None:
     """The likelihood field of a map to match on (None if it holds no obstacle yet)."""
-    return LikelihoodField(grid, max_distance=0.5) if grid.occupied_mask().any() else None
+    return LikelihoodField(grid, max_distance=0.5, interpolate=True) if grid.occupied_mask().any() else None
 
 
 def _evenly(idx: npt.NDArray[np.intp], limit: int) -> npt.NDArray[np.intp]:

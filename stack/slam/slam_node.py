@@ -24,12 +24,12 @@ import numpy as np
 
 from omnizen.stack.core.geometry import compose
 from omnizen.stack.core.robot import declare_robot, node_sensors
-from omnizen.stack.estimation.likelihood import Beams, robot_beam_models
+from omnizen.stack.estimation.likelihood import Beams
 from omnizen.stack.mapping.mapping import MapperConfig
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.node import Node
-from omnizen.stack.slam.slam import LoopAttempt, PoseGraphSlam, SlamConfig
+from omnizen.stack.slam.slam import LoopAttempt, PoseGraphSlam, SlamConfig, matching_models
 
 ODOM_TOPICS = ("state/pose", "odom/wheel")
 
@@ -55,10 +55,7 @@ class SlamNode(Node):
             raise ConfigError(f"node '{name}': rate, publish_rate, lidar_beams and ir_rate must be > 0")
         fitted = node_sensors(self, self.robot)
         self.slam = PoseGraphSlam(replace(config, grid=replace(grid, origin=(origin_x, origin_y, 0.0))))
-        models = robot_beam_models(self.robot)
-        # A sonar that hears nothing says little (a wall met obliquely gives no echo), and
-        # walking its 4 m cone is the dearest part of a match: matching ignores it.
-        self.models = {**models, "sonar": replace(models["sonar"], no_echo="ignore")}
+        self.models = matching_models(self.robot)
         self._beam_times: dict[str, np.ndarray] = {}
         self._last_ir = -math.inf
         self._published_version = -1

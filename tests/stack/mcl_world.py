@@ -115,11 +115,14 @@ def drive(
     seed: int = 0,
     start_leg: int = 0,
     kidnap: tuple[float, np.ndarray] | None = None,
+    odom_scale: tuple[float, float, float] = (1.015, 1.015, 0.99),
+    odom_noise: float = 0.002,
 ) -> Drive:
     """Go around WAYPOINTS at `speed` while spinning at `spin` rad/s (holonomic). Odometry
     integrates the true body increments with a 1.5 % scale error and white noise. With
     `kidnap` = (time, pose), the robot is carried to `pose` at that time; odometry keeps on
-    as if nothing happened."""
+    as if nothing happened. `odom_scale` and `odom_noise` (per step, m and rad) set the
+    odometry's error."""
     rng = np.random.default_rng(seed)
     n = int(round(duration / dt))
     truth = np.zeros((n + 1, 3))
@@ -142,6 +145,6 @@ def drive(
         else:
             inc = relative(p, new)
         truth[k] = new
-        noisy = inc * np.array([1.015, 1.015, 0.99]) + rng.normal(0, 1, 3) * [0.002, 0.002, 0.002]
+        noisy = inc * np.array(odom_scale) + rng.normal(0, odom_noise, 3)
         odom[k] = compose(odom[k - 1], noisy)
     return Drive(np.arange(n + 1) * dt, truth, odom)

@@ -74,11 +74,11 @@ class SlamConfig:
     odom_sigma_xy: float = 0.005  # m
     odom_sigma_xy_per_m: float = 0.04
     odom_sigma_yaw: float = math.radians(0.3)  # rad
-    odom_sigma_yaw_per_rad: float = 0.04
+    odom_sigma_yaw_per_rad: float = 0.025
     odom_sigma_yaw_per_m: float = math.radians(1.0)  # rad per m driven
     start_sigma: tuple[float, float, float] = (0.02, 0.02, 0.02)  # m, m, rad: the start pose
     # Front end: each keyframe matched on the map of the recent keyframes.
-    scan_match: bool = param(True, "match each keyframe on the recent keyframes' map")
+    scan_match: bool = param(True, "match each keyframe on the map (the node's default: only with a lidar)")
     match_chain: float = param(3.0, "m of travel of the keyframes a new keyframe is matched on")
     match_window: SearchWindow = field(default_factory=lambda: SearchWindow(
         xy=0.1, yaw=math.radians(4.0), xy_step=0.05, yaw_step=math.radians(1.0)))
@@ -95,7 +95,11 @@ class SlamConfig:
         xy=0.375, yaw=math.radians(10.0), xy_step=0.075, yaw_step=math.radians(2.0)))
     loop_max_window: float = 1.0  # m: the widest loop search, however unsure the estimate
     loop_min_hits: int = 25
-    loop_min_fit: float = param(0.7, "share of echoes that must fit the older map to close a loop")
+    loop_min_fit: float = param(0.8, "share of echoes that must fit the older map to close a loop")
+    # A closure is no surer than this, whatever its score grid says: the two maps it
+    # compares carry their own chains' errors (measured: 5-20 cm with sonar + IR).
+    loop_min_sigma_xy: float = 0.05  # m
+    loop_min_sigma_yaw: float = math.radians(2.0)  # rad
     loop_max_std_xy: float = param(0.06, "m, largest position σ of a loop-closure match")
     loop_max_std_yaw: float = math.radians(2.0)  # rad
     loop_gate: float = CHI2_3DOF_999
@@ -379,17 +383,17 @@ class PoseGraphSlam:
         cfg = self.config
         beams = list(kf.beams.values())
         field_ = _field(self.map.crop(guess, self._radius(beams)))
+        reason = ""
+        m = None
         if sum(int(b.hit.sum()) for b in beams) < cfg.match_min_hits or field_ is None:
-            return self._miss("too few echoes or no map yet")
-        m = match(field_, beams, guess, cfg.match_window, cfg.fit_distance)
-        if m.at_edge:
-            return self._miss("on the window's edge")
-        if m.fit < cfg.match_min_fit:
-            return self._miss("poor fit")
+            reason = "too few echoes or no map yet"
+        else:
+            m = match(field_, beams, guess, cfg.match_window, cfg.fit_distance)
+            reason = "on the window's edge" if m.at_edge else ("poor fit" if m.fit < cfg.match_min_fit else "")
+        if reason:
+            self.match_misses[reason] = self.match_misses.get(reason, 0) + 1
+            return None
         return m
-
-    def _miss(self, reason: str) -> None:
-        self.match_misses[reason] = self.match_misses.get(reason, 0) + 1
 
     @staticmethod
     def _radius(beams: list[Beams]) -> float:
@@ -426,7 +430,8 @@ class PoseGraphSlam:
         m = match(field_, beams, pose, self._loop_window(cov_k, candidate.key), cfg.fit_distance)
         reason = self._loop_verdict(m, pose, cov_k, candidate.key)
         rel = relative(self.poses[candidate.key], m.pose)
-        rel_cov = _rotate_cov(m.covariance, m.pose[2])
+        floor = np.diag([cfg.loop_min_sigma_xy**2] * 2 + [cfg.loop_min_sigma_yaw**2])
+        rel_cov = _rotate_cov(m.covariance, m.pose[2]) + floor
         attempt = LoopAttempt(kf.key, candidate.key, kf.stamp, candidate.stamp, rel, rel_cov, m.fit,
                               reason == "", reason or "accepted")
         self.loops.append(attempt)

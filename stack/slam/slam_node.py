@@ -43,7 +43,12 @@ class SlamNode(Node):
         grid = self.declare_params(MapperConfig)
         origin_x = self.declare_param("origin_x", grid.origin[0], "m, x of the map's lower-left corner")
         origin_y = self.declare_param("origin_y", grid.origin[1], "m, y of the map's lower-left corner")
-        config = self.declare_params(SlamConfig, base=SlamConfig(footprint_radius=self.robot.chassis_radius))
+        fitted = node_sensors(self, self.robot)
+        # Scan-to-map matching pays with a lidar. With three sonars and six IR rangers it
+        # pulled the pose off in the simulator (0.22 m RMSE exploring the room where the
+        # encoders alone stay within a few cm): there only verified loop closures correct.
+        config = self.declare_params(SlamConfig, base=SlamConfig(footprint_radius=self.robot.chassis_radius,
+                                                                 scan_match="lidar" in fitted))
         odom_topic = self.declare_param("odom_topic", "state/pose", f"odometry, one of {ODOM_TOPICS}")
         self.rate = self.declare_param("rate", 20.0, "Hz, state/pose_map output rate")
         self.publish_rate = self.declare_param("publish_rate", 1.0, "Hz, map publishing when changed")
@@ -53,7 +58,6 @@ class SlamNode(Node):
             raise ConfigError(f"node '{name}': odom_topic must be one of {ODOM_TOPICS}, got {odom_topic!r}")
         if not (self.rate > 0 and self.publish_rate > 0 and self.lidar_beams > 0 and self.ir_rate > 0):
             raise ConfigError(f"node '{name}': rate, publish_rate, lidar_beams and ir_rate must be > 0")
-        fitted = node_sensors(self, self.robot)
         self.slam = PoseGraphSlam(replace(config, grid=replace(grid, origin=(origin_x, origin_y, 0.0))))
         self.models = matching_models(self.robot)
         self._beam_times: dict[str, np.ndarray] = {}

@@ -36,7 +36,7 @@ def run_slam(duration: float, lidar: bool, config: SlamConfig | None = None) -> 
     with a little noise."""
     d = w.drive(duration, dt=0.05, seed=1, odom_scale=(1.015, 1.015, 1.015), odom_noise=0.0005)
     rng = np.random.default_rng(2)
-    slam = PoseGraphSlam(config or SlamConfig(grid=GRID))
+    slam = PoseGraphSlam(config or SlamConfig(grid=GRID, scan_match=lidar))  # as the node chooses
     slam.reset(d.truth[0])
     start_in_odom = compose(d.truth[0], np.zeros(3))
     for t, odom, truth in zip(d.t, d.odom, d.truth, strict=True):

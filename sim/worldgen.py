@@ -18,6 +18,8 @@ world at that resolution keeps the openings' widths.
     rooms_world(seed, rooms=3)          N rooms in a row, doors 0.8–1.0 m off the M-line
     corridor_world(seed)                a barrier pierced by a 0.8–0.9 m corridor off the M-line
     clutter_world(seed)                 random boxes and cylinders, start and goal in opposite corners
+    loops_world(seed, blocks=1)         a big room round blocks in the middle: corridors form cycles
+    loops_world(seed, blocks=2, offices=True)  the blocks are offices with doors: an office floor
     image_world(world, "floor.yaml")    the same world as a map_server image (PGM/PNG + YAML) only
     benchmark_worlds(24)                a mixed, seeded set with start/goal and a few unreachable goals
 """
@@ -44,6 +46,9 @@ DOOR_WIDTHS = (0.8, 1.0)  # m, clear width of a door
 CORRIDOR_WIDTHS = (0.8, 0.9)  # m, clear width of a corridor
 CLOSED_WIDTHS = (0.3, 0.45)  # m: an opening narrower than the 0.5 m chassis
 MLINE_CLEAR = 0.5  # m between the M-line's crossing and the nearest jamb of an opening
+LOOP_CORRIDOR_WIDTHS = (1.2, 1.6)  # m, clear width of the corridors round a loops world's blocks
+PILLAR_RADIUS = 0.1  # m, the pillars along a loops world's outer walls
+PILLAR_SPACING = (1.5, 2.5)  # m between pillars along a wall
 
 
 def _snap(v: float) -> float:
@@ -185,6 +190,101 @@ def clutter_world(seed: int, count: int = 12, size: tuple[float, float] = (8.0, 
     raise ConfigError(f"clutter_world: no reachable layout for seed {seed} in 200 draws")
 
 
+def _office_walls(x0: float, y0: float, x1: float, y1: float, side: str, door: tuple[float, float],
+                  t: float = DEFAULT_WALL_THICKNESS) -> list[Wall]:
+    """The four walls of an office whose outer faces are the rectangle (x0, y0)-(x1, y1),
+    with a door in the `side` wall ("south" | "north" | "west" | "east") whose faces lie at
+    door = (low, high) along that wall."""
+    h = 0.5 * t
+    a, b, c, d = (round(v, 6) for v in (x0 + h, y0 + h, x1 - h, y1 - h))  # the walls' centre lines
+    sides = {"south": ((a, b), (c, b)), "north": ((a, d), (c, d)), "west": ((a, b), (a, d)), "east": ((c, b), (c, d))}
+    walls: list[Wall] = []
+    for name, (p, q) in sides.items():
+        if name != side:
+            walls.append(Wall(p, q, t))
+            continue
+        along = 0 if name in ("south", "north") else 1
+        lo_end, hi_end = list(p), list(q)
+        lo_end[along], hi_end[along] = door[0] - h, door[1] + h
+        walls += [Wall(p, (round(lo_end[0], 6), round(lo_end[1], 6)), t),
+                  Wall((round(hi_end[0], 6), round(hi_end[1], 6)), q, t)]
+    return walls
+
+
+def _pillars(rng: np.random.Generator, width: float, height: float) -> list[Cylinder]:
+    """Pillars of PILLAR_RADIUS against the inside of the outer walls, PILLAR_SPACING apart,
+    none within 1.2 m of a corner."""
+    out: list[Cylinder] = []
+    r = PILLAR_RADIUS
+    for length, place in ((width, lambda s: [(s, r), (s, height - r)]), (height, lambda s: [(r, s), (width - r, s)])):
+        for side in range(2):
+            s = 1.2 + float(rng.uniform(0.0, 0.5))
+            while s <= length - 1.2:
+                x, y = place(_snap(s))[side]
+                out.append(Cylinder((round(x, 6), round(y, 6)), r))
+                s += float(rng.uniform(*PILLAR_SPACING))
+    return out
+
+
+def loops_world(seed: int, blocks: int = 1, offices: bool = False, name: str | None = None) -> World:
+    """A room with `blocks` rectangular blocks in a row in its middle, so that the corridors
+    round them (1.2–1.6 m wide, `LOOP_CORRIDOR_WIDTHS`) form `blocks` independent cycles: a
+    SLAM test bed, where the robot comes back to places it mapped long before.
+
+    Blocks are 3.5–5.5 m long (2.5–3.5 m for offices) and 2.5–3.5 m deep. `offices`: each
+    block is a hollow office of four walls with one door 0.8–1.0 m wide (`DOOR_WIDTHS`) in
+    a random side, at least 0.4 m from its corners. Pillars (`PILLAR_RADIUS`) stand against
+    the outer walls every 1.5–2.5 m, leaving at least 1.0 m clear: a sonar meeting a long wall
+    obliquely hears nothing, a round pillar echoes from any side, so the corridors are
+    mapped (and scans matched) with the robot's own sensors too. Start in the lower-left
+    corner facing +x, goal in the upper-right corner."""
+    if blocks < 1:
+        raise ConfigError(f"loops_world: blocks = {blocks}: expected at least 1")
+    rng = np.random.default_rng([seed, blocks, int(offices), 4])
+    length = (2.5, 3.5) if offices else (3.5, 5.5)
+    xs = [_width(rng, LOOP_CORRIDOR_WIDTHS)]
+    sizes = []
+    for _ in range(blocks):
+        sizes.append(_snap(float(rng.uniform(*length))))
+        xs.append(_width(rng, LOOP_CORRIDOR_WIDTHS))
+    depth = _snap(float(rng.uniform(2.5, 3.5)))
+    below, above = _width(rng, LOOP_CORRIDOR_WIDTHS), _width(rng, LOOP_CORRIDOR_WIDTHS)
+    width, height = round(sum(xs) + sum(sizes), 6), round(below + depth + above, 6)
+    walls: list[Wall] = []
+    boxes: list[Box] = []
+    x = xs[0]
+    for size, gap in zip(sizes, xs[1:], strict=True):
+        x0, x1, y0, y1 = x, round(x + size, 6), below, round(below + depth, 6)
+        if offices:
+            side = ("south", "north", "west", "east")[int(rng.integers(4))]
+            span = (x0, x1) if side in ("south", "north") else (y0, y1)
+            door_w = _width(rng, DOOR_WIDTHS)
+            low = _snap(float(rng.uniform(span[0] + 0.4, span[1] - 0.4 - door_w)))
+            walls += _office_walls(x0, y0, x1, y1, side, (low, _snap(low + door_w)))
+        else:
+            boxes.append(Box((0.5 * (x0 + x1), 0.5 * (y0 + y1)), (size, depth)))
+        x = round(x1 + gap, 6)
+    kind = "office" if offices else "loop"
+    return World(name=name or f"{kind}{blocks}_seed{seed}", size=(width, height), start=(0.6, 0.6, 0.0),
+                 goal=(round(width - 0.6, 6), round(height - 0.6, 6)), walls=tuple(walls), boxes=tuple(boxes),
+                 cylinders=tuple(_pillars(rng, width, height)))
+
+
+def cycles(world: World, radius: float = REACH_RADIUS, resolution: float = GRID) -> int:
+    """How many independent cycles the space a disc of `radius` can reach from the start has:
+    the obstacles (inflated by `radius`) it surrounds, which touch neither the outer walls nor
+    each other. A loops world with N blocks has N."""
+    from scipy import ndimage
+
+    occ = world.occupancy(resolution).inflated(radius)
+    start = tuple(int(v) for v in occ.cell_of(world.start[:2]))
+    labels, _ = ndimage.label(~occ.grid)
+    reach = labels == labels[start]
+    walls, count = ndimage.label(~reach)
+    border = set(np.unique(np.concatenate([walls[0], walls[-1], walls[:, 0], walls[:, -1]]))) - {0}
+    return int(count - len(border))
+
+
 def image_world(world: World, yaml_path: str | Path, resolution: float = GRID, image_format: str = "pgm") -> World:
     """Rasterise `world`'s static shapes into a map_server map (NAME.yaml + NAME.pgm|png) and
     return the world that consists of that image only (same size, start and goal; the outer
@@ -211,6 +311,9 @@ FAMILIES: dict[str, tuple[Generator, bool]] = {
     "three_rooms": (lambda seed: rooms_world(seed, rooms=3), True),
     "corridor": (corridor_world, True),
     "clutter": (clutter_world, True),
+    "loop": (lambda seed: loops_world(seed, blocks=1), True),
+    "loops": (lambda seed: loops_world(seed, blocks=2), True),
+    "office": (lambda seed: loops_world(seed, blocks=2, offices=True), True),
     "rooms_closed": (lambda seed: rooms_world(seed, rooms=2, unreachable=True), False),
     "corridor_closed": (lambda seed: corridor_world(seed, unreachable=True), False),
     "clutter_closed": (lambda seed: clutter_world(seed, unreachable=True), False),

@@ -18,11 +18,14 @@ from omnizen.sim.worldgen import (
     CORRIDOR_WIDTHS,
     DOOR_WIDTHS,
     FAMILIES,
+    LOOP_CORRIDOR_WIDTHS,
     MLINE_CLEAR,
     benchmark_worlds,
     corridor_world,
+    cycles,
     generate,
     image_world,
+    loops_world,
     reachable,
     rooms_layout,
     rooms_world,
@@ -32,7 +35,7 @@ from omnizen.stack.core.robot import config_path
 from omnizen.stack.evaluation.scenario import reference_path
 from omnizen.stack.runtime.errors import ConfigError
 
-NEW_SHIPPED = ("two_rooms", "three_rooms", "corridor", "clutter", "floorplan")
+NEW_SHIPPED = ("two_rooms", "three_rooms", "corridor", "clutter", "floorplan", "loop", "office")
 
 
 def doors(world: World) -> list[tuple[float, float, float]]:
@@ -174,3 +177,48 @@ def test_bad_requests_are_config_errors() -> None:
         rooms_layout((3.0, 3.0), 4.0, [(3.5, 4.5)], (1.0, 1.0, 0.0), (5.0, 1.0))
     with pytest.raises(ConfigError, match="count"):
         benchmark_worlds(0)
+
+
+def office_doors(world: World) -> list[float]:
+    """The clear width of the door of each office of a loops world (its walls come five to an
+    office: three sides and the two pieces of the side with the door)."""
+    widths = []
+    for k in range(0, len(world.walls), 5):
+        office = world.walls[k:k + 5]
+        for a in office:
+            for b in office:
+                axis = 0 if a.start[1] == a.end[1] else 1  # the coordinate that varies along the wall
+                if a is not b and a.start[1 - axis] == b.start[1 - axis] == a.end[1 - axis] == b.end[1 - axis] \
+                        and a.end[axis] < b.start[axis]:
+                    widths.append(b.start[axis] - a.end[axis] - a.thickness)
+    return widths
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("blocks, offices", [(1, False), (2, False), (2, True)])
+def test_loops_worlds_have_one_cycle_per_block_and_wide_corridors(blocks: int, offices: bool, seed: int) -> None:
+    world = loops_world(seed, blocks, offices)
+    assert world == loops_world(seed, blocks, offices)  # seeded
+    assert start_is_free(world) and reachable(world)
+    assert cycles(world) == blocks
+    # every corridor is about LOOP_CORRIDOR_WIDTHS[0] wide or more: a disc 10 cm narrower goes all round
+    assert cycles(world, radius=0.5 * LOOP_CORRIDOR_WIDTHS[0] - 0.05, resolution=0.025) == blocks
+    if offices:
+        doors = office_doors(world)
+        assert len(doors) == blocks
+        assert all(DOOR_WIDTHS[0] - 1e-6 <= w <= DOOR_WIDTHS[1] + 1e-6 for w in doors), doors
+        # inside each office: through its door
+        occ = world.occupancy(0.02).inflated(0.39)
+        xs = sorted({w.start[0] for w in world.walls if w.start[0] == w.end[0]})
+        ys = sorted({w.start[1] for w in world.walls if w.start[1] == w.end[1]})
+        for k in range(blocks):
+            inside = (0.5 * (xs[2 * k] + xs[2 * k + 1]), 0.5 * (ys[0] + ys[-1]))
+            assert occ.connects(world.start[:2], inside), (k, inside)
+
+
+def test_shipped_loop_worlds_match_their_generator_commands() -> None:
+    for name, family, seed, blocks in (("loop", "loop", 0, 1), ("office", "office", 0, 2)):
+        shipped, fresh = load_world(name), generate(family, seed)
+        assert (shipped.walls, shipped.boxes, shipped.start, shipped.goal, shipped.size) == (
+            fresh.walls, fresh.boxes, fresh.start, fresh.goal, fresh.size), name
+        assert cycles(shipped) == blocks

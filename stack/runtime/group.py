@@ -21,7 +21,9 @@ Schema::
     after = ["sim"]              # start once these nodes are alive (liveliness)
     enabled = true               # false removes an included node
     replaces = "sim"             # takes an included node's place: it is removed, and every
-                                 # `after` naming it names this node (the hardware swap)
+                                 # `after` naming it names this node (the hardware swap); a
+                                 # list takes the place of each one the group has (the SLAM
+                                 # node: ["mapper", "map_server", "localization"])
     log_file = "kin.log"         # optional, relative to the launch directory
     [nodes.kinematics.params]
     rate = 50.0
@@ -196,18 +198,23 @@ def _node(name: str, t: dict[str, Any]) -> NodeConfig:
 
 
 def _apply_replacements(path: Path, tables: dict[str, Any], nodes: dict[str, NodeConfig]) -> None:
-    """Each node with `replaces = "X"` takes X's place: X is removed and `after` lists naming X
-    name the replacement instead (a driver replacing the simulator, say)."""
+    """Each node with `replaces = "X"` (or a list of names) takes X's place: X is removed and
+    `after` lists naming X name the replacement instead (a driver replacing the simulator,
+    say). A name the group does not have is skipped."""
     for name, table in tables.items():
-        target = table.get("replaces")
-        if target is None or name not in nodes:
+        targets = table.get("replaces")
+        if targets is None or name not in nodes:
             continue
-        if not isinstance(target, str) or target == name:
-            raise ConfigError(f"{path}: nodes.{name}.replaces: expected the name of another node, got {target!r}")
-        nodes.pop(target, None)
-        for node in nodes.values():
-            node.after = [name if dep == target else dep for dep in node.after if not (dep == target and node.name == name)]
-            node.after = list(dict.fromkeys(node.after))
+        names = [targets] if isinstance(targets, str) else targets
+        if not isinstance(names, list) or not names or not all(isinstance(t, str) and t != name for t in names):
+            raise ConfigError(f"{path}: nodes.{name}.replaces: expected the name of another node (or a list "
+                              f"of them), got {targets!r}")
+        for target in names:
+            nodes.pop(target, None)
+            for node in nodes.values():
+                node.after = [name if dep == target else dep for dep in node.after
+                              if not (dep == target and node.name == name)]
+                node.after = list(dict.fromkeys(node.after))
 
 
 def load_group(path: str | Path, overrides: dict[str, dict[str, Any]] | None = None) -> GroupConfig:

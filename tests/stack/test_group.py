@@ -106,6 +106,19 @@ def test_a_replacing_node_takes_the_included_nodes_place(tmp_path) -> None:
     assert group.nodes["fusion"].after == ["driver", "kin"]
 
 
+def test_a_node_can_take_the_place_of_several(tmp_path: Path) -> None:
+    write(tmp_path, "base.toml", '[nodes.map_server]\nclass = "m:M"\n[nodes.loc]\nclass = "m:L"\nafter = ["map_server"]\n'
+                                 '[nodes.planner]\nclass = "m:P"\nafter = ["map_server", "loc"]\n')
+    top = write(tmp_path, "top.toml", '[group]\ninclude = ["base.toml"]\n[nodes.slam]\nclass = "m:S"\n'
+                                       'replaces = ["map_server", "loc", "mapper"]\n')
+    group = load_group(top)
+    assert set(group.nodes) == {"slam", "planner"}  # a name the group lacks (mapper) is skipped
+    assert group.nodes["planner"].after == ["slam"]
+    bad = write(tmp_path, "bad.toml", '[nodes.a]\nclass = "m:A"\nreplaces = ["a"]\n')
+    with pytest.raises(ConfigError, match="replaces: expected the name of another node"):
+        load_group(bad)
+
+
 def test_every_shipped_group_runs_on_the_hardware_driver() -> None:
     from omnizen.stack.core.robot import config_path
     from omnizen.stack.runtime.group import load_group as load

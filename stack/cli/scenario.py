@@ -1,4 +1,9 @@
-"""`omnizen scenario WORLD --behaviour bug2|wallfollow|plan|explore|navigate ...`: the main job."""
+"""`omnizen scenario WORLD --behaviour bug2|wallfollow|plan|explore|navigate ...`: the main job.
+
+`--slam` (explore, plan, navigate): the behaviour on the SLAM node's map and pose instead of
+the mapper's, the map server's or the localizer's (configs/slam_<behaviour>.toml); the result
+adds the trajectory error, the loop closures judged on truth and fusion's odometry beside
+them (`--odometry-map`: and the map built on that odometry alone)."""
 
 from __future__ import annotations
 
@@ -55,6 +60,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--laps", type=int, default=0,
                    help="wallfollow: follow the first wall round N times instead of seeking a goal")
     p.add_argument("--save-map", help="write the final map as map_server files PATH.yaml + PATH.pgm")
+    p.add_argument("--slam", action="store_true",
+                   help="explore, plan or navigate on the SLAM node's map and pose (configs/slam_<behaviour>.toml)")
+    p.add_argument("--odometry-map", action="store_true",
+                   help="with --slam: also map on the odometry alone, scored beside the SLAM map")
     p.add_argument("--group", help="group file to run instead of configs/<behaviour>.toml")
     p.add_argument("--in-process", action="store_true",
                    help="run the group's node classes in this process, on the in-memory bus (lockstep)")
@@ -81,13 +90,15 @@ def main(argv: list[str] | None = None) -> int:
         max_sim_time=args.max_sim_time, seed=args.seed, map_file=args.map_file,
         wall_timeout=args.wall_timeout, sensors=args.sensors, lidar=args.lidar,
         initial_pose=False if args.no_initial_pose else None, laps=args.laps, save_map=args.save_map, group_file=args.group,
-        extra_params=extra, in_process=args.in_process, lockstep=not args.free_run,
+        extra_params=extra, in_process=args.in_process, lockstep=not args.free_run, slam=args.slam,
+        odometry_map=args.odometry_map,
     )
     log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run
     runner = ScenarioRunner(opts, namespace=args.ns or os.environ.get("OMNIZEN_NS"), progress=sys.stderr, log=log)
     print(f"scenario: {args.behaviour} in {runner.world.name} ({runner.world_path}), goal {runner.goal}, "
           f"speed {args.speed}, {'in-process' if args.in_process else 'processes'}, "
-          f"{'free-running' if args.free_run else 'lockstep'}, sensors {runner.group.sensors}", file=sys.stderr)
+          f"{'free-running' if args.free_run else 'lockstep'}, sensors {runner.group.sensors}"
+          f"{', SLAM' if args.slam else ''}", file=sys.stderr)
     try:
         result = runner.run()
     except RuntimeError as exc:  # the group could not run: say why, no traceback

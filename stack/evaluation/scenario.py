@@ -19,6 +19,18 @@ t = 0 and drifts with the wheels; `pose_rmse_m` measures that drift against trut
 `map` (the world's frame), and the estimate scored is the localizer's `state/pose_map`: its
 error at the end of the run (`pose_error_m`), its RMSE from the moment it converged for good,
 and that moment (`localization_time_s`, from the localizer's status).
+
+SLAM (`slam`, for explore, plan and navigate): the group is configs/slam_<behaviour>.toml,
+where the slam node takes the place of the mapper, the map server and the localizer and the
+behaviour's nodes drive on its map pose. The runner tells it the start pose (navigate too:
+the SLAM map is anchored there), scores `state/pose_map` (`pose_rmse_m`) and the SLAM map
+(`map_agreement`), and adds `slam`: the trajectory error after SE(2) alignment (`ate_m`),
+the relative error per metre (`rpe_m_per_m`, `rpe_deg_per_m`), the loop closures the node
+accepted and rejected and how many accepted ones were false on truth
+(`omnizen.stack.evaluation.trajectory`). `odometry` holds the same trajectory errors of
+fusion's odometry (`state/pose`) in the same run, and, with `odometry_map`, the
+`map_agreement` of the mapper run beside the SLAM node on that odometry alone (on
+`map_odom`): the two side by side.
 """
 
 from __future__ import annotations
@@ -29,6 +41,7 @@ import math
 import threading
 import time
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -42,9 +55,10 @@ from omnizen.sim.world import load_world, resolve_world
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import save_map
 from omnizen.stack.core.robot import config_path, load_robot
+from omnizen.stack.evaluation.trajectory import ate_rmse, judge_loop, relative_error
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
-from omnizen.stack.runtime.group import GroupConfig, load_group
+from omnizen.stack.runtime.group import GroupConfig, NodeConfig, load_group
 from omnizen.stack.runtime.inprocess import InProcessGroup
 from omnizen.stack.runtime.introspect import list_nodes, open_session, token_alive
 from omnizen.stack.runtime.lockstep import member_prefix
@@ -56,7 +70,7 @@ BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore", "navigate")
 SUCCESS = {"reached"}
 REACHED_TOLERANCE = 0.25  # m: a goal counts as reached when the true final position is this close
 # Nodes that take the runner's initial pose (they must listen before it is sent).
-POSE_TAKERS = ("fusion", "localization")
+POSE_TAKERS = ("fusion", "localization", "slam")
 START_POSE_STD = (0.02, 0.02, 0.02)  # m, m, rad: how well the start pose is known
 # behaviour -> (the node that must be alive before the run starts, the `behaviour` field of
 # the status that ends the run, the nodes that act on the runner's goal, whose subscriptions
@@ -73,6 +87,14 @@ MAIN_STATUS: dict[str, tuple[str, str, tuple[str, ...]]] = {
 GOAL_FRAME = {"navigate": "map"}
 ESTIMATE_TOPIC = {"navigate": "state/pose_map"}
 LOCALIZER_STATUS = "status/localization"  # the group's localizer, if it has one
+SLAM_BEHAVIOURS = ("explore", "plan", "navigate")  # those with a SLAM variant, configs/slam_<b>.toml
+SLAM_POSE = "state/pose_map"  # the SLAM node's pose (frame map): what a SLAM run is scored on
+ODOMETRY_POSE = "state/pose"  # fusion's odometry, scored beside it
+SLAM_LOOPS, SLAM_STATUS = "slam/loops", "status/slam"
+# The odometry-only mapper of a SLAM run (`odometry_map`): the explore group's mapper on
+# fusion's pose, publishing here instead of on `map`.
+ODOMETRY_MAPPER, ODOMETRY_MAP_TOPIC = "odom_mapper", "map_odom"
+MAP_BUILDERS = ("mapper", "slam", ODOMETRY_MAPPER)  # nodes whose grid covers the world (build_group)
 
 
 @dataclass
@@ -100,6 +122,10 @@ class ScenarioOptions:
     lockstep: bool = True
     in_process: bool = False  # the group's node classes in this process, on the in-memory bus
     extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    # SLAM (explore, plan, navigate): configs/slam_<behaviour>.toml, scored on state/pose_map
+    slam: bool = False
+    # With `slam`: also run the mapper on fusion's odometry alone (to `map_odom`), scored beside
+    odometry_map: bool = False
 
 
 @dataclass
@@ -142,6 +168,12 @@ class ScenarioResult:
     localization_time_s: float | None = None
     localization_breaks: int | None = None
     pose_error_m: float | None = None
+    # SLAM runs (see the module docstring): ate_m, rpe_m_per_m, rpe_deg_per_m, loops_accepted,
+    # loops_rejected, loops_false (accepted, false on truth), loops_unjudged, keyframes
+    slam: dict[str, Any] | None = None
+    # SLAM runs: fusion's odometry in the same run (ate_m, rpe_*, pose_rmse_m) and, with
+    # `odometry_map`, the map_agreement of the mapper on that odometry alone
+    odometry: dict[str, Any] | None = None
 
     @property
     def success(self) -> bool:
@@ -152,13 +184,23 @@ class ScenarioResult:
 
     def summary(self) -> str:
         verdict = "OK" if self.success else "FAILED"
-        return (f"{verdict}: {self.behaviour} in {self.world}: {self.outcome or 'no outcome'} after "
+        line = (f"{verdict}: {self.behaviour} in {self.world}: {self.outcome or 'no outcome'} after "
                 f"{self.sim_time_s:.1f} s sim ({self.wall_time_s:.1f} s wall), path {self.path_length_m:.2f} m, "
                 f"{self.collisions} collisions, min clearance {self.min_clearance_m:.3f} m, "
                 f"pose RMSE {self.pose_rmse_m:.3f} m")
+        if self.slam is not None:
+            odom = (self.odometry or {}).get("ate_m")
+            line += (f"; SLAM ATE {_fmt(self.slam.get('ate_m'))} m (odometry {_fmt(odom)} m), loops "
+                     f"{self.slam['loops_accepted']} accepted ({self.slam['loops_false']} false), "
+                     f"{self.slam['loops_rejected']} rejected")
+        return line
 
     def to_json(self) -> dict[str, Any]:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
+
+
+def _fmt(v: float | None) -> str:
+    return "-" if v is None or not math.isfinite(v) else f"{v:.3f}"
 
 
 class ScenarioObserver(Node):
@@ -176,7 +218,8 @@ class ScenarioObserver(Node):
     def __init__(self, behaviour: str, goal: tuple[float, float] | None, max_sim_time: float,
                  wait_for: set[str] | frozenset[str] = frozenset(), name: str = "scenario",
                  initial_pose: tuple[float, float, float] | None = None, goal_frame: str = "map",
-                 estimate_topic: str = "state/pose", localizer_status: str | None = None, **kw: Any) -> None:
+                 estimate_topic: str = "state/pose", localizer_status: str | None = None,
+                 slam: bool = False, **kw: Any) -> None:
         super().__init__(name, **kw)
         self.behaviour = behaviour
         self.goal = goal
@@ -187,7 +230,11 @@ class ScenarioObserver(Node):
         self.goal_frame = goal_frame
         self.lock = threading.Lock()  # the runner's thread reads what the callbacks write
         self.truth: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
-        self.estimate: list[tuple[float, float, float]] = []  # t, x, y
+        self.estimate: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
+        self.odometry: list[tuple[float, float, float, float]] = []  # SLAM runs: state/pose, t, x, y, yaw
+        self.loops: list[msgs.LoopClosure] = []  # SLAM runs: every loop closure tried
+        self.slam_status: list[msgs.Status] = []
+        self.odom_maps: list[msgs.OccupancyGrid] = []  # the odometry-only mapper's, if it runs
         self.contacts: list[msgs.Contacts] = []
         self.maps: list[msgs.OccupancyGrid] = []
         self.paths: list[msgs.Path] = []
@@ -210,6 +257,12 @@ class ScenarioObserver(Node):
             self.subscribe(topic, handler, in_lockstep=False)
         if localizer_status:
             self.subscribe(localizer_status, self._on_localizer, msgs.Status, in_lockstep=False)
+        if slam:
+            self.subscribe(ODOMETRY_POSE, self._on_odometry, msgs.Odometry, in_lockstep=False)
+            self.subscribe(SLAM_LOOPS, self._keep(self.loops), msgs.LoopClosure, in_lockstep=False)
+            self.subscribe(SLAM_STATUS, self._keep(self.slam_status), msgs.Status, in_lockstep=False)
+            self.subscribe(ODOMETRY_MAP_TOPIC, self._keep(self.odom_maps), msgs.OccupancyGrid,
+                           latched=True, in_lockstep=False)
         if self.lockstep is not None:
             self.bus.watch_tokens(member_prefix(self.ns) + "**", self._on_member)
         else:
@@ -289,7 +342,18 @@ class ScenarioObserver(Node):
 
     def _on_pose(self, m: msgs.Odometry | msgs.PoseEstimate) -> None:
         with self.lock:
-            self.estimate.append((m.header.stamp, float(m.pose[0]), float(m.pose[1])))
+            self.estimate.append((m.header.stamp, *(float(v) for v in m.pose[:3])))  # type: ignore[arg-type]
+
+    def _on_odometry(self, m: msgs.Odometry) -> None:
+        with self.lock:
+            self.odometry.append((m.header.stamp, *(float(v) for v in m.pose[:3])))  # type: ignore[arg-type]
+
+    def _keep(self, into: list[Any]) -> Any:
+        """A callback that appends each message to `into` (under the lock)."""
+        def keep(m: msgs.Message) -> None:
+            with self.lock:
+                into.append(m)
+        return keep
 
     def _on_localizer(self, m: msgs.Status) -> None:
         with self.lock:
@@ -324,15 +388,18 @@ class ScenarioObserver(Node):
         def during(items: list[Any]) -> list[Any]:
             return sorted((m for m in items if start <= m.header.stamp <= end), key=lambda m: m.header.stamp)
 
+        def rows(items: Sequence[tuple[float, ...]], width: int) -> np.ndarray:
+            arr = np.asarray(sorted(items), dtype=float).reshape(-1, width)
+            return arr[(arr[:, 0] >= start) & (arr[:, 0] <= end)]
+
         with self.lock:
-            truth = np.asarray(sorted(self.truth), dtype=float).reshape(-1, 4)
-            est = np.asarray(sorted(self.estimate), dtype=float).reshape(-1, 3)
+            truth, est, odom = rows(self.truth, 4), rows(self.estimate, 4), rows(self.odometry, 4)
             contacts, maps, paths = during(self.contacts), during(self.maps), during(self.paths)
+            loops, status, odom_maps = during(self.loops), during(self.slam_status), during(self.odom_maps)
             converged = sorted(c for c in self.converged if start <= c[0] <= end)
-        truth = truth[(truth[:, 0] >= start) & (truth[:, 0] <= end)]
-        est = est[(est[:, 0] >= start) & (est[:, 0] <= end)]
         return RunRecord(start, end, truth, est, contacts, maps[-1] if maps else None,
-                         paths[-1].poses.copy() if paths else None, converged)
+                         paths[-1].poses.copy() if paths else None, converged, odom, loops,
+                         status[-1].counters if status else {}, odom_maps[-1] if odom_maps else None)
 
 
 @dataclass
@@ -342,11 +409,25 @@ class RunRecord:
     start: float
     end: float
     truth: np.ndarray  # rows t, x, y, yaw
-    estimate: np.ndarray  # rows t, x, y
+    estimate: np.ndarray  # rows t, x, y, yaw
     contacts: list[msgs.Contacts]
     map: msgs.OccupancyGrid | None
     path: np.ndarray | None
     converged: list[tuple[float, bool, int]] = field(default_factory=list)  # the localizer's reports
+    odometry: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # SLAM runs: state/pose rows
+    loops: list[msgs.LoopClosure] = field(default_factory=list)  # SLAM runs: the closures tried
+    slam_counters: dict[str, float] = field(default_factory=dict)  # the SLAM node's last status
+    odometry_map: msgs.OccupancyGrid | None = None  # the odometry-only mapper's last map
+
+    def loop_scores(self) -> dict[str, int]:
+        """The loop closures tried: accepted, rejected, and the accepted ones false on truth
+        (`trajectory.judge_loop`); a closure whose stamps truth does not cover is unjudged."""
+        verdicts = [(c.accepted, judge_loop(self.truth, c)) for c in self.loops]
+        return {"loops_accepted": sum(a for a, _ in verdicts),
+                "loops_rejected": sum(not a for a, _ in verdicts),
+                "loops_false": sum(a and v is not None and v.false for a, v in verdicts),
+                "loops_rejected_false": sum(not a and v is not None and v.false for a, v in verdicts),
+                "loops_unjudged": sum(v is None for _, v in verdicts)}
 
     def localization(self) -> tuple[float | None, int | None]:
         """When the localizer converged for the last time (s after the start; None if it was
@@ -371,7 +452,7 @@ class RunRecord:
         """Distance from the last estimate to the true position at its stamp (None: none)."""
         if len(self.estimate) == 0 or len(self.truth) == 0:
             return None
-        t, x, y = self.estimate[-1]
+        t, x, y = self.estimate[-1, :3]
         tx, ty = np.interp(t, self.truth[:, 0], self.truth[:, 1]), np.interp(t, self.truth[:, 0], self.truth[:, 2])
         return float(math.hypot(x - tx, y - ty))
 
@@ -418,6 +499,18 @@ def pose_rmse(truth: np.ndarray, estimate: np.ndarray) -> float:
     tx = np.interp(t, truth[:, 0], truth[:, 1])
     ty = np.interp(t, truth[:, 0], truth[:, 2])
     return float(np.sqrt(np.mean((estimate[inside, 1] - tx) ** 2 + (estimate[inside, 2] - ty) ** 2)))
+
+
+def trajectory_scores(truth: np.ndarray, estimate: np.ndarray) -> dict[str, float | None]:
+    """ATE after SE(2) alignment and relative error per metre of an estimate (rows t, x, y,
+    yaw) against truth, rounded, None where undefined (`omnizen.stack.evaluation.trajectory`)."""
+    rpe = relative_error(truth, estimate)
+
+    def num(v: float, digits: int) -> float | None:
+        return round(v, digits) if math.isfinite(v) else None
+
+    return {"ate_m": num(ate_rmse(truth, estimate), 4), "rpe_m_per_m": num(rpe.translation_per_m, 5),
+            "rpe_deg_per_m": num(rpe.rotation_deg_per_m, 4), "pose_rmse_m": num(pose_rmse(truth, estimate), 4)}
 
 
 def map_agreement(world: Any, grid: msgs.OccupancyGrid, free_below: int = 25,
@@ -496,8 +589,33 @@ def load_world_bounds(world_path: Path) -> tuple[float, float, float, float]:
 
 
 def tells_start_pose(opts: ScenarioOptions) -> bool:
-    """Whether the runner sends the world's start pose (navigate localizes globally instead)."""
-    return opts.initial_pose if opts.initial_pose is not None else opts.behaviour != "navigate"
+    """Whether the runner sends the world's start pose (navigate localizes globally instead,
+    except with SLAM, whose map is anchored at the start pose)."""
+    if opts.initial_pose is not None:
+        return opts.initial_pose
+    return opts.behaviour != "navigate" or opts.slam
+
+
+def group_file_of(opts: ScenarioOptions) -> Path:
+    """The group a scenario runs: `group_file`, else configs/<behaviour>.toml, or with `slam`
+    configs/slam_<behaviour>.toml. ConfigError for a behaviour without a SLAM variant."""
+    if opts.group_file:
+        return Path(opts.group_file)
+    if opts.slam and opts.behaviour not in SLAM_BEHAVIOURS:
+        raise ConfigError(f"--slam goes with --behaviour {', '.join(SLAM_BEHAVIOURS)}; not {opts.behaviour}")
+    if opts.odometry_map and not opts.slam:
+        raise ConfigError("the odometry-only map (--odometry-map) goes with --slam")
+    return config_path(f"slam_{opts.behaviour}.toml" if opts.slam else f"{opts.behaviour}.toml")
+
+
+def odometry_mapper(grid: dict[str, Any]) -> NodeConfig:
+    """The odometry-only mapper of a SLAM run: the explore group's mapper, on fusion's pose,
+    publishing on ODOMETRY_MAP_TOPIC, with the grid `grid` (origin_x, origin_y, width, height)."""
+    base = load_group(config_path("explore.toml")).nodes["mapper"]
+    params = {**base.params, **grid, "pose_topic": ODOMETRY_POSE, "map_topic": ODOMETRY_MAP_TOPIC}
+    return NodeConfig(name=ODOMETRY_MAPPER, cls=base.cls, command=None, params=params, restart=base.restart,
+                      max_restarts=base.max_restarts, backoff=base.backoff, required=False, after=["fusion"],
+                      use_sim_time=base.use_sim_time, stop_timeout=base.stop_timeout)
 
 
 def sends_goal(opts: ScenarioOptions) -> bool:
@@ -506,7 +624,9 @@ def sends_goal(opts: ScenarioOptions) -> bool:
 
 
 def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, float, float]) -> GroupConfig:
-    group_file = Path(opts.group_file) if opts.group_file else config_path(f"{opts.behaviour}.toml")
+    """The scenario's group (`group_file_of`) with the run's world, seed, sensors, lockstep
+    and parameters (and, with `odometry_map`, the odometry-only mapper added)."""
+    group_file = group_file_of(opts)
     if not group_file.exists():
         raise ConfigError(f"no group file for behaviour '{opts.behaviour}' ({group_file})")
     start_on = "goal" if sends_goal(opts) else ("initialpose" if tells_start_pose(opts) else "")
@@ -522,23 +642,26 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
     group = load_group(group_file)
     if "map_server" in group.nodes:
         overrides["map_server"] = {"file": opts.map_file, "world": ""} if opts.map_file else {"world": str(world_path)}
-    if "mapper" in group.nodes:
-        xmin, ymin, xmax, ymax = load_world_bounds(world_path)
-        overrides["mapper"] = {"origin_x": xmin - 1.0, "origin_y": ymin - 1.0,
-                               "width": xmax - xmin + 2.0, "height": ymax - ymin + 2.0}
+    xmin, ymin, xmax, ymax = load_world_bounds(world_path)
+    grid = {"origin_x": xmin - 1.0, "origin_y": ymin - 1.0, "width": xmax - xmin + 2.0, "height": ymax - ymin + 2.0}
+    extra = {ODOMETRY_MAPPER: odometry_mapper(grid)} if opts.odometry_map else {}
+    names = [*group.nodes, *extra]
+    for node in MAP_BUILDERS:
+        if node in group.nodes:
+            overrides[node] = dict(grid)
     for node, params in opts.extra_params.items():
-        overrides.setdefault(node, {}).update(params)
+        (extra[node].params if node in extra else overrides.setdefault(node, {})).update(params)
     if opts.in_process and not opts.lockstep:
         raise ConfigError("--in-process runs in lockstep: it cannot free-run")
     if opts.lockstep:
         # Sim time starts once every node of the group and the runner's observer take part.
-        names = [n for n in group.nodes if n != "sim"]
-        overrides["sim"]["lockstep_wait_for"] = [*names, "scenario"]
+        overrides["sim"]["lockstep_wait_for"] = [*(n for n in names if n != "sim"), "scenario"]
         if "planner" in group.nodes:  # RRT* on a fixed iteration count, seeded: the same paths
             overrides["planner"] = {"seed": opts.seed, **overrides.get("planner", {})}
         if "localization" in group.nodes:  # the same particle draws
             overrides["localization"] = {"seed": opts.seed, **overrides.get("localization", {})}
     group = load_group(group_file, overrides)
+    group.nodes.update(extra)
     group.lockstep = opts.lockstep
     group.sensors = "+".join(run_sensors(opts, group))
     return group
@@ -600,6 +723,8 @@ class ScenarioRunner:
         self.goal = goal
         self.transport = transport or TransportConfig.from_env()
         self.group = build_group(opts, self.world_path, self.world.start)
+        # the pose estimate the run is scored on
+        self.estimate_topic = SLAM_POSE if opts.slam else ESTIMATE_TOPIC.get(opts.behaviour, "state/pose")
         if namespace:
             self.group.namespace = namespace
         self.progress = progress
@@ -638,10 +763,9 @@ class ScenarioRunner:
         return ScenarioObserver(self.status_name, self.goal, self.opts.max_sim_time, ns=self.group.namespace,
                                 use_sim_time=True, lockstep=self.group.lockstep,
                                 wait_for=set(self.group.nodes), initial_pose=start,  # type: ignore[arg-type]
-                                goal_frame=GOAL_FRAME.get(b, "map"),
-                                estimate_topic=ESTIMATE_TOPIC.get(b, "state/pose"),
+                                goal_frame=GOAL_FRAME.get(b, "map"), estimate_topic=self.estimate_topic,
                                 localizer_status=LOCALIZER_STATUS if "localization" in self.group.nodes else None,
-                                **kw)
+                                slam=self.opts.slam, **kw)
 
     def _progress(self, obs: ScenarioObserver, wall: float) -> None:
         if self.progress is None:
@@ -762,13 +886,14 @@ class ScenarioRunner:
                                if self.goal else (None, None))
         st = obs.status
         scores = (map_agreement(self.world, run.map)
-                  if run.map is not None and self.opts.behaviour == "explore" else None)
+                  if run.map is not None and (self.opts.behaviour == "explore" or self.opts.slam) else None)
         reached = outcome == "reached" and goal is not None and math.dist(final[:2], goal) <= REACHED_TOLERANCE
         collisions, collision_points = run.collisions()
         min_clearance, min_clearance_at = run.closest_approach()
         localized, breaks = run.localization()
-        if ESTIMATE_TOPIC.get(self.opts.behaviour) == "state/pose_map":  # scored once converged
+        if "localization" in self.group.nodes and self.estimate_topic == "state/pose_map":  # scored once converged
             est = est[est[:, 0] >= run.start + localized] if localized is not None else est[:0]
+        slam, odometry = self._slam_scores(run) if self.opts.slam else (None, None)
         final_error = run.final_error()
         self.truth_xy = truth[:, 1:3]
         self.estimate_xy = est[:, 1:3]
@@ -803,7 +928,21 @@ class ScenarioRunner:
             localization_time_s=None if localized is None else round(localized, 3),
             localization_breaks=breaks,
             pose_error_m=None if final_error is None else round(final_error, 4),
+            slam=slam,
+            odometry=odometry,
         )
+
+    def _slam_scores(self, run: RunRecord) -> tuple[dict[str, Any], dict[str, Any]]:
+        """A SLAM run's `slam` and `odometry` result fields (see the module docstring)."""
+        slam: dict[str, Any] = trajectory_scores(run.truth, run.estimate)
+        del slam["pose_rmse_m"]  # the result's own pose_rmse_m
+        slam.update(run.loop_scores())
+        if "keyframes" in run.slam_counters:
+            slam["keyframes"] = int(run.slam_counters["keyframes"])
+        odometry: dict[str, Any] = trajectory_scores(run.truth, run.odometry)
+        if run.odometry_map is not None:
+            odometry["map_agreement"] = {k: round(v, 4) for k, v in map_agreement(self.world, run.odometry_map).items()}
+        return slam, odometry
 
     def plot(self, result: ScenarioResult, out: str | Path) -> Path:
         """Top-down picture: world, M-line, trajectory (truth and estimate), hit/leave, goal,
@@ -819,7 +958,7 @@ class ScenarioRunner:
         if self.planned_path is not None and len(self.planned_path):
             plot.plot_path(ax, self.planned_path[:, :2])
         if len(self.estimate_xy):
-            label = f"estimate ({ESTIMATE_TOPIC.get(self.opts.behaviour, 'state/pose')})"
+            label = f"estimate ({self.estimate_topic})"
             plot.plot_trajectory(ax, self.estimate_xy, label=label, color="#ff7f0e", lw=1.0, ls="--")
         plot.plot_trajectory(ax, self.truth_xy, label="trajectory (truth)", color="#1f77b4")
         if result.hit_points:

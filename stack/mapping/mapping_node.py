@@ -1,7 +1,7 @@
 """The mapper node: range readings on the fused pose → the occupancy grid on `map`.
 
     sensors/sonar, sensors/ir, sensors/scan  +  state/pose (or state/pose_map)
-        → map   (OccupancyGrid, latched, at `publish_rate` when it changed)
+        → map   (OccupancyGrid, latched, at `publish_rate` when it changed; `map_topic`)
 
 Each reading (each range beam: `Ranges.beam_stamps`) is placed on the pose at its own stamp, interpolated in a short pose history
 (or carried forward from the newest pose by at most `max_pose_lag`; readings outside that
@@ -57,6 +57,8 @@ class MapperNode(Node):
             "clear_footprint", True, "mark the robot's footprint free"
         )
         self.frame = self.declare_param("frame", "map", "frame id of the published map")
+        self.map_topic = self.declare_param(
+            "map_topic", "map", "where the map goes (another topic for a second mapper beside SLAM)")
         if not self.publish_rate > 0 or not self.max_pose_lag > 0:
             raise ConfigError(f"node '{name}': publish_rate and max_pose_lag must be > 0")
         try:
@@ -76,7 +78,7 @@ class MapperNode(Node):
         self.skipped = 0  # readings without a recent enough pose
         self.mismatched = 0  # range messages whose sensor count differs from the robot description
 
-        self.map_pub = self.publisher("map", frame=self.frame)
+        self.map_pub = self.publisher(self.map_topic, msgs.OccupancyGrid, frame=self.frame, latched=True)
         subscribe_pose(self, self.pose_topic, self.on_pose)
         if self.use_sonar:
             self.subscribe("sensors/sonar", lambda m: self.on_ranges("sonar", m))

@@ -7,7 +7,8 @@
     map              ← 1 Hz       OccupancyGrid re-summed from the optimised keyframes (latched)
     state/pose_map   ← `rate`     PoseEstimate: pose in map, covariance, map → odom
     slam/loops                    LoopClosure: every closure tried, accepted or rejected
-    status/<name>    ← 1 Hz       keyframes, matches, loops_accepted, loops_rejected, resets
+    status/<name>    ← 1 Hz       keyframes, matches, loops_accepted, loops_rejected, resets,
+                                  converged (1 once the graph has started: navigate's gate)
 
 The maths is `omnizen.stack.slam.slam.PoseGraphSlam`. No ground truth, GPS or compass is
 read: the graph starts where it is told (or at the odom origin) and corrects odometry with
@@ -152,7 +153,10 @@ class SlamNode(Node):
         s = self.slam
         counters = {"keyframes": float(len(s.keyframes)), "matches": float(s.matches),
                     "loops_accepted": float(s.accepted), "loops_rejected": float(s.rejected),
-                    "odom_resets": float(s.odom_resets), "skipped_readings": float(s.skipped)}
+                    "odom_resets": float(s.odom_resets), "skipped_readings": float(s.skipped),
+                    # the navigate node's gate (localizer_status = "status/slam"): the map pose
+                    # is meaningful once the graph has started
+                    "converged": float(s.started)}
         now = s.pose()
         if now is not None:
             counters["std_xy"] = math.sqrt(max(float(np.linalg.eigvalsh(now[2][:2, :2])[-1]), 0.0))

@@ -68,6 +68,20 @@ def test_mapper_node_maps_scans_on_the_pose_and_publishes_when_changed(probe: Pr
     assert node.skipped == 2
 
 
+def test_a_second_mapper_publishes_its_map_on_its_own_topic(probe: Probe):
+    # beside the SLAM node, the odometry-only mapper of a scenario run (map_topic = map_odom)
+    probe.start(MapperNode, params={"width": 4.0, "height": 3.0, "origin_x": 0.0, "origin_y": 0.0,
+                                    "map_topic": "map_odom"})
+    probe.tick(10.0)
+    on_map = probe.record("map")
+    probe.publish(POSE, _odom(2.0, 1.5, 0.0))
+    probe.tick(11.0)
+    late: list[msgs.OccupancyGrid] = []  # latched: a late subscriber has it too
+    probe.node.subscribe("map_odom", late.append, msgs.OccupancyGrid, latched=True)
+    assert on_map == [] and len(late) == 1
+    assert GridMap.from_msg(late[0]).value_at(2.0, 1.5) <= 25  # the footprint, cleared
+
+
 def test_mapper_node_rejects_bad_parameters():
     with pytest.raises(ConfigError, match="pose_topic"):
         MapperNode(bus=MemoryBus(), params={"pose_topic": "nowhere"})

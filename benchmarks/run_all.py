@@ -14,6 +14,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 TIMEOUT_S = 1800
+# Longer limits for the long ones: bench_slam's full run is 60 explorations (hours).
+TIMEOUTS_S = {"bench_slam": 12 * 3600}
 
 
 def main(argv: list[str]) -> int:
@@ -25,7 +27,8 @@ def main(argv: list[str]) -> int:
         print(f"[{i}/{len(benches)}] {bench.name} ...", flush=True)
         t0 = time.monotonic()
         try:
-            code = subprocess.run([sys.executable, str(bench)], cwd=HERE.parent, timeout=TIMEOUT_S).returncode
+            code = subprocess.run([sys.executable, str(bench)], cwd=HERE.parent,
+                                  timeout=TIMEOUTS_S.get(bench.stem, TIMEOUT_S)).returncode
         except subprocess.TimeoutExpired:
             code = -1
         elapsed = time.monotonic() - t0

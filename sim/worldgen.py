@@ -47,6 +47,8 @@ CORRIDOR_WIDTHS = (0.8, 0.9)  # m, clear width of a corridor
 CLOSED_WIDTHS = (0.3, 0.45)  # m: an opening narrower than the 0.5 m chassis
 MLINE_CLEAR = 0.5  # m between the M-line's crossing and the nearest jamb of an opening
 LOOP_CORRIDOR_WIDTHS = (1.2, 1.6)  # m, clear width of the corridors round a loops world's blocks
+OFFICE_DOOR_WIDTHS = (1.0, 1.2)  # m: 0.8-1.0 m doors, narrowed in the map by the sonar cones, boxed the explorer in
+OFFICE_WALL_THICKNESS = 0.1  # m: an office wall's end (a door jamb, a corner) is seen, 5 cm ones hardly
 PILLAR_RADIUS = 0.1  # m, the pillars along a loops world's outer walls
 PILLAR_SPACING = (1.5, 2.5)  # m between pillars along a wall
 
@@ -231,17 +233,20 @@ def loops_world(seed: int, blocks: int = 1, offices: bool = False, name: str | N
     round them (1.2–1.6 m wide, `LOOP_CORRIDOR_WIDTHS`) form `blocks` independent cycles: a
     SLAM test bed, where the robot comes back to places it mapped long before.
 
-    Blocks are 3.5–5.5 m long (2.5–3.5 m for offices) and 2.5–3.5 m deep. `offices`: each
-    block is a hollow office of four walls with one door 0.8–1.0 m wide (`DOOR_WIDTHS`) in
+    Blocks are 3.5–5.5 m long (3.0–4.0 m when there are several, 2.5–3.5 m for offices) and
+    2.5–3.5 m deep. `offices`: each
+    block is a hollow office of four walls (`OFFICE_WALL_THICKNESS`) with one door 1.0–1.2 m wide (`OFFICE_DOOR_WIDTHS`) in
     a random side, at least 0.4 m from its corners. Pillars (`PILLAR_RADIUS`) stand against
     the outer walls every 1.5–2.5 m, leaving at least 1.0 m clear: a sonar meeting a long wall
     obliquely hears nothing, a round pillar echoes from any side, so the corridors are
-    mapped (and scans matched) with the robot's own sensors too. Start in the lower-left
-    corner facing +x, goal in the upper-right corner."""
+    mapped (and scans matched) with the robot's own sensors too. (Pillars at the blocks'
+    corners were tried: the sonar cones smear them across the corridor in the map, and the
+    explorer stopped at 42 % of the loop.) Start in the lower-left corner facing +x, goal in
+    the upper-right corner."""
     if blocks < 1:
         raise ConfigError(f"loops_world: blocks = {blocks}: expected at least 1")
     rng = np.random.default_rng([seed, blocks, int(offices), 4])
-    length = (2.5, 3.5) if offices else (3.5, 5.5)
+    length = (2.5, 3.5) if offices else ((3.5, 5.5) if blocks == 1 else (3.0, 4.0))
     xs = [_width(rng, LOOP_CORRIDOR_WIDTHS)]
     sizes = []
     for _ in range(blocks):
@@ -258,11 +263,11 @@ def loops_world(seed: int, blocks: int = 1, offices: bool = False, name: str | N
         if offices:
             side = ("south", "north", "west", "east")[int(rng.integers(4))]
             span = (x0, x1) if side in ("south", "north") else (y0, y1)
-            door_w = _width(rng, DOOR_WIDTHS)
+            door_w = _width(rng, OFFICE_DOOR_WIDTHS)
             low = _snap(float(rng.uniform(span[0] + 0.4, span[1] - 0.4 - door_w)))
-            walls += _office_walls(x0, y0, x1, y1, side, (low, _snap(low + door_w)))
+            walls += _office_walls(x0, y0, x1, y1, side, (low, _snap(low + door_w)), OFFICE_WALL_THICKNESS)
         else:
-            boxes.append(Box((0.5 * (x0 + x1), 0.5 * (y0 + y1)), (size, depth)))
+            boxes.append(Box((round(0.5 * (x0 + x1), 6), round(0.5 * (y0 + y1), 6)), (size, depth)))
         x = round(x1 + gap, 6)
     kind = "office" if offices else "loop"
     return World(name=name or f"{kind}{blocks}_seed{seed}", size=(width, height), start=(0.6, 0.6, 0.0),

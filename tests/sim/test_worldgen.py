@@ -20,6 +20,8 @@ from omnizen.sim.worldgen import (
     FAMILIES,
     LOOP_CORRIDOR_WIDTHS,
     MLINE_CLEAR,
+    OFFICE_DOOR_WIDTHS,
+    PILLAR_RADIUS,
     benchmark_worlds,
     corridor_world,
     cycles,
@@ -35,7 +37,7 @@ from omnizen.stack.core.robot import config_path
 from omnizen.stack.evaluation.scenario import reference_path
 from omnizen.stack.runtime.errors import ConfigError
 
-NEW_SHIPPED = ("two_rooms", "three_rooms", "corridor", "clutter", "floorplan", "loop", "office")
+NEW_SHIPPED = ("two_rooms", "three_rooms", "corridor", "clutter", "floorplan", "loop", "loops")
 
 
 def doors(world: World) -> list[tuple[float, float, float]]:
@@ -201,12 +203,12 @@ def test_loops_worlds_have_one_cycle_per_block_and_wide_corridors(blocks: int, o
     assert world == loops_world(seed, blocks, offices)  # seeded
     assert start_is_free(world) and reachable(world)
     assert cycles(world) == blocks
-    # every corridor is about LOOP_CORRIDOR_WIDTHS[0] wide or more: a disc 10 cm narrower goes all round
-    assert cycles(world, radius=0.5 * LOOP_CORRIDOR_WIDTHS[0] - 0.05, resolution=0.025) == blocks
+    # every corridor is LOOP_CORRIDOR_WIDTHS[0] wide or more, less a pillar: a 0.95 m disc goes all round
+    assert cycles(world, radius=0.5 * (LOOP_CORRIDOR_WIDTHS[0] - 2 * PILLAR_RADIUS) - 0.025, resolution=0.025) == blocks
     if offices:
         doors = office_doors(world)
         assert len(doors) == blocks
-        assert all(DOOR_WIDTHS[0] - 1e-6 <= w <= DOOR_WIDTHS[1] + 1e-6 for w in doors), doors
+        assert all(OFFICE_DOOR_WIDTHS[0] - 1e-6 <= w <= OFFICE_DOOR_WIDTHS[1] + 1e-6 for w in doors), doors
         # inside each office: through its door
         occ = world.occupancy(0.02).inflated(0.39)
         xs = sorted({w.start[0] for w in world.walls if w.start[0] == w.end[0]})
@@ -217,7 +219,7 @@ def test_loops_worlds_have_one_cycle_per_block_and_wide_corridors(blocks: int, o
 
 
 def test_shipped_loop_worlds_match_their_generator_commands() -> None:
-    for name, family, seed, blocks in (("loop", "loop", 0, 1), ("office", "office", 0, 2)):
+    for name, family, seed, blocks in (("loop", "loop", 0, 1), ("loops", "loops", 0, 2)):
         shipped, fresh = load_world(name), generate(family, seed)
         assert (shipped.walls, shipped.boxes, shipped.start, shipped.goal, shipped.size) == (
             fresh.walls, fresh.boxes, fresh.start, fresh.goal, fresh.size), name

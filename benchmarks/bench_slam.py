@@ -15,7 +15,7 @@ seed × robot × sensor set it reports, from the scenario result:
   (off by > 0.2 m or > 10°: `trajectory.judge_loop`);
 - sim and wall time (real-time factor of the whole in-process group), collisions.
 "SLAM better" in a run: lower ATE than odometry *and* a map score (free_centre −
-false_obstacles) at least the odometry map's.
+false_obstacles) at least the odometry map's; both parts are reported.
 
 Robots: `nominal`, and `wheel1.015` (the simulated wheels 1.5 % larger than robot.toml says:
 `-p sim.wheel_radius_scale=1.015`; the stack keeps robot.toml's). Sensors: `robot` (encoders,
@@ -46,7 +46,7 @@ from typing import Any
 from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioResult, ScenarioRunner
 
 RESULTS = Path(__file__).resolve().parent / "results"
-WORLDS = ("room", "maze", "obstacles", "loop", "office")
+WORLDS = ("room", "maze", "obstacles", "loop", "loops")
 SEEDS = (0, 1, 2)
 SENSORS = ("robot", "robot+lidar")
 ROBOTS = {"nominal": 1.0, "wheel1.015": 1.015}  # name -> simulated wheel radius / robot.toml's
@@ -94,7 +94,8 @@ def row_of(res: ScenarioResult, world: str, robot: str, sensors: str) -> dict[st
         "loops_false": slam.get("loops_false", 0), "loops_rejected_false": slam.get("loops_rejected_false", 0),
         "keyframes": slam.get("keyframes"),
     }
-    row["slam_better"] = better(row["slam"], row["odometry"])
+    row["ate_better"], row["map_better"] = better(row["slam"], row["odometry"])
+    row["slam_better"] = row["ate_better"] and row["map_better"]
     return row
 
 
@@ -105,12 +106,11 @@ def map_score(m: dict[str, Any]) -> float | None:
     return float(m["free_centre"]) - float(m["false_obstacles"])
 
 
-def better(slam: dict[str, Any], odom: dict[str, Any]) -> bool:
-    """SLAM better than odometry-only: a lower ATE and a map score at least as good."""
-    if slam["ate_m"] is None or odom["ate_m"] is None:
-        return False
+def better(slam: dict[str, Any], odom: dict[str, Any]) -> tuple[bool, bool]:
+    """(SLAM's ATE lower than odometry's, SLAM's map score at least the odometry map's)."""
+    ate = slam["ate_m"] is not None and odom["ate_m"] is not None and slam["ate_m"] < odom["ate_m"]
     s, o = map_score(slam), map_score(odom)
-    return slam["ate_m"] < odom["ate_m"] and s is not None and (o is None or s >= o)
+    return ate, s is not None and (o is None or s >= o)
 
 
 def median(rows: list[dict[str, Any]], side: str, key: str) -> float | None:
@@ -135,7 +135,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
                 "slam": {k: median(g, "slam", k) for k in ("ate_m", "rpe_m_per_m", "rpe_deg_per_m", *MAP_KEYS)},
                 "odometry": {k: median(g, "odometry", k) for k in ("ate_m", "rpe_m_per_m", "rpe_deg_per_m",
                                                                      *MAP_KEYS)},
-                "slam_better": sum(r["slam_better"] for r in g), "collisions": sum(r["collisions"] for r in g),
+                "slam_better": sum(r["slam_better"] for r in g), "ate_better": sum(r["ate_better"] for r in g),
+                "map_better": sum(r["map_better"] for r in g), "collisions": sum(r["collisions"] for r in g),
                 "runs_with_collisions": sum(r["collisions"] > 0 for r in g),
                 "loops_accepted": sum(r["loops_accepted"] for r in g),
                 "loops_rejected": sum(r["loops_rejected"] for r in g),
@@ -191,8 +192,8 @@ def markdown(rows: list[dict[str, Any]], summary: dict[str, Any], meta: dict[str
         "## Medians",
         "",
         "| sensors | robot | runs | explored | ATE m SLAM / odom | RPE m/m SLAM / odom | RPE deg/m SLAM / odom | "
-        "free_centre SLAM / odom | false_obstacles SLAM / odom | walls SLAM / odom | SLAM better | collisions "
-        "(runs) | loops acc / rej / false | RTF |",
+        "free_centre SLAM / odom | false_obstacles SLAM / odom | walls SLAM / odom | SLAM better (ATE, map) | "
+        "collisions (runs) | loops acc / rej / false | RTF |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for sensors, s in summary.items():
@@ -203,7 +204,8 @@ def markdown(rows: list[dict[str, Any]], summary: dict[str, Any], meta: dict[str
                 f"{_f(sl['rpe_m_per_m'], 4)} / {_f(od['rpe_m_per_m'], 4)} | {_f(sl['rpe_deg_per_m'], 2)} / "
                 f"{_f(od['rpe_deg_per_m'], 2)} | {_f(sl['free_centre'])} / {_f(od['free_centre'])} | "
                 f"{_f(sl['false_obstacles'], 4)} / {_f(od['false_obstacles'], 4)} | {_f(sl['walls'])} / "
-                f"{_f(od['walls'])} | {st['slam_better']}/{st['runs']} | {st['collisions']} "
+                f"{_f(od['walls'])} | {st['slam_better']}/{st['runs']} ({st['ate_better']}, {st['map_better']}) | "
+                f"{st['collisions']} "
                 f"({st['runs_with_collisions']}) | {st['loops_accepted']} / {st['loops_rejected']} / "
                 f"{st['loops_false']} | {st['rtf_median']:.2f} |")
     lines += [
@@ -212,7 +214,7 @@ def markdown(rows: list[dict[str, Any]], summary: dict[str, Any], meta: dict[str
         "",
         "| world | seed | robot | sensors | outcome | sim s | wall s | RTF | driven m | collisions | ATE m SLAM / odom "
         "| RPE m/m SLAM / odom | RPE deg/m SLAM / odom | free_centre SLAM / odom | false_obstacles SLAM / odom | "
-        "walls SLAM / odom | loops acc / rej / false | keyframes | SLAM better |",
+        "walls SLAM / odom | loops acc / rej / false | keyframes | SLAM better (ATE, map) |",
         "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- "
         "| --- |",
     ]
@@ -225,7 +227,8 @@ def markdown(rows: list[dict[str, Any]], summary: dict[str, Any], meta: dict[str
             f"{_f(sl['rpe_deg_per_m'], 2)} / {_f(od['rpe_deg_per_m'], 2)} | {_f(sl['free_centre'])} / "
             f"{_f(od['free_centre'])} | {_f(sl['false_obstacles'], 4)} / {_f(od['false_obstacles'], 4)} | "
             f"{_f(sl['walls'])} / {_f(od['walls'])} | {r['loops_accepted']} / {r['loops_rejected']} / "
-            f"{r['loops_false']} | {_f(r['keyframes'])} | {'yes' if r['slam_better'] else 'no'} |")
+            f"{r['loops_false']} | {_f(r['keyframes'])} | {'yes' if r['slam_better'] else 'no'} "
+            f"({'yes' if r['ate_better'] else 'no'}, {'yes' if r['map_better'] else 'no'}) |")
     return "\n".join(lines) + "\n"
 
 

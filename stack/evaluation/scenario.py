@@ -897,6 +897,7 @@ class ScenarioRunner:
         final_error = run.final_error()
         self.truth_xy = truth[:, 1:3]
         self.estimate_xy = est[:, 1:3]
+        self.odometry_xy = run.odometry[:, 1:3]  # SLAM runs: fusion's odometry beside the SLAM pose
         self.planned_path = run.path
         return ScenarioResult(
             world=self.world.name,
@@ -945,8 +946,8 @@ class ScenarioRunner:
         return slam, odometry
 
     def plot(self, result: ScenarioResult, out: str | Path) -> Path:
-        """Top-down picture: world, M-line, trajectory (truth and estimate), hit/leave, goal,
-        collisions and the closest approach."""
+        """Top-down picture: world, M-line, trajectory (truth, the estimate, and in SLAM runs the
+        odometry), hit/leave, goal, collisions and the closest approach."""
         import matplotlib.pyplot as plt
 
         from omnizen.sim import plot
@@ -960,6 +961,9 @@ class ScenarioRunner:
         if len(self.estimate_xy):
             label = f"estimate ({self.estimate_topic})"
             plot.plot_trajectory(ax, self.estimate_xy, label=label, color="#ff7f0e", lw=1.0, ls="--")
+        if len(self.odometry_xy):
+            plot.plot_trajectory(ax, self.odometry_xy, label=f"odometry ({ODOMETRY_POSE})", color="#7f7f7f",
+                                 lw=0.8, ls=":")
         plot.plot_trajectory(ax, self.truth_xy, label="trajectory (truth)", color="#1f77b4")
         if result.hit_points:
             plot.plot_points(ax, result.hit_points, "hit")

@@ -65,10 +65,10 @@ def run_key(world: str, seed: int, robot: str, sensors: str) -> str:
     return f"{world}/{seed}/{robot}/{sensors}"
 
 
-def run_one(world: str, seed: int, robot: str, sensors: str) -> dict[str, Any]:
+def run_one(world: str, seed: int, robot: str, sensors: str, max_sim_time: float = MAX_SIM_TIME) -> dict[str, Any]:
     """One SLAM exploration with the odometry-only map beside it, as a result row."""
     opts = ScenarioOptions(world=world, behaviour="explore", seed=seed, sensors=sensors, in_process=True,
-                           slam=True, odometry_map=True, max_sim_time=MAX_SIM_TIME, wall_timeout=WALL_TIMEOUT,
+                           slam=True, odometry_map=True, max_sim_time=max_sim_time, wall_timeout=WALL_TIMEOUT,
                            extra_params={"sim": {"wheel_radius_scale": ROBOTS[robot]}})
     with open(os.devnull, "w") as quiet:
         res = ScenarioRunner(opts, log=quiet).run()
@@ -249,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sensors", default=",".join(SENSORS), help="default %(default)s")
     ap.add_argument("--robots", default=",".join(ROBOTS), help="default %(default)s")
     ap.add_argument("--resume", action="store_true", help="keep the runs already in the results file")
+    ap.add_argument("--max-sim-time", type=float, default=MAX_SIM_TIME, help="s per run (default %(default)s)")
+    ap.add_argument("--name", default="", help="results file stem for a narrowed selection (default slam_partial)")
     args = ap.parse_args(argv)
     if args.quick:
         worlds, seeds, robots, sensors = QUICK["worlds"], QUICK["seeds"], QUICK["robots"], QUICK["sensors"]
@@ -257,8 +259,11 @@ def main(argv: list[str] | None = None) -> int:
         seeds = tuple(int(s) for s in _names(args.seeds, None, "seeds"))
         sensors = _names(args.sensors, SENSORS, "sensors")
         robots = _names(args.robots, tuple(ROBOTS), "robots")
-    full = (worlds, seeds, robots, sensors) == (WORLDS, SEEDS, tuple(ROBOTS), SENSORS)
-    name = "slam" if full else ("slam_quick" if args.quick else "slam_partial")
+    full = (worlds, seeds, robots, sensors) == (WORLDS, SEEDS, tuple(ROBOTS), SENSORS) \
+        and args.max_sim_time == MAX_SIM_TIME
+    name = "slam" if full else ("slam_quick" if args.quick else (args.name or "slam_partial"))
+    if name == "slam" and not full:
+        raise SystemExit("--name slam is for the full run only")
     json_path, md_path = RESULTS / f"{name}.json", RESULTS / f"{name}.md"
     plan = [(w, s, r, z) for z in sensors for r in robots for w in worlds for s in seeds]
     rows: list[dict[str, Any]] = []
@@ -284,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     todo = [p for p in plan if run_key(*p) not in done]
     for i, (world, seed, robot, sens) in enumerate(todo, 1):
         print(f"[{i}/{len(todo)}] {world} seed {seed} {robot} {sens} ...", flush=True)
-        row = run_one(world, seed, robot, sens)
+        row = run_one(world, seed, robot, sens, args.max_sim_time)
         rows.append(row)
         sl, od = row["slam"], row["odometry"]
         print(f"[{i}/{len(todo)}] {world} seed {seed} {robot} {sens}: {row['outcome']} {row['sim_time_s']:.0f} s sim "

@@ -940,6 +940,9 @@ class ScenarioRunner:
         slam.update(run.loop_scores())
         if "keyframes" in run.slam_counters:
             slam["keyframes"] = int(run.slam_counters["keyframes"])
+        for key in ("compute_s", "realtime_factor"):  # the SLAM node's own CPU budget
+            if key in run.slam_counters:
+                slam[key] = round(float(run.slam_counters[key]), 2)
         odometry: dict[str, Any] = trajectory_scores(run.truth, run.odometry)
         if run.odometry_map is not None:
             odometry["map_agreement"] = {k: round(v, 4) for k, v in map_agreement(self.world, run.odometry_map).items()}

@@ -18,6 +18,8 @@ what the range sensors see.
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
@@ -70,17 +72,29 @@ class SlamNode(Node):
         self.pose_pub = self.publisher("state/pose_map", frame="map")
         self.loop_pub = self.publisher("slam/loops", frame="map")
         self.status_pub = self.publisher(f"status/{name}", msgs.Status)
-        self.subscribe(odom_topic, self.on_odom, msgs.Odometry)
+        self.compute_s = 0.0  # CPU seconds spent in this node's callbacks (its real-time budget)
+        self._first_stamp: float | None = None
+        self.subscribe(odom_topic, self._timed(self.on_odom), msgs.Odometry)
         self.subscribe("initialpose", self.on_initialpose, msgs.PoseEstimate)
         if "sonar" in fitted:
-            self.subscribe("sensors/sonar", lambda m: self.on_ring("sonar", m))
+            self.subscribe("sensors/sonar", self._timed(lambda m: self.on_ring("sonar", m)))
         if "ir" in fitted:
-            self.subscribe("sensors/ir", lambda m: self.on_ring("ir", m))
+            self.subscribe("sensors/ir", self._timed(lambda m: self.on_ring("ir", m)))
         if "lidar" in fitted:
-            self.subscribe("sensors/scan", self.on_scan)
-        self.timer(1.0 / self.rate, self.on_tick)
-        self.timer(1.0 / self.publish_rate, self.on_publish)
+            self.subscribe("sensors/scan", self._timed(self.on_scan))
+        self.timer(1.0 / self.rate, self._timed(self.on_tick))
+        self.timer(1.0 / self.publish_rate, self._timed(self.on_publish))
         self.timer(1.0, self.on_status)
+
+    def _timed(self, callback: Callable[..., None]) -> Callable[..., None]:
+        """`callback`, with the CPU time it takes added to `compute_s`."""
+        def run(*args: object) -> None:
+            start = time.thread_time()
+            try:
+                callback(*args)
+            finally:
+                self.compute_s += time.thread_time() - start
+        return run
 
     # -- inputs ----------------------------------------------------------------------------
     def on_initialpose(self, msg: msgs.PoseEstimate) -> None:
@@ -98,6 +112,8 @@ class SlamNode(Node):
                       yaw=float(pose[2]))
 
     def on_odom(self, msg: msgs.Odometry) -> None:
+        if self._first_stamp is None:
+            self._first_stamp = msg.header.stamp
         self.slam.add_odometry(msg.header.stamp, msg.pose)
         if len(self.slam.loops) > self._loops_sent:
             self._send_loops()
@@ -158,6 +174,10 @@ class SlamNode(Node):
                     # the navigate node's gate (localizer_status = "status/slam"): the map pose
                     # is meaningful once the graph has started
                     "converged": float(s.started)}
+        counters["compute_s"] = self.compute_s
+        if self._first_stamp is not None and self.compute_s > 0:
+            # sim (or wall) seconds of odometry handled per CPU second of this node
+            counters["realtime_factor"] = (s.history.latest_stamp - self._first_stamp) / self.compute_s
         now = s.pose()
         if now is not None:
             counters["std_xy"] = math.sqrt(max(float(np.linalg.eigvalsh(now[2][:2, :2])[-1]), 0.0))

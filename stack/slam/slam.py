@@ -4,8 +4,8 @@
     readings ──► the keyframe's beams and patch (see `keyframes`)
     new keyframe k:
       1. odometry factor k-1 → k (noise grows with the motion);
-      2. scan match of k's beams on the map of the last `match_chain` m of keyframes: a
-         second k-1 → k factor, when the match fits (front end);
+      2. scan-to-map match of k's beams (`match_sensors`) round the odometry guess: a
+         factor from the nearest older keyframe, when the match fits (front end);
       3. every `loop_every` keyframes, a loop-closure search: the beams of the last
          `loop_scan_travel` m matched on the map of an older visit near the estimate, in a
          wide window; accepted only if it fits, is unambiguous (small covariance), not on
@@ -77,9 +77,9 @@ class SlamConfig:
     odom_sigma_yaw_per_rad: float = 0.025
     odom_sigma_yaw_per_m: float = math.radians(1.0)  # rad per m driven
     start_sigma: tuple[float, float, float] = (0.02, 0.02, 0.02)  # m, m, rad: the start pose
-    # Front end: each keyframe matched on the map of the recent keyframes.
+    # Front end: each keyframe matched on the map so far.
     scan_match: bool = param(True, "match each keyframe on the map (the node's default: only with a lidar)")
-    match_chain: float = param(3.0, "m of travel of the keyframes a new keyframe is matched on")
+    match_sensors: str = param("ir,scan", "sensor kinds (sonar, ir, scan) whose beams the scan-to-map match uses")
     match_window: SearchWindow = field(default_factory=lambda: SearchWindow(
         xy=0.1, yaw=math.radians(4.0), xy_step=0.05, yaw_step=math.radians(1.0)))
     match_min_hits: int = 10
@@ -103,6 +103,8 @@ class SlamConfig:
     loop_max_std_xy: float = param(0.06, "m, largest position σ of a loop-closure match")
     loop_max_std_yaw: float = math.radians(2.0)  # rad
     loop_gate: float = CHI2_3DOF_999
+    loop_agree_xy: float = 0.10  # m: two closures agree when their corrections differ less...
+    loop_agree_yaw: float = math.radians(4.0)  # rad: ...than this
     loop_iterations: int = 3  # iSAM2 updates after a closure
     max_beams: int = param(80, "beams per sensor kind and keyframe used in matching")
     fit_distance: float = 0.1  # m: an echo this close to a mapped obstacle fits
@@ -148,7 +150,6 @@ class PoseGraphSlam:
         self.config = config or SlamConfig()
         self.history = PoseHistory(horizon=3.0, max_extrapolation=0.25)
         self.map = KeyframeMap(self.config.grid)
-        self.recent = KeyframeMap(self.config.grid)  # the last `match_chain` m of keyframes
         self.loops: list[LoopAttempt] = []
         self.map_version = 0  # bumped whenever the map changes
         self.skipped = 0  # readings without odometry at their stamp
@@ -169,8 +170,6 @@ class PoseGraphSlam:
         self.pending: list[tuple[float, Reading]] = []  # readings with their time, awaiting a keyframe
         self._pending_beams: list[tuple[str, FloatArray, Beams]] = []  # their beams, by kind
         self.map.clear()
-        self.recent.clear()
-        self._in_recent: dict[int, FloatArray] = {}  # keyframe -> the pose its patch went in at
         self.map_version += 1
         self.accepted = self.rejected = 0
         self._source_to_u = np.zeros(3)  # T_u_source: continuous odometry from the source's
@@ -182,6 +181,9 @@ class PoseGraphSlam:
         self._travel = 0.0
         self._since_loop_search = 0
         self._since_rebuild = 0
+        # A closure that passed every test waits for the next one to agree (two independent
+        # matches asking for the same correction) before either goes in the graph.
+        self._pending_loop: tuple[LoopAttempt, FloatArray] | None = None
         self.history.clear()
 
     @property
@@ -315,7 +317,7 @@ class PoseGraphSlam:
         readings = self._take_readings(kf)
         self.graph.add_between(prev.key, key, step, self._odom_cov(step))
         if cfg.scan_match:
-            m = self._match_recent(kf, guess)
+            m = self._match_map(kf, guess)
             if m is not None:
                 # The match places kf on the map, which the older keyframes made: tie it to
                 # the nearest of them (Karto's "closest scan"), so the map's anchoring is kept
@@ -341,24 +343,7 @@ class PoseGraphSlam:
             self.map.rebuild([k.patch for k in self.keyframes], self.poses)
         else:
             self.map.add(kf.patch, self.poses[key])
-        self._update_recent(kf, rebuild=closed)
         self.map_version += 1
-
-    def _update_recent(self, kf: Keyframe, rebuild: bool) -> None:
-        """Keep `recent` the map of the keyframes within `match_chain` m of travel of `kf`."""
-        if rebuild:
-            self.recent.clear()
-            self._in_recent.clear()
-        for key in [k for k in self._in_recent if kf.travel - self.keyframes[k].travel > self.config.match_chain]:
-            patch = self.keyframes[key].patch
-            if patch is not None:
-                self.recent.add(patch, self._in_recent.pop(key), sign=-1.0)
-        for k in reversed(self.keyframes):
-            if kf.travel - k.travel > self.config.match_chain:
-                break
-            if k.key not in self._in_recent and k.patch is not None:
-                self.recent.add(k.patch, self.poses[k.key])
-                self._in_recent[k.key] = self.poses[k.key].copy()
 
     def _odom_cov(self, step: FloatArray) -> FloatArray:
         cfg = self.config
@@ -379,9 +364,12 @@ class PoseGraphSlam:
                 local.add(patch, self.poses[k])
         return _field(local.to_gridmap())
 
-    def _match_recent(self, kf: Keyframe, guess: FloatArray) -> Match | None:
+    def _match_map(self, kf: Keyframe, guess: FloatArray) -> Match | None:
         cfg = self.config
-        beams = list(kf.beams.values())
+        kinds = self.config.match_sensors.split(",")
+        beams = [b for kind, b in kf.beams.items() if kind in kinds]
+        if not beams:
+            return None
         field_ = _field(self.map.crop(guess, self._radius(beams)))
         reason = ""
         m = None
@@ -433,17 +421,42 @@ class PoseGraphSlam:
         floor = np.diag([cfg.loop_min_sigma_xy**2] * 2 + [cfg.loop_min_sigma_yaw**2])
         rel_cov = _rotate_cov(m.covariance, m.pose[2]) + floor
         attempt = LoopAttempt(kf.key, candidate.key, kf.stamp, candidate.stamp, rel, rel_cov, m.fit,
-                              reason == "", reason or "accepted")
-        self.loops.append(attempt)
+                              False, reason)
+        # The correction the closure asks for, in the map frame: it must agree with another.
+        correction = compose(m.pose, inverse_pose(pose))
+        pending = self._pending_loop
         if reason:
-            self.rejected += 1
+            if pending is not None and kf.key - pending[0].current > 2 * cfg.loop_every:
+                self._settle(pending[0], "not confirmed by a second closure")
+                self._pending_loop = None
+            self._settle(attempt, reason)
             return False
-        self.accepted += 1
-        scale = self.graph.whitened_residual(candidate.key, kf.key, rel, rel_cov)
-        self.graph.add_between(candidate.key, kf.key, rel, rel_cov, robust_scale=scale)
+        if pending is None or kf.key - pending[0].current > 2 * cfg.loop_every:
+            if pending is not None:
+                self._settle(pending[0], "not confirmed by a second closure")
+            self._pending_loop = (attempt, correction)
+            return False
+        d = relative(pending[1], correction)
+        if math.hypot(d[0], d[1]) > cfg.loop_agree_xy or abs(d[2]) > cfg.loop_agree_yaw:
+            self._settle(pending[0], "a second closure disagrees")
+            self._pending_loop = (attempt, correction)
+            return False
+        self._pending_loop = None
+        for a in (pending[0], attempt):
+            self._settle(a, "")
+            scale = self.graph.whitened_residual(a.match, a.current, a.relative, a.covariance)
+            self.graph.add_between(a.match, a.current, a.relative, a.covariance, robust_scale=scale)
         self.graph.optimise(cfg.loop_iterations)
         self._graph_changed()
         return True
+
+    def _settle(self, attempt: LoopAttempt, reason: str) -> None:
+        """Record a closure's verdict: accepted ("") or rejected for `reason`."""
+        self.loops.append(replace(attempt, accepted=not reason, reason=reason or "accepted"))
+        if reason:
+            self.rejected += 1
+        else:
+            self.accepted += 1
 
     def _loop_window(self, cov_k: FloatArray, other: int) -> SearchWindow:
         """The loop search window: the configured one, widened to 3 σ of how far the two

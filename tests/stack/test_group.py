@@ -123,7 +123,8 @@ def test_every_shipped_group_runs_on_the_hardware_driver() -> None:
     from omnizen.stack.core.robot import config_path
     from omnizen.stack.runtime.group import load_group as load
 
-    for name in ("bug2", "wallfollow", "plan", "explore", "navigate"):
+    for name in ("bug2", "wallfollow", "plan", "explore", "navigate", "slam", "slam_explore", "slam_plan",
+                 "slam_navigate"):
         sim, hw = load(config_path(f"{name}.toml")), load(config_path(f"hardware/{name}.toml"))
         assert set(hw.nodes) == set(sim.nodes) - {"sim"} | {"driver"}, name
         assert not hw.use_sim_time and sim.use_sim_time

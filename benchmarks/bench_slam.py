@@ -38,6 +38,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -59,6 +60,14 @@ TARGETS: dict[str, tuple[tuple[str, str, float], ...]] = {
     "robot": (("ate_m", "<=", 0.10), ("free_centre", ">=", 0.90), ("false_obstacles", "<=", 0.02)),
 }
 MAP_KEYS = ("free_centre", "false_obstacles", "walls")
+
+
+def commit() -> str:
+    """The checkout's commit (and "+dirty" with uncommitted changes): what the numbers are of."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], cwd=RESULTS.parent, capture_output=True, text=True).stdout.strip()
+    head = git("rev-parse", "--short", "HEAD") or "unknown"
+    return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no") else "")
 
 
 def run_key(world: str, seed: int, robot: str, sensors: str) -> str:
@@ -170,7 +179,7 @@ def markdown(rows: list[dict[str, Any]], summary: dict[str, Any], meta: dict[str
     lines = [
         "# SLAM benchmark: exploration on the SLAM map and pose, against truth",
         "",
-        f"`{meta['command']}` on {meta['machine']}; {meta['runs']} runs"
+        f"`{meta['command']}` at commit {meta.get('commit', '?')} on {meta['machine']}; {meta['runs']} runs"
         f"{'' if meta['complete'] else ' (incomplete: the run is still going or was stopped)'}, "
         f"{meta['wall_s']:.0f} s wall, load average {meta['load_start']:.1f} at the start, "
         f"{meta['load_end']:.1f} at the end (2 cores, shared). See the script's docstring for the method.",
@@ -274,7 +283,8 @@ def main(argv: list[str] | None = None) -> int:
     command = "benchmarks/bench_slam.py" + ("" if full else " " + " ".join(a for a in (argv or sys.argv[1:])
                                                                               if a != "--resume"))
     meta: dict[str, Any] = {"command": command.strip(), "machine": f"{platform.machine()}, Python "
-                            f"{platform.python_version()}, {os.cpu_count()} CPUs", "load_start": os.getloadavg()[0]}
+                            f"{platform.python_version()}, {os.cpu_count()} CPUs", "load_start": os.getloadavg()[0],
+                            "commit": commit()}
     t0 = time.monotonic()
     RESULTS.mkdir(parents=True, exist_ok=True)
 
@@ -290,6 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, (world, seed, robot, sens) in enumerate(todo, 1):
         print(f"[{i}/{len(todo)}] {world} seed {seed} {robot} {sens} ...", flush=True)
         row = run_one(world, seed, robot, sens, args.max_sim_time)
+        row["commit"] = meta["commit"]
         rows.append(row)
         sl, od = row["slam"], row["odometry"]
         print(f"[{i}/{len(todo)}] {world} seed {seed} {robot} {sens}: {row['outcome']} {row['sim_time_s']:.0f} s sim "

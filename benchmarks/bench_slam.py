@@ -176,12 +176,15 @@ def _f(v: Any, digits: int = 3) -> str:
 
 
 def markdown(rows: list[dict[str, Any]], summary: dict[str, Any], meta: dict[str, Any]) -> str:
+    sessions = f" in {meta['sessions']} sessions (--resume)" if meta.get("sessions", 1) > 1 else ""
     lines = [
         "# SLAM benchmark: exploration on the SLAM map and pose, against truth",
         "",
         f"`{meta['command']}` at commit {meta.get('commit', '?')} on {meta['machine']}; {meta['runs']} runs"
         f"{'' if meta['complete'] else ' (incomplete: the run is still going or was stopped)'}, "
-        f"{meta['wall_s']:.0f} s wall, load average {meta['load_start']:.1f} at the start, "
+        f"{meta['wall_s']:.0f} s wall{sessions}, runs of commit(s) "
+        f"{', '.join(meta.get('commits', [meta.get('commit', '?')]))}, "
+        f"load average {meta['load_start']:.1f} at the start, "
         f"{meta['load_end']:.1f} at the end (2 cores, shared). See the script's docstring for the method.",
         "Each run: `omnizen scenario WORLD --behaviour explore --slam --odometry-map --in-process --seed S "
         "--sensors SET [-p sim.wheel_radius_scale=1.015]`; ATE/RPE of `state/pose_map` (SLAM) and of `state/pose` "
@@ -276,22 +279,25 @@ def main(argv: list[str] | None = None) -> int:
     json_path, md_path = RESULTS / f"{name}.json", RESULTS / f"{name}.md"
     plan = [(w, s, r, z) for z in sensors for r in robots for w in worlds for s in seeds]
     rows: list[dict[str, Any]] = []
+    previous: dict[str, Any] = {}  # the resumed file's meta: its sessions' wall time and start load
     if args.resume and json_path.exists():
         wanted = {run_key(*p) for p in plan}
-        rows = [r for r in json.loads(json_path.read_text())["runs"] if r["key"] in wanted]
+        old = json.loads(json_path.read_text())
+        rows, previous = [r for r in old["runs"] if r["key"] in wanted], old["meta"]
     done = {r["key"] for r in rows}
     command = "benchmarks/bench_slam.py" + ("" if full else " " + " ".join(a for a in (argv or sys.argv[1:])
                                                                               if a != "--resume"))
     meta: dict[str, Any] = {"command": command.strip(), "machine": f"{platform.machine()}, Python "
-                            f"{platform.python_version()}, {os.cpu_count()} CPUs", "load_start": os.getloadavg()[0],
-                            "commit": commit()}
+                            f"{platform.python_version()}, {os.cpu_count()} CPUs", "load_start": previous.get("load_start", os.getloadavg()[0]),
+                            "commit": commit(), "sessions": previous.get("sessions", 1) + bool(previous)}
     t0 = time.monotonic()
     RESULTS.mkdir(parents=True, exist_ok=True)
 
     def write(complete: bool) -> None:
         order = {run_key(*p): i for i, p in enumerate(plan)}
         rows.sort(key=lambda r: order[r["key"]])
-        meta.update(runs=len(rows), complete=complete, wall_s=time.monotonic() - t0, load_end=os.getloadavg()[0])
+        meta.update(runs=len(rows), complete=complete, wall_s=previous.get("wall_s", 0.0) + time.monotonic() - t0,
+                    load_end=os.getloadavg()[0], commits=sorted({r.get("commit", "?") for r in rows}))
         summary = summarise(rows)
         json_path.write_text(json.dumps({"meta": meta, "summary": summary, "runs": rows}, indent=1))
         md_path.write_text(markdown(rows, summary, meta))

@@ -202,9 +202,14 @@ def test_firmware_watchdog_stops_the_motors(board: str) -> None:
     ser, dec = _raw_session(board)
     try:
         ser.write(SPEC.encode("setpoint", 1, wheel_speed=(6.0, 6.0, 6.0)))
-        early = _collect(ser, dec, 0.2)
-        assert not any(f["faults"] & SPEC.fault_mask("watchdog") for f in early if f.name == "status")
-        frames = _collect(ser, dec, 1.5)  # no more setpoints: the 250 ms watchdog must trip
+        # The setpoint clears the watchdog (status frames from before it arrived may still
+        # show it tripped since the boot: on a loaded machine it can take a while).
+        early = _collect(ser, dec, 0.5)
+        assert any(not f["faults"] & SPEC.fault_mask("watchdog") for f in early if f.name == "status")
+        frames = early + _collect(ser, dec, 1.5)  # no more setpoints: the 250 ms watchdog must trip
+        cleared = next(i for i, f in enumerate(frames)
+                       if f.name == "status" and not f["faults"] & SPEC.fault_mask("watchdog"))
+        frames = frames[cleared:]
         status = [f for f in frames if f.name == "status"]
         assert any(f["faults"] & SPEC.fault_mask("watchdog") for f in status)
         enc = [f for f in frames if f.name == "encoders"]

@@ -1,0 +1,400 @@
+"""omnizen bags: MCAP files holding a run's messages exactly as they were on the wire.
+
+A bag is an MCAP file (https://mcap.dev) written with the `mcap` library:
+
+- one channel per topic, named by the topic under the namespace (`sensors/sonar`), with
+  message encoding `msgpack` (omnizen's own codec, omnizen.stack.runtime.msgs) and the
+  payload bytes unchanged, so nothing is lost and a replay decodes what the nodes decoded;
+- each channel's schema is the message type (`omnizen.Twist`) as a JSON Schema of its msgpack
+  map, with the schema version, so a reader without omnizen knows what the bytes hold;
+- a message's `log_time` is when the recorder received it (wall clock, ns since the epoch),
+  its `publish_time` the message's header stamp (the publisher's clock: sim time in a
+  simulated run, wall time on the robot) and its `sequence` the header seq;
+- metadata `omnizen` says which namespace and clock the run had, and, when a supervisor or
+  the scenario runner recorded it, metadata `group` holds the group (its nodes, classes and
+  parameters), which `omnizen bag replay` re-runs.
+
+`BagWriter` splits into numbered files by size or duration; `BagReader` reads one file or
+the numbered parts of a split one as one bag.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterable, Iterator
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import zenoh
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.errors import ConfigError, DecodeError
+
+MESSAGE_ENCODING = "msgpack"
+SCHEMA_ENCODING = "jsonschema"
+SCHEMA_PREFIX = "omnizen."
+PROFILE = "omnizen"
+LIBRARY = "omnizen-bag"
+NS = 1_000_000_000  # nanoseconds per second
+COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+
+
+# --------------------------------------------------------------------------- schemas
+_SCALAR_SCHEMA = {float: {"type": "number"}, int: {"type": "integer"}, str: {"type": "string"},
+                  bool: {"type": "boolean"}, dict: {"type": "object"}}
+
+
+def _field_schema(f: Any, hint: Any) -> dict[str, Any]:
+    spec = f.metadata.get("array")
+    if spec is not None:
+        shape = ", ".join("N" if d is None else str(d) for d in spec.shape)
+        return {"type": "object", "required": ["s", "b"],
+                "description": f"numpy array {spec.dtype} of shape ({shape}), little-endian, row-major",
+                "properties": {"s": {"type": "array", "items": {"type": "integer"}},
+                               "b": {"type": "string", "contentEncoding": "binary"}}}
+    return dict(_SCALAR_SCHEMA.get(hint, {}))
+
+
+def message_schema(cls: type[msgs.Message]) -> bytes:
+    """The JSON Schema of message type `cls` as it travels (a msgpack map), as bytes."""
+    from typing import get_type_hints
+
+    hints = get_type_hints(cls)
+    props: dict[str, Any] = {
+        "type": {"const": cls.TYPE}, "v": {"const": cls.VERSION},
+        "header": {"type": "object", "properties": {"stamp": {"type": "number"}, "seq": {"type": "integer"},
+                                                    "frame": {"type": "string"}}},
+    }
+    required = ["type", "v", "header"]
+    for f in fields(cls):
+        if f.name == "header":
+            continue
+        props[f.name] = _field_schema(f, hints.get(f.name))
+        if f.default is MISSING and f.default_factory is MISSING:
+            required.append(f.name)
+    doc = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": schema_name(cls),
+           "description": (cls.__doc__ or "").strip(), "type": "object", "properties": props,
+           "required": required}
+    return json.dumps(doc, indent=1).encode()
+
+
+def schema_name(cls: type[msgs.Message]) -> str:
+    return f"{SCHEMA_PREFIX}{cls.TYPE}"
+
+
+def peek_header(payload: bytes) -> tuple[str, float, int]:
+    """(type, stamp, seq) of an encoded omnizen message, without validating the rest.
+    DecodeError if the bytes are not an omnizen message."""
+    try:
+        body = msgpack.unpackb(payload)
+        header = body["header"]
+        return str(body["type"]), float(header["stamp"]), int(header["seq"])
+    except Exception as exc:  # msgpack raises many kinds on hostile bytes
+        raise DecodeError(f"not an omnizen message ({type(exc).__name__})") from exc
+
+
+# --------------------------------------------------------------------------- writing
+@dataclass
+class BagWriter:
+    """Writes a bag: `write(topic, payload, log_time)`, then `close()`.
+
+    `split_bytes` / `split_seconds` (0: never) start a new file `NAME_1.mcap`, `NAME_2.mcap`, ...
+    once the current one holds that many payload bytes or spans that long (log time); the
+    first file is `NAME_0.mcap` then (as `ros2 bag` names its parts). `metadata` is written
+    into every part.
+    """
+
+    path: Path
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    split_bytes: int = 0
+    split_seconds: float = 0.0
+    compression: str = "zstd"
+    chunk_size: int = 1024 * 1024
+    counts: dict[str, int] = field(default_factory=dict, init=False)
+    files: list[Path] = field(default_factory=list, init=False)
+    rejected: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        self.path = Path(self.path)
+        if self.path.suffix != ".mcap":
+            raise ConfigError(f"bag file {self.path}: the name must end in .mcap")
+        if self.compression not in COMPRESSIONS:
+            raise ConfigError(f"bag compression {self.compression!r}: expected one of {sorted(COMPRESSIONS)}")
+        if self.split_bytes < 0 or self.split_seconds < 0:
+            raise ConfigError("bag split size and duration must be >= 0")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._writer: Writer | None = None
+        self._stream: Any = None
+        self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
+        self._part_bytes = 0
+        self._part_start: int | None = None
+        self._open_part()
+
+    @property
+    def split(self) -> bool:
+        return bool(self.split_bytes or self.split_seconds)
+
+    def _part_path(self, index: int) -> Path:
+        if not self.split:
+            return self.path
+        return self.path.with_name(f"{self.path.stem}_{index}{self.path.suffix}")
+
+    def _open_part(self) -> None:
+        path = self._part_path(len(self.files))
+        self._stream = open(path, "wb")  # noqa: SIM115 - closed in _close_part
+        self._writer = Writer(self._stream, chunk_size=self.chunk_size, compression=COMPRESSIONS[self.compression])
+        self._writer.start(profile=PROFILE, library=LIBRARY)
+        for name, data in self.metadata.items():
+            self._writer.add_metadata(name, data)
+        self._channels.clear()
+        self._schemas.clear()
+        self._part_bytes = 0
+        self._part_start = None
+        self.files.append(path)
+
+    def _close_part(self) -> None:
+        if self._writer is not None:
+            self._writer.finish()
+            self._stream.close()
+            self._writer = None
+
+    def _channel(self, topic: str, type_name: str) -> int:
+        assert self._writer is not None
+        cls = msgs.MESSAGE_TYPES[type_name]
+        if type_name not in self._schemas:
+            self._schemas[type_name] = self._writer.register_schema(schema_name(cls), SCHEMA_ENCODING,
+                                                                    message_schema(cls))
+        channel = self._writer.register_channel(topic, MESSAGE_ENCODING, self._schemas[type_name],
+                                                {"omnizen_type": type_name, "schema_version": str(cls.VERSION)})
+        self._channels[topic] = channel
+        return channel
+
+    def write(self, topic: str, payload: bytes, log_time: float) -> bool:
+        """Add one message received on `topic` at wall time `log_time` (s). False (and counted
+        in `rejected`) for bytes that are not an omnizen message: a bag holds only what a
+        node could decode."""
+        try:
+            type_name, stamp, seq = peek_header(payload)
+        except DecodeError:
+            self.rejected += 1
+            return False
+        if type_name not in msgs.MESSAGE_TYPES:
+            self.rejected += 1
+            return False
+        log_ns = int(round(log_time * NS))
+        if self._part_due(log_ns):
+            self._close_part()
+            self._open_part()
+        assert self._writer is not None
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._channel(topic, type_name)
+        publish_ns = int(round(stamp * NS)) if math.isfinite(stamp) and stamp >= 0 else log_ns
+        self._writer.add_message(channel, log_time=log_ns, data=payload, publish_time=publish_ns,
+                                 sequence=seq & 0xFFFFFFFF)
+        self._part_bytes += len(payload)
+        if self._part_start is None:
+            self._part_start = log_ns
+        self.counts[topic] = self.counts.get(topic, 0) + 1
+        return True
+
+    def _part_due(self, log_ns: int) -> bool:
+        if self._part_start is None:
+            return False
+        return bool((self.split_bytes and self._part_bytes >= self.split_bytes)
+                    or (self.split_seconds and log_ns - self._part_start >= self.split_seconds * NS))
+
+    def close(self) -> None:
+        """Finish the file (its summary and index); idempotent."""
+        self._close_part()
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------- reading
+@dataclass(frozen=True)
+class BagMessage:
+    """One recorded message: its topic, times (s) and the payload as it was on the wire."""
+
+    topic: str
+    log_time: float  # when the recorder received it (wall clock)
+    publish_time: float  # its header stamp (the publisher's clock)
+    sequence: int
+    data: bytes
+
+    def decode(self) -> msgs.Message:
+        """The omnizen message (validated; DecodeError if the bytes are not one)."""
+        return msgs.decode(self.data)
+
+
+@dataclass
+class TopicSummary:
+    topic: str
+    type: str
+    count: int
+    first: float  # log time, s: of the topic's first message, or of its file's first
+    last: float
+
+    @property
+    def rate(self) -> float:
+        """Mean messages per second over [first, last] (0 for fewer than two)."""
+        span = self.last - self.first
+        return self.count / span if self.count > 1 and span > 0 else 0.0
+
+
+@dataclass
+class BagSummary:
+    """What `omnizen bag info` shows."""
+
+    files: list[Path]
+    topics: dict[str, TopicSummary]
+    metadata: dict[str, dict[str, str]]
+    bytes: int
+
+    @property
+    def start(self) -> float:
+        return min((t.first for t in self.topics.values()), default=0.0)
+
+    @property
+    def end(self) -> float:
+        return max((t.last for t in self.topics.values()), default=0.0)
+
+    @property
+    def duration(self) -> float:
+        return self.end - self.start
+
+    @property
+    def count(self) -> int:
+        return sum(t.count for t in self.topics.values())
+
+    def to_json(self) -> dict[str, Any]:
+        return {"files": [str(f) for f in self.files], "bytes": self.bytes, "start": self.start, "end": self.end,
+                "duration": self.duration, "messages": self.count, "metadata": self.metadata,
+                "topics": {t.topic: {"type": t.type, "count": t.count, "rate": t.rate, "first": t.first,
+                                     "last": t.last} for t in self.topics.values()}}
+
+    def format(self) -> str:
+        """The summary as `ros2 bag info` lays it out."""
+        import datetime as dt
+
+        def when(t: float) -> str:
+            return dt.datetime.fromtimestamp(t, dt.UTC).isoformat(timespec="milliseconds") + f" ({t:.3f})"
+
+        info = self.metadata.get("omnizen", {})
+        lines = [f"Files:       {', '.join(str(f) for f in self.files)}",
+                 f"Bag size:    {self.bytes / 1e6:.2f} MB",
+                 f"Namespace:   {info.get('namespace', '?')}   clock: {info.get('time_base', '?')}",
+                 f"Duration:    {self.duration:.3f} s",
+                 f"Start:       {when(self.start)}",
+                 f"End:         {when(self.end)}",
+                 f"Messages:    {self.count}",
+                 "Topics:"]
+        width = max((len(t) for t in self.topics), default=5)
+        for t in sorted(self.topics.values(), key=lambda t: t.topic):
+            lines.append(f"  {t.topic:<{width}}  {t.type:<14} {t.count:>8} msgs  {t.rate:8.2f} Hz")
+        if "group" in self.metadata:
+            lines.append(f"Group:       {json.loads(self.metadata['group']['json']).get('name', '?')} "
+                         "(replayable: omnizen bag replay)")
+        return "\n".join(lines)
+
+
+def bag_parts(path: str | Path) -> list[Path]:
+    """The files of bag `path`: the file itself, or the numbered parts NAME_0.mcap, NAME_1.mcap,
+    ... of a split bag named NAME.mcap. ConfigError if there are none."""
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    pattern = re.compile(rf"^{re.escape(p.stem)}_(\d+){re.escape(p.suffix or '.mcap')}$")
+    parts = sorted((int(m.group(1)), f) for f in (p.parent.glob(f"{p.stem}_*.mcap") if p.parent.is_dir() else [])
+                   if (m := pattern.match(f.name)))
+    if not parts:
+        raise ConfigError(f"no bag at {p}")
+    return [f for _, f in parts]
+
+
+class BagReader:
+    """Reads a bag (one file, or the parts of a split one). See the module docstring."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.files = bag_parts(path)
+        for f in self.files:
+            with open(f, "rb") as stream:
+                try:
+                    make_reader(stream).get_header()
+                except Exception as exc:
+                    raise ConfigError(f"{f}: not an MCAP file ({exc})") from exc
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """The metadata records of the first part (every part holds the same)."""
+        with open(self.files[0], "rb") as stream:
+            return {m.name: dict(m.metadata) for m in make_reader(stream).iter_metadata()}
+
+    def messages(self, topics: Iterable[str] | None = None, start: float | None = None,
+                 end: float | None = None) -> Iterator[BagMessage]:
+        """The messages in log-time order, of the topics matching `topics` (key expressions
+        relative to the namespace, `sensors/**`; None: all), logged in [start, end) (s)."""
+        exprs = [zenoh.KeyExpr(t.strip("/")) for t in topics] if topics is not None else None
+        matched: dict[str, bool] = {}
+
+        def wanted(topic: str) -> bool:
+            hit = matched.get(topic)
+            if hit is None:
+                hit = matched[topic] = exprs is None or any(e.intersects(zenoh.KeyExpr(topic)) for e in exprs)
+            return hit
+
+        bounds: dict[str, int] = {}
+        if start is not None:
+            bounds["starting_at"] = int(round(start * NS))
+        if end is not None:
+            bounds["ending_before"] = int(round(end * NS))
+        for f in self.files:
+            with open(f, "rb") as stream:
+                reader = make_reader(stream)
+                for _schema, channel, message in reader.iter_messages(log_time_order=True, **bounds):
+                    if channel.message_encoding != MESSAGE_ENCODING or not wanted(channel.topic):
+                        continue
+                    yield BagMessage(channel.topic, message.log_time / NS, message.publish_time / NS,
+                                     message.sequence, bytes(message.data))
+
+    def summary(self) -> BagSummary:
+        """Topics, types, counts, rates and times, from the files' summary sections (or, for a
+        file cut short without one, from its messages)."""
+        topics: dict[str, TopicSummary] = {}
+        size = 0
+
+        def add(topic: str, type_name: str, count: int, first: float, last: float) -> None:
+            s = topics.get(topic)
+            if s is None:
+                topics[topic] = TopicSummary(topic, type_name, count, first, last)
+            else:
+                s.count += count
+                s.first, s.last = min(s.first, first), max(s.last, last)
+
+        for f in self.files:
+            size += f.stat().st_size
+            with open(f, "rb") as stream:
+                reader = make_reader(stream)
+                summary = reader.get_summary()
+                if summary is not None and summary.statistics is not None:
+                    stats = summary.statistics
+                    for cid, channel in summary.channels.items():
+                        n = stats.channel_message_counts.get(cid, 0)
+                        if n:
+                            add(channel.topic, channel.metadata.get("omnizen_type", "?"), n,
+                                stats.message_start_time / NS, stats.message_end_time / NS)
+                    continue
+                for _schema, channel, message in reader.iter_messages(log_time_order=False):
+                    t = message.log_time / NS
+                    add(channel.topic, channel.metadata.get("omnizen_type", "?"), 1, t, t)
+        return BagSummary(self.files, topics, self.metadata(), size)

@@ -15,6 +15,7 @@ import numpy as np
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.robot import load_robot
 from omnizen.stack.estimation.pose_source import GOAL_FRAMES
+from omnizen.stack.recording.recorder_node import RECORDER, recorder_config
 from omnizen.stack.runtime import msgs, noderun
 from omnizen.stack.runtime.bus import MemoryBus
 from omnizen.stack.runtime.errors import ConfigError, DecodeError, OmnizenError
@@ -43,6 +44,7 @@ DELEGATED: dict[str, tuple[str, str, str]] = {
     "driver": ("omnizen.drivers.cli", "main_driver", "hardware driver tools (probe)"),
     "scenario": ("omnizen.stack.cli.scenario", "main", "run a behaviour in a simulated world"),
     "router": ("omnizen.stack.runtime.router", "main", "run a Zenoh router for this machine"),
+    "bag": ("omnizen.stack.cli.bag_cli", "main_bag", "record, inspect, play, replay and export MCAP bags"),
 }
 
 
@@ -70,6 +72,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
         group.sensors = args.sensors
     if group.sensors:  # an unknown name is an error here, not in every node
         group.sensors = "+".join(load_robot().resolve_sensors(group.sensors))
+    if args.record:
+        group.nodes[RECORDER] = recorder_config(group, args.record)
     if args.lockstep:
         if not group.use_sim_time:
             raise ConfigError(f"{args.group}: --lockstep needs a sim group (use_sim_time = true)")
@@ -158,6 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--connect", action="append", help="router endpoint")
     launch.add_argument("--lockstep", action="store_true",
                         help="sim time waits for every node (reproducible; see docs/architecture.md)")
+    launch.add_argument("--record", metavar="FILE.mcap",
+                        help="record every topic of the group into a bag (see docs/recording.md)")
     launch.add_argument("--sensors", default="",
                         help="the sensors the run has: a set of robot.toml [sensors.sets] or a '+' sum "
                              "(default: the group's, else robot.toml's default: the robot's own)")

@@ -74,6 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object as the result")
     p.add_argument("--plot", help="write a top-down PNG of the run")
     p.add_argument("--log", help="write the nodes' log lines to this file")
+    p.add_argument("--record", metavar="FILE.mcap",
+                   help="record every topic of the run, truth included, into a bag (see docs/recording.md)")
     return p
 
 
@@ -91,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
         wall_timeout=args.wall_timeout, sensors=args.sensors, lidar=args.lidar,
         initial_pose=False if args.no_initial_pose else None, laps=args.laps, save_map=args.save_map, group_file=args.group,
         extra_params=extra, in_process=args.in_process, lockstep=not args.free_run, slam=args.slam,
-        odometry_map=args.odometry_map,
+        odometry_map=args.odometry_map, record=args.record,
     )
     log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run
     runner = ScenarioRunner(opts, namespace=args.ns or os.environ.get("OMNIZEN_NS"), progress=sys.stderr, log=log)

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import math
 import threading
 import time
@@ -56,6 +57,7 @@ from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import save_map
 from omnizen.stack.core.robot import config_path, load_robot
 from omnizen.stack.evaluation.trajectory import ate_rmse, judge_loop, relative_error
+from omnizen.stack.recording.recorder_node import RecorderNode
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.group import GroupConfig, NodeConfig, load_group
@@ -126,6 +128,7 @@ class ScenarioOptions:
     slam: bool = False
     # With `slam`: also run the mapper on fusion's odometry alone (to `map_odom`), scored beside
     odometry_map: bool = False
+    record: str | None = None  # a bag (NAME.mcap) of every topic of the run, truth included
 
 
 @dataclass
@@ -174,6 +177,8 @@ class ScenarioResult:
     # SLAM runs: fusion's odometry in the same run (ate_m, rpe_*, pose_rmse_m) and, with
     # `odometry_map`, the map_agreement of the mapper on that odometry alone
     odometry: dict[str, Any] | None = None
+    # With `record`: the bag's files, and the messages the recorder received (in all, per topic)
+    recording: dict[str, Any] | None = None
 
     @property
     def success(self) -> bool:
@@ -730,6 +735,7 @@ class ScenarioRunner:
         self.progress = progress
         self.log = log
         self._last_progress = 0.0  # wall s of the last progress line
+        self.recording: dict[str, Any] | None = None
 
     def _check_namespace_free(self) -> None:
         """Refuse to start a second simulated robot on a namespace that already has nodes: the
@@ -800,8 +806,10 @@ class ScenarioRunner:
         sup = Supervisor(self.group, self.transport, out=logs, colour=False)
         self._check_namespace_free()
         obs: ScenarioObserver | None = None
+        recorder: RecorderNode | None = None
         try:
             sup.start_router()
+            recorder = self._recorder(transport=sup.transport)
             obs = self._observer(transport=sup.transport)
             spinner = threading.Thread(target=obs.spin, name="scenario-observer", daemon=True)
             spinner.start()
@@ -835,6 +843,7 @@ class ScenarioRunner:
             sup.stop()
             if obs is not None:
                 obs.close()
+            self._finish_recording(recorder)
         self.logs = logs
         return obs, outcome
 
@@ -847,7 +856,9 @@ class ScenarioRunner:
     def _run_group_in_process(self, t0: float, logs: LogTail) -> tuple[ScenarioObserver, str]:
         self.logs = logs
         group = InProcessGroup(self.group)
+        recorder: RecorderNode | None = None
         try:
+            recorder = self._recorder(bus=group.bus())
             obs = self._observer(bus=group.bus())
             group.add(obs)
             obs.ready.set()  # in-process, every node listens once built
@@ -865,8 +876,28 @@ class ScenarioRunner:
             if self.progress:
                 self.progress.write("\n")
         finally:
+            self._finish_recording(recorder)
             group.close()
         return obs, obs.outcome or ("aborted" if aborted else "")
+
+    def _recorder(self, **kw: Any) -> RecorderNode | None:
+        """With `record`: the recorder of every topic of the namespace, built before the group
+        starts sim time, so the bag holds the whole run. It keeps the group (replayable)."""
+        if not self.opts.record:
+            return None
+        run = {"world": str(self.world_path), "behaviour": self.opts.behaviour, "seed": self.opts.seed,
+               "goal": list(self.goal) if self.goal else None}
+        return RecorderNode(ns=self.group.namespace, use_sim_time=True, sensors=self.group.sensors,
+                            params={"file": self.opts.record, "overwrite": True, "group": json.dumps(self.group.to_dict()),
+                                    "run": json.dumps(run)}, **kw)
+
+    def _finish_recording(self, recorder: RecorderNode | None) -> None:
+        if recorder is None:
+            return
+        recorder.close()
+        received = recorder.counts()
+        self.recording = {"files": [str(f) for f in recorder.writer.files], "messages": sum(received.values()),
+                          "topics": received, "rejected": recorder.writer.rejected}
 
     def _save_map(self, grid: msgs.OccupancyGrid | None) -> None:
 
@@ -931,6 +962,7 @@ class ScenarioRunner:
             pose_error_m=None if final_error is None else round(final_error, 4),
             slam=slam,
             odometry=odometry,
+            recording=self.recording,
         )
 
     def _slam_scores(self, run: RunRecord) -> tuple[dict[str, Any], dict[str, Any]]:

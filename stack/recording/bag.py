@@ -116,6 +116,7 @@ class BagWriter:
     split_seconds: float = 0.0
     compression: str = "zstd"
     chunk_size: int = 1024 * 1024
+    overwrite: bool = False  # else an existing file is an error (as `ros2 bag record` has it)
     counts: dict[str, int] = field(default_factory=dict, init=False)
     files: list[Path] = field(default_factory=list, init=False)
     rejected: int = field(default=0, init=False)
@@ -128,6 +129,8 @@ class BagWriter:
             raise ConfigError(f"bag compression {self.compression!r}: expected one of {sorted(COMPRESSIONS)}")
         if self.split_bytes < 0 or self.split_seconds < 0:
             raise ConfigError("bag split size and duration must be >= 0")
+        if not self.overwrite and (self.path.exists() or (self.split and self._part_path(0).exists())):
+            raise ConfigError(f"bag file {self.path} exists: remove it or choose another name")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._writer: Writer | None = None
         self._stream: Any = None
@@ -243,14 +246,24 @@ class TopicSummary:
     topic: str
     type: str
     count: int
-    first: float  # log time, s: of the topic's first message, or of its file's first
+    first: float  # log time of its first message, s
     last: float
+    first_stamp: float  # header stamp of its first message, s (sim time in a simulated run)
+    last_stamp: float
+
+    @staticmethod
+    def _rate(count: int, span: float) -> float:
+        return (count - 1) / span if count > 1 and span > 0 else 0.0
 
     @property
     def rate(self) -> float:
-        """Mean messages per second over [first, last] (0 for fewer than two)."""
-        span = self.last - self.first
-        return self.count / span if self.count > 1 and span > 0 else 0.0
+        """Messages per second of log (wall) time (0 for fewer than two)."""
+        return self._rate(self.count, self.last - self.first)
+
+    @property
+    def stamp_rate(self) -> float:
+        """Messages per second of stamp time: the rate in sim time for a simulated run."""
+        return self._rate(self.count, self.last_stamp - self.first_stamp)
 
 
 @dataclass
@@ -281,8 +294,9 @@ class BagSummary:
     def to_json(self) -> dict[str, Any]:
         return {"files": [str(f) for f in self.files], "bytes": self.bytes, "start": self.start, "end": self.end,
                 "duration": self.duration, "messages": self.count, "metadata": self.metadata,
-                "topics": {t.topic: {"type": t.type, "count": t.count, "rate": t.rate, "first": t.first,
-                                     "last": t.last} for t in self.topics.values()}}
+                "topics": {t.topic: {"type": t.type, "count": t.count, "rate": t.rate, "stamp_rate": t.stamp_rate,
+                                     "first": t.first, "last": t.last, "first_stamp": t.first_stamp,
+                                     "last_stamp": t.last_stamp} for t in self.topics.values()}}
 
     def format(self) -> str:
         """The summary as `ros2 bag info` lays it out."""
@@ -292,20 +306,26 @@ class BagSummary:
             return dt.datetime.fromtimestamp(t, dt.UTC).isoformat(timespec="milliseconds") + f" ({t:.3f})"
 
         info = self.metadata.get("omnizen", {})
+        sim = info.get("time_base") == "sim"
+        stamps = [t for t in self.topics.values()]
         lines = [f"Files:       {', '.join(str(f) for f in self.files)}",
                  f"Bag size:    {self.bytes / 1e6:.2f} MB",
                  f"Namespace:   {info.get('namespace', '?')}   clock: {info.get('time_base', '?')}",
                  f"Duration:    {self.duration:.3f} s",
                  f"Start:       {when(self.start)}",
                  f"End:         {when(self.end)}",
-                 f"Messages:    {self.count}",
-                 "Topics:"]
+                 f"Messages:    {self.count}"]
+        if sim and stamps:
+            t0, t1 = min(t.first_stamp for t in stamps), max(t.last_stamp for t in stamps)
+            lines.append(f"Sim time:    {t0:.3f} to {t1:.3f} s ({t1 - t0:.3f} s)")
+        lines.append("Topics:" + " " * 40 + ("   Hz wall    Hz sim" if sim else "   Hz"))
         width = max((len(t) for t in self.topics), default=5)
         for t in sorted(self.topics.values(), key=lambda t: t.topic):
-            lines.append(f"  {t.topic:<{width}}  {t.type:<14} {t.count:>8} msgs  {t.rate:8.2f} Hz")
+            row = f"  {t.topic:<{width}}  {t.type:<15} {t.count:>8} msgs  {t.rate:9.2f}"
+            lines.append(row + (f" {t.stamp_rate:9.2f}" if sim else ""))
         if "group" in self.metadata:
-            lines.append(f"Group:       {json.loads(self.metadata['group']['json']).get('name', '?')} "
-                         "(replayable: omnizen bag replay)")
+            name = json.loads(self.metadata["group"]["json"]).get("group", {}).get("name", "?")
+            lines.append(f"Group:       {name} (replayable: omnizen bag replay)")
         return "\n".join(lines)
 
 
@@ -353,48 +373,40 @@ class BagReader:
                 hit = matched[topic] = exprs is None or any(e.intersects(zenoh.KeyExpr(topic)) for e in exprs)
             return hit
 
-        bounds: dict[str, int] = {}
-        if start is not None:
-            bounds["starting_at"] = int(round(start * NS))
-        if end is not None:
-            bounds["ending_before"] = int(round(end * NS))
+        starting_at = None if start is None else int(round(start * NS))
+        ending_before = None if end is None else int(round(end * NS))
         for f in self.files:
             with open(f, "rb") as stream:
                 reader = make_reader(stream)
-                for _schema, channel, message in reader.iter_messages(log_time_order=True, **bounds):
+                for _schema, channel, message in reader.iter_messages(log_time_order=True, starting_at=starting_at,
+                                                                  ending_before=ending_before):
                     if channel.message_encoding != MESSAGE_ENCODING or not wanted(channel.topic):
                         continue
                     yield BagMessage(channel.topic, message.log_time / NS, message.publish_time / NS,
                                      message.sequence, bytes(message.data))
 
     def summary(self) -> BagSummary:
-        """Topics, types, counts, rates and times, from the files' summary sections (or, for a
-        file cut short without one, from its messages)."""
+        """Topics, types, counts, rates and times (read from every message's record, not its
+        payload: a scan of the file, so a bag cut short without a summary section works too)."""
         topics: dict[str, TopicSummary] = {}
         size = 0
-
-        def add(topic: str, type_name: str, count: int, first: float, last: float) -> None:
-            s = topics.get(topic)
-            if s is None:
-                topics[topic] = TopicSummary(topic, type_name, count, first, last)
-            else:
-                s.count += count
-                s.first, s.last = min(s.first, first), max(s.last, last)
-
         for f in self.files:
             size += f.stat().st_size
             with open(f, "rb") as stream:
-                reader = make_reader(stream)
-                summary = reader.get_summary()
-                if summary is not None and summary.statistics is not None:
-                    stats = summary.statistics
-                    for cid, channel in summary.channels.items():
-                        n = stats.channel_message_counts.get(cid, 0)
-                        if n:
-                            add(channel.topic, channel.metadata.get("omnizen_type", "?"), n,
-                                stats.message_start_time / NS, stats.message_end_time / NS)
-                    continue
-                for _schema, channel, message in reader.iter_messages(log_time_order=False):
-                    t = message.log_time / NS
-                    add(channel.topic, channel.metadata.get("omnizen_type", "?"), 1, t, t)
+                for _schema, channel, message in make_reader(stream).iter_messages(log_time_order=False):
+                    t, st = message.log_time / NS, message.publish_time / NS
+                    s = topics.get(channel.topic)
+                    if s is None:
+                        topics[channel.topic] = TopicSummary(channel.topic, channel.metadata.get("omnizen_type", "?"),
+                                                             1, t, t, st, st)
+                        continue
+                    s.count += 1
+                    if t < s.first:
+                        s.first = t
+                    elif t > s.last:
+                        s.last = t
+                    if st < s.first_stamp:
+                        s.first_stamp = st
+                    elif st > s.last_stamp:
+                        s.last_stamp = st
         return BagSummary(self.files, topics, self.metadata(), size)

@@ -27,6 +27,8 @@ from omnizen.stack.runtime.exit_hooks import close_before_exit
 
 # A sample as a subscriber sees it: the payload and the attachment (None when there is none).
 OnSample = Callable[[bytes, bytes | None], None]
+# A sample with the key it came on (a wildcard subscription's): key, payload, attachment.
+OnKeyedSample = Callable[[str, bytes, bytes | None], None]
 # A liveliness change: the token's key and whether it is alive now.
 OnToken = Callable[[str, bool], None]
 
@@ -59,6 +61,11 @@ class Bus(Protocol):
     def subscribe(self, key: str, on_sample: OnSample, *, latched: bool = False) -> Declaration:
         """Call `on_sample(payload, attachment)` for each sample on keys matching `key`.
         `latched`: also get the last sample of latched publishers that came before."""
+        ...
+
+    def subscribe_keyed(self, key: str, on_sample: OnKeyedSample) -> Declaration:
+        """Call `on_sample(key, payload, attachment)` for each sample on keys matching `key`,
+        with the sample's own key (a recorder's `{ns}/**`)."""
         ...
 
     def token(self, key: str) -> Declaration:
@@ -127,6 +134,13 @@ class ZenohBus:
             sub = self.session.declare_subscriber(key, handler)
         return sub
 
+    def subscribe_keyed(self, key: str, on_sample: OnKeyedSample) -> Declaration:
+        def handler(sample: zenoh.Sample) -> None:
+            att = sample.attachment
+            on_sample(str(sample.key_expr), sample.payload.to_bytes(), None if att is None else att.to_bytes())
+
+        return self.session.declare_subscriber(key, handler)  # type: ignore[no-any-return]
+
     def token(self, key: str) -> Declaration:
         return self.session.liveliness().declare_token(key)
 
@@ -149,8 +163,9 @@ def _matches(expr: str, key: str) -> bool:
 @dataclass(eq=False)
 class _Subscription:
     key: str
-    on_sample: OnSample
+    on_sample: Any  # OnSample, or OnKeyedSample when `keyed`
     network: MemoryNetwork
+    keyed: bool = False
     matched: dict[str, bool] = field(default_factory=dict)  # concrete key -> matches
 
     def accepts(self, key: str) -> bool:
@@ -224,10 +239,13 @@ class MemoryNetwork:
                 targets = self._routes[key] = [s for s in self._subs if s.accepts(key)]
         for sub in targets:
             self.delivered += 1
-            sub.on_sample(payload, attachment)
+            if sub.keyed:
+                sub.on_sample(key, payload, attachment)
+            else:
+                sub.on_sample(payload, attachment)
 
-    def subscribe(self, key: str, on_sample: OnSample, latched: bool) -> _Subscription:
-        sub = _Subscription(key, on_sample, self)
+    def subscribe(self, key: str, on_sample: Any, latched: bool, keyed: bool = False) -> _Subscription:
+        sub = _Subscription(key, on_sample, self, keyed=keyed)
         with self._lock:
             self._subs.append(sub)
             self._routes.clear()
@@ -287,6 +305,11 @@ class MemoryBus:
 
     def subscribe(self, key: str, on_sample: OnSample, *, latched: bool = False) -> Declaration:
         sub = self.network.subscribe(key, on_sample, latched)
+        self._declared.append(sub)
+        return sub
+
+    def subscribe_keyed(self, key: str, on_sample: OnKeyedSample) -> Declaration:
+        sub = self.network.subscribe(key, on_sample, latched=False, keyed=True)
         self._declared.append(sub)
         return sub
 

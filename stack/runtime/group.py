@@ -78,6 +78,21 @@ class GroupConfig:
     lockstep: bool = False  # the sim-time nodes run in the simulator's rounds
     sensors: str = ""  # the run's sensor choice (Node `sensors`); "": robot.toml's default set
 
+    def to_dict(self) -> dict[str, Any]:
+        """The group as a group file's tables (JSON- and TOML-friendly), includes resolved:
+        `group_from_dict` reads it back."""
+        nodes: dict[str, Any] = {}
+        for n in self.nodes.values():
+            t: dict[str, Any] = {"class": n.cls} if n.cls is not None else {"command": list(n.command or [])}
+            t.update(params=dict(n.params), restart=n.restart, max_restarts=n.max_restarts, backoff=n.backoff,
+                     required=n.required, after=list(n.after), stop_timeout=n.stop_timeout)
+            if n.use_sim_time is not None:
+                t["use_sim_time"] = n.use_sim_time
+            nodes[n.name] = t
+        return {"group": {"name": self.name, "namespace": self.namespace, "use_sim_time": self.use_sim_time,
+                          "router": self.router, "lockstep": self.lockstep, "sensors": self.sensors},
+                "nodes": nodes}
+
     def uses_sim_time(self, node: NodeConfig) -> bool:
         return self.use_sim_time if node.use_sim_time is None else node.use_sim_time
 
@@ -220,7 +235,22 @@ def _apply_replacements(path: Path, tables: dict[str, Any], nodes: dict[str, Nod
 def load_group(path: str | Path, overrides: dict[str, dict[str, Any]] | None = None) -> GroupConfig:
     """Load and validate a group file (with includes); `overrides` = {node: {param: value}}."""
     path = Path(path)
-    raw = _raw_group(path, ())
+    return _build_group(_raw_group(path, ()), path, overrides)
+
+
+def group_from_dict(doc: dict[str, Any], source: str,
+                    overrides: dict[str, dict[str, Any]] | None = None) -> GroupConfig:
+    """A group from the document `GroupConfig.to_dict()` made (a bag's record of the group that
+    ran), validated as a group file is; `source` names it in errors."""
+    if not isinstance(doc, dict) or not isinstance(doc.get("group"), dict) or not isinstance(doc.get("nodes"), dict):
+        raise ConfigError(f"{source}: expected a group document with [group] and [nodes] tables")
+    if not all(isinstance(t, dict) for t in doc["nodes"].values()):
+        raise ConfigError(f"{source}: every node must be a table")
+    raw = {"group": dict(doc["group"]), "nodes": {k: {**v, "_source": source} for k, v in doc["nodes"].items()}}
+    return _build_group(raw, Path(source), overrides)
+
+
+def _build_group(raw: dict[str, Any], path: Path, overrides: dict[str, dict[str, Any]] | None) -> GroupConfig:
     g = raw["group"]
     where = f"{path}: [group]"
     nodes: dict[str, NodeConfig] = {}

@@ -10,7 +10,7 @@ A bag is an MCAP file (https://mcap.dev) written with the `mcap` library:
 - a message's `log_time` is when the recorder received it (wall clock, ns since the epoch),
   its `publish_time` the message's header stamp (the publisher's clock: sim time in a
   simulated run, wall time on the robot) and its `sequence` the header seq;
-- metadata `omnizen` says which namespace and clock the run had, and, when a supervisor or
+- metadata `omnizen` names the namespace and the recorder, and, when a supervisor or
   the scenario runner recorded it, metadata `group` holds the group (its nodes, classes and
   parameters), which `omnizen bag replay` re-runs.
 
@@ -306,11 +306,11 @@ class BagSummary:
             return dt.datetime.fromtimestamp(t, dt.UTC).isoformat(timespec="milliseconds") + f" ({t:.3f})"
 
         info = self.metadata.get("omnizen", {})
-        sim = info.get("time_base") == "sim"
+        sim = "clock" in self.topics  # a simulated run: its stamps are sim time
         stamps = [t for t in self.topics.values()]
         lines = [f"Files:       {', '.join(str(f) for f in self.files)}",
                  f"Bag size:    {self.bytes / 1e6:.2f} MB",
-                 f"Namespace:   {info.get('namespace', '?')}   clock: {info.get('time_base', '?')}",
+                 f"Namespace:   {info.get('namespace', '?')}   stamps: {'sim time' if sim else 'wall clock'}",
                  f"Duration:    {self.duration:.3f} s",
                  f"Start:       {when(self.start)}",
                  f"End:         {when(self.end)}",

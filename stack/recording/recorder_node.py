@@ -64,8 +64,7 @@ class RecorderNode(Node):
             self._exclude = [zenoh.KeyExpr(topic_key(self.ns, t)) for t in self.exclude]
         except Exception as exc:
             raise ConfigError(f"node '{name}': bad key expression in topics/exclude: {exc}") from exc
-        metadata = {"omnizen": {"namespace": self.ns, "time_base": "sim" if self.clock.use_sim_time else "wall",
-                                "recorded_by": name, "topics": json.dumps(self.topics),
+        metadata = {"omnizen": {"namespace": self.ns, "recorded_by": name, "topics": json.dumps(self.topics),
                                 "exclude": json.dumps(self.exclude), "sensors": self.sensor_choice}}
         if group_json:
             metadata["group"] = {"json": group_json}
@@ -76,9 +75,9 @@ class RecorderNode(Node):
         self.received: dict[str, int] = {}
         self._prefix = len(self.ns) + 1
         self._verdict: dict[str, int] = {}  # key -> index of the subscription that records it (-1: none)
-        self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._samples: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._lock = threading.Lock()
-        self._closed = False
+        self._finished = False
         self._writer_thread = threading.Thread(target=self._write_loop, name=f"{name}-writer", daemon=True)
         self._writer_thread.start()
         self._subs = [self.bus.subscribe_keyed(str(expr), self._on_sample_of(i)) for i, expr in enumerate(self._include)]
@@ -100,13 +99,13 @@ class RecorderNode(Node):
     def _on_sample_of(self, index: int) -> Any:
         def on_sample(key: str, payload: bytes, _attachment: bytes | None) -> None:
             if self._records(key, index):
-                self._queue.put((key[self._prefix:], payload, time.time()))
+                self._samples.put((key[self._prefix:], payload, time.time()))
 
         return on_sample
 
     def _write_loop(self) -> None:
         while True:
-            item = self._queue.get()
+            item = self._samples.get()
             if item is _STOP:
                 return
             topic, payload, log_time = item
@@ -124,19 +123,15 @@ class RecorderNode(Node):
 
     def finish(self) -> None:
         """Stop recording, write out what is queued and close the bag (idempotent)."""
-        if self._closed:
+        if self._finished:
             return
-        self._closed = True
+        self._finished = True
         for sub in self._subs:
             sub.undeclare()
-        self._queue.put(_STOP)
+        self._samples.put(_STOP)
         self._writer_thread.join()
         self.writer.close()
         total = sum(self.received.values())
         self.log.info("recorded", file=",".join(str(f) for f in self.writer.files), messages=total,
                       topics=len(self.received), rejected=self.writer.rejected)
-
-    def close(self) -> None:
-        self.finish()
-        super().close()
 

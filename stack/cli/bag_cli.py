@@ -81,10 +81,14 @@ def cmd_info(args: argparse.Namespace) -> int:
 
 def cmd_play(args: argparse.Namespace) -> int:
     params: dict[str, Any] = {"file": args.bag, "rate": args.rate, "start": args.start, "topics": args.topics,
-                              "loop": args.loop, "clock": args.clock}
+                              "loop": args.loop, "clock": args.clock, "delay": args.delay}
     stop = _Stop()
     node = PlayerNode(ns=args.ns, transport=_transport(args), params=params)
-    duration = node.reader.summary().duration
+    summary = node.reader.summary()
+    duration = summary.duration
+    if args.clock:  # progress in the stamps' time
+        spans = [(t.first_stamp, t.last_stamp) for t in summary.topics.values()]
+        duration = max(b for _, b in spans) - min(a for a, _ in spans) if spans else 0.0
     last = [time.monotonic()]
 
     def progress(t: float, sent: int) -> None:
@@ -146,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--start", type=float, default=0.0, metavar="S", help="start S s into the bag")
     pl.add_argument("--topics", nargs="+", default=[], help="only these key expressions")
     pl.add_argument("--loop", action="store_true", help="play again and again")
+    pl.add_argument("--delay", type=float, default=0.5, metavar="S",
+                    help="wait S s before playing, for subscribers to be found (default 0.5)")
     pl.add_argument("--clock", action="store_true",
                     help="drive sim time: publish clock from the stamps (the recorded clock is left out)")
     pl.set_defaults(func=cmd_play)

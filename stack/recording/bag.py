@@ -31,6 +31,8 @@ from typing import Any
 import msgpack
 import zenoh
 from mcap.reader import make_reader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from omnizen.stack.runtime import msgs
@@ -274,6 +276,7 @@ class BagSummary:
     topics: dict[str, TopicSummary]
     metadata: dict[str, dict[str, str]]
     bytes: int
+    cut_short: list[str] = field(default_factory=list)  # files read up to a cut end
 
     @property
     def start(self) -> float:
@@ -323,6 +326,7 @@ class BagSummary:
         for t in sorted(self.topics.values(), key=lambda t: t.topic):
             row = f"  {t.topic:<{width}}  {t.type:<15} {t.count:>8} msgs  {t.rate:9.2f}"
             lines.append(row + (f" {t.stamp_rate:9.2f}" if sim else ""))
+        lines += [f"Cut short:   {note}" for note in self.cut_short]
         if "group" in self.metadata:
             name = json.loads(self.metadata["group"]["json"]).get("group", {}).get("name", "?")
             lines.append(f"Group:       {name} (replayable: omnizen bag replay)")
@@ -343,8 +347,37 @@ def bag_parts(path: str | Path) -> list[Path]:
     return [f for _, f in parts]
 
 
+def _complete(path: Path) -> bool:
+    """Whether the file has its summary (a recording that was closed, not cut short)."""
+    try:
+        with open(path, "rb") as stream:
+            return make_reader(stream).get_summary() is not None
+    except Exception:  # noqa: BLE001 - any failure to read the footer means: cut short
+        return False
+
+
+def _stream_records(path: Path, cut: list[str]) -> Iterator[tuple[Channel, Message]]:
+    """The messages of a file read front to back: what a recording cut short (a crash, the
+    power gone) holds up to its last complete chunk. A note on where it ends goes to `cut`."""
+    channels: dict[int, Channel] = {}
+    count = 0
+    with open(path, "rb") as stream:
+        try:
+            for record in StreamReader(stream).records:
+                if isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    count += 1
+                    yield channels[record.channel_id], record
+        except Exception as exc:  # noqa: BLE001 - the end of a cut-short file, whatever it looks like
+            cut.append(f"{path}: cut short after {count} messages ({type(exc).__name__})")
+
+
 class BagReader:
-    """Reads a bag (one file, or the parts of a split one). See the module docstring."""
+    """Reads a bag (one file, or the parts of a split one). See the module docstring.
+
+    A file without its summary (the recorder was killed) is read front to back up to its
+    last complete chunk; `cut_short` then says where each such file ends."""
 
     def __init__(self, path: str | Path) -> None:
         self.files = bag_parts(path)
@@ -353,12 +386,38 @@ class BagReader:
                 try:
                     make_reader(stream).get_header()
                 except Exception as exc:
-                    raise ConfigError(f"{f}: not an MCAP file ({exc})") from exc
+                    raise ConfigError(f"{f}: not an MCAP file ({type(exc).__name__}: {exc})") from exc
+        self._complete = {f: _complete(f) for f in self.files}
+        self.cut_short: list[str] = []
+
+    def _records(self, f: Path, starting_at: int | None = None, ending_before: int | None = None,
+                 ordered: bool = True) -> Iterator[tuple[Channel, Message]]:
+        if not self._complete[f]:
+            for channel, message in _stream_records(f, self.cut_short):
+                if (starting_at is None or message.log_time >= starting_at) and (
+                        ending_before is None or message.log_time < ending_before):
+                    yield channel, message
+            return
+        with open(f, "rb") as stream:
+            for _schema, channel, message in make_reader(stream).iter_messages(
+                    log_time_order=ordered, starting_at=starting_at, ending_before=ending_before):
+                yield channel, message
 
     def metadata(self) -> dict[str, dict[str, str]]:
         """The metadata records of the first part (every part holds the same)."""
+        from mcap.records import Metadata
+
         with open(self.files[0], "rb") as stream:
-            return {m.name: dict(m.metadata) for m in make_reader(stream).iter_metadata()}
+            if self._complete[self.files[0]]:
+                return {m.name: dict(m.metadata) for m in make_reader(stream).iter_metadata()}
+            out: dict[str, dict[str, str]] = {}
+            try:
+                for record in StreamReader(stream).records:
+                    if isinstance(record, Metadata):
+                        out[record.name] = dict(record.metadata)
+            except Exception:  # noqa: BLE001 - the cut end
+                pass
+            return out
 
     def messages(self, topics: Iterable[str] | None = None, start: float | None = None,
                  end: float | None = None) -> Iterator[BagMessage]:
@@ -376,37 +435,34 @@ class BagReader:
         starting_at = None if start is None else int(round(start * NS))
         ending_before = None if end is None else int(round(end * NS))
         for f in self.files:
-            with open(f, "rb") as stream:
-                reader = make_reader(stream)
-                for _schema, channel, message in reader.iter_messages(log_time_order=True, starting_at=starting_at,
-                                                                  ending_before=ending_before):
-                    if channel.message_encoding != MESSAGE_ENCODING or not wanted(channel.topic):
-                        continue
-                    yield BagMessage(channel.topic, message.log_time / NS, message.publish_time / NS,
-                                     message.sequence, bytes(message.data))
+            for channel, message in self._records(f, starting_at, ending_before):
+                if channel.message_encoding != MESSAGE_ENCODING or not wanted(channel.topic):
+                    continue
+                yield BagMessage(channel.topic, message.log_time / NS, message.publish_time / NS,
+                                 message.sequence, bytes(message.data))
 
     def summary(self) -> BagSummary:
         """Topics, types, counts, rates and times (read from every message's record, not its
         payload: a scan of the file, so a bag cut short without a summary section works too)."""
         topics: dict[str, TopicSummary] = {}
         size = 0
+        self.cut_short.clear()
         for f in self.files:
             size += f.stat().st_size
-            with open(f, "rb") as stream:
-                for _schema, channel, message in make_reader(stream).iter_messages(log_time_order=False):
-                    t, st = message.log_time / NS, message.publish_time / NS
-                    s = topics.get(channel.topic)
-                    if s is None:
-                        topics[channel.topic] = TopicSummary(channel.topic, channel.metadata.get("omnizen_type", "?"),
-                                                             1, t, t, st, st)
-                        continue
-                    s.count += 1
-                    if t < s.first:
-                        s.first = t
-                    elif t > s.last:
-                        s.last = t
-                    if st < s.first_stamp:
-                        s.first_stamp = st
-                    elif st > s.last_stamp:
-                        s.last_stamp = st
-        return BagSummary(self.files, topics, self.metadata(), size)
+            for channel, message in self._records(f, ordered=False):
+                t, st = message.log_time / NS, message.publish_time / NS
+                s = topics.get(channel.topic)
+                if s is None:
+                    topics[channel.topic] = TopicSummary(channel.topic, channel.metadata.get("omnizen_type", "?"),
+                                                         1, t, t, st, st)
+                    continue
+                s.count += 1
+                if t < s.first:
+                    s.first = t
+                elif t > s.last:
+                    s.last = t
+                if st < s.first_stamp:
+                    s.first_stamp = st
+                elif st > s.last_stamp:
+                    s.last_stamp = st
+        return BagSummary(self.files, topics, self.metadata(), size, list(self.cut_short))

@@ -56,10 +56,12 @@ class PlayerNode(Node):
         self.loop = bool(self.declare_param("loop", False, "play again from the start when done"))
         self.clock_mode = bool(self.declare_param("clock", False, "publish clock from the stamps (sim time)"))
         self.clock_rate = float(self.declare_param("clock_rate", 100.0, "Hz of clock messages with clock = true"))
+        self.delay = float(self.declare_param("delay", 0.0, "wall s to wait before playing (for subscribers' "
+                                                             "routes to reach a new session)"))
         if not self.file:
             raise ConfigError(f"node '{name}': param 'file' (the bag to play) is required")
-        if not self.rate > 0 or not self.clock_rate > 0 or self.start_offset < 0:
-            raise ConfigError(f"node '{name}': rate and clock_rate must be > 0 and start >= 0")
+        if not self.rate > 0 or not self.clock_rate > 0 or self.start_offset < 0 or self.delay < 0:
+            raise ConfigError(f"node '{name}': rate and clock_rate must be > 0, start and delay >= 0")
         self.reader = BagReader(self.file)
         self._pubs: dict[str, BusPublisher] = {}
         self._encode_clock = msgs.encoder(msgs.Clock)
@@ -89,6 +91,8 @@ class PlayerNode(Node):
                   progress: Callable[[float, int], None] | None = None) -> int:
         """Play the bag once; returns the messages sent. Stops early on shutdown or `until()`."""
         sent = 0
+        if self.delay and not self.loops:
+            time.sleep(self.delay)
         wall0 = time.monotonic()
         t0: float | None = None
         last_clock = -float("inf")

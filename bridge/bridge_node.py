@@ -31,10 +31,10 @@ import zenoh
 
 from omnizen.bridge import convert
 from omnizen.bridge.config import BridgeConfig, Route, SessionConfig, load_bridge
+from omnizen.bridge.outbound import Outbound, source_handlers
 from omnizen.bridge.participant import RosParticipant, RosPublisher, RosSubscription
 from omnizen.bridge.relay import EchoGuard, YieldingRelay
 from omnizen.bridge.rmw_zenoh import NodeInfo, fully_qualified_name
-from omnizen.bridge.urdf import fixed_joints, robot_urdf, wheel_joints
 from omnizen.stack.core.robot import declare_robot
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.bus import Declaration
@@ -45,25 +45,6 @@ from omnizen.stack.runtime.transport import TransportConfig, open_session
 
 ROUTER_LISTEN = "tcp/127.0.0.1:7447"
 PEER_LISTEN = "tcp/127.0.0.1:0"
-
-
-class SourceSelector:
-    """Priority among redundant sources of one route (e.g. state/pose over odom/wheel).
-
-    A message from source i is forwarded unless a higher-priority source (lower index) was
-    seen less than `timeout` seconds ago; so the fused estimate wins while it runs and raw
-    odometry takes over when it stops.
-    """
-
-    def __init__(self, count: int, timeout: float) -> None:
-        self.timeout = timeout
-        self.last_seen: list[float | None] = [None] * count
-
-    def accept(self, index: int, now: float) -> bool:
-        self.last_seen[index] = now
-        return not any(
-            t is not None and now - t < self.timeout for t in self.last_seen[:index]
-        )
 
 
 def ros_session_config(session: SessionConfig) -> TransportConfig:
@@ -98,8 +79,8 @@ class BridgeNode(Node):
             legacy_attachment=cfg.legacy_attachment,
         )
         self.frames = cfg.frames
-        self.urdf = robot_urdf(self.spec, self.frames)
-        self._wheels = wheel_joints(self.spec, self.frames)
+        self.outbound = Outbound(self.spec, self.frames)
+        self.urdf = self.outbound.urdf
         self._ros_pubs: dict[str, RosPublisher] = {}
         self._omnizen_pubs: dict[str, TypedPublisher[Any]] = {}
         self._handlers: dict[str, list[Callable[[Any], None]]] = {}
@@ -132,40 +113,27 @@ class BridgeNode(Node):
         return self._ros_pubs[full]
 
     def _wire_out(self, route: Route) -> None:
-        kind = convert.OUT_KINDS[route.kind]
-        if kind.per_sensor:
-            ring = self.spec.sonar if kind.per_sensor == "sonar" else self.spec.ir
-            pubs = [self._ros_publisher(route, n) for n in route.ros_names(ring.count)]
-            pattern = route.frame or (self.frames.sonar if kind.per_sensor == "sonar" else self.frames.ir)
-            frames = [pattern.replace("{i}", str(i + 1)) for i in range(ring.count)]
-            radiation = convert.Range.ULTRASOUND if kind.per_sensor == "sonar" else convert.Range.INFRARED
-            fov = float(route.options.get("field_of_view", 0.0))
-
-            def ranges(msg: msgs.Ranges) -> None:
-                for i in range(min(len(pubs), len(msg.ranges))):
-                    pubs[i].publish(convert.range_to_ros(msg, i, frames[i], radiation, fov))
-
-            self._subscribe_sources(route, ranges)
-            return
         if route.yields:
             self._wire_yielding_out(route)
             return
-        pub = self._ros_publisher(route, route.ros)
-        if route.kind == "tf_static":
-            joints = fixed_joints(self.spec, self.frames)
-            self._statics.append(lambda: pub.publish(convert.static_tf(joints, self.now())))
+        pubs = {name: self._ros_publisher(route, name) for name in self.outbound.ros_names(route)}
+        if not convert.OUT_KINDS[route.kind].needs_source:  # tf_static, robot_description
+            pub = pubs[route.ros]
+            self._statics.append(lambda: pub.publish(self.outbound.static(route, self.now())))
             return
-        if route.kind == "robot_description":
-            self._statics.append(lambda: pub.publish(convert.robot_description(self.urdf)))
-            return
-        build = self._builder(route)
-        self._subscribe_sources(route, lambda msg: pub.publish(build(msg)))
+        to_ros = self.outbound.converter(route)
+
+        def forward(msg: Any) -> None:
+            for name, ros_msg in to_ros(msg):
+                pubs[name].publish(ros_msg)
+
+        self._subscribe_sources(route, forward)
 
     def _wire_yielding_out(self, route: Route) -> None:
         """An out route that publishes on ROS only while no other ROS node publishes there."""
         kind = convert.OUT_KINDS[route.kind]
         full = fully_qualified_name(route.ros, self.cfg.namespace)
-        sink = _RosSink(self, full, kind.ros_type, route.qos, self._builder(route))
+        sink = _RosSink(self, full, kind.ros_type, route.qos, self.outbound.builder(route))
         what = f"omnizen {','.join(route.topics)} -> ROS {full}"
         relay = YieldingRelay(sink, lambda yielding, names: self._yield_changed(what, yielding, names))
         self.relays[f"out {full}"] = relay
@@ -173,36 +141,10 @@ class BridgeNode(Node):
                                   lambda names: self.call_soon(lambda: relay.producers(names)))
         self._subscribe_sources(route, relay.offer)
 
-    def _builder(self, route: Route) -> Callable[[Any], Any]:
-        f = self.frames
-        names = [j.name for j in self._wheels]
-        scan_time = self.spec.lidar.period
-        builders: dict[str, Callable[[Any], Any]] = {
-            "odometry": lambda m: convert.odometry_to_ros(m, f),
-            "odom_tf": lambda m: convert.odometry_to_tf(m, f),
-            "map_tf": lambda m: convert.map_to_odom_tf(m, f),
-            "wheel_tf": lambda m: convert.wheel_tf(m, self._wheels),
-            "joint_states": lambda m: convert.joint_states_to_ros(m, names),
-            "scan": lambda m: convert.scan_to_ros(m, f.laser, scan_time),
-            "map": lambda m: convert.grid_to_ros(m, f),
-            "plan": lambda m: convert.path_to_ros(m, f),
-            "pose": lambda m: convert.pose_estimate_to_ros(m, f),
-            "clock": convert.clock_to_ros,
-        }
-        return builders[route.kind]
-
     def _subscribe_sources(self, route: Route, forward: Callable[[Any], None]) -> None:
         msg_type = convert.OUT_KINDS[route.kind].omnizen_type
-        if len(route.topics) == 1:
-            self._on_topic(route.topics[0], msg_type, forward)
-            return
-        selector = SourceSelector(len(route.topics), self.cfg.source_timeout)
-        for index, topic in enumerate(route.topics):
-            def on_msg(msg: Any, index: int = index) -> None:
-                if selector.accept(index, self.now()):
-                    forward(msg)
-
-            self._on_topic(topic, msg_type, on_msg)
+        for topic, handler in source_handlers(route, self.cfg.source_timeout, forward, self.now):
+            self._on_topic(topic, msg_type, handler)
 
     def _on_topic(self, topic: str, msg_type: Any, handler: Callable[[Any], None]) -> None:
         """Subscribe once per omnizen topic and fan each message out to every route using it."""

@@ -12,6 +12,10 @@ Route `options`: `field_of_view` (rad, IR/sonar routes: drawn for single-ray sen
 then fills a gap and never becomes a second producer, see `omnizen.bridge.relay`). A
 yielding route must be the only route to its destination (one ROS name for `[[out]]`, one
 omnizen topic for `[[in]]`), since the bridge closes its publisher there while it yields.
+
+`[[export]]` routes are `[[out]]` routes that only `omnizen bag export` uses: the live
+bridge ignores them. They carry what a ROS bag of the run should hold but the bridge must
+not publish, such as omnizen's `cmd/twist` as /cmd_vel, which the bridge takes *in* from ROS.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ class Route:
     """One forwarding rule. `topics` are omnizen keys (without namespace): for `[[out]]` the
     sources in priority order, for `[[in]]` the one destination."""
 
-    direction: str  # "out" (omnizen -> ROS) or "in" (ROS -> omnizen)
+    direction: str  # "out" (omnizen -> ROS), "in" (ROS -> omnizen) or "export" (out, bags only)
     kind: str
     ros: str
     topics: tuple[str, ...]
@@ -89,6 +93,10 @@ class BridgeConfig:
     def in_routes(self) -> list[Route]:
         return [r for r in self.routes if r.direction == "in"]
 
+    def export_routes(self) -> list[Route]:
+        """The routes of a ROS bag export: the out routes, then the `[[export]]` ones."""
+        return self.out_routes() + [r for r in self.routes if r.direction == "export"]
+
 
 # --------------------------------------------------------------------------- parsing
 _ROS_KEYS = {"domain_id", "namespace", "node_name", "enclave", "attachment", "source_timeout"}
@@ -140,8 +148,8 @@ def _route(direction: str, n: int, t: Any, where: str) -> Route:
         if not isinstance(t.get(key), str) or not t[key]:
             raise ConfigError(f"{here} needs a string '{key}'")
     here = f"{here} ({t['ros']})"
-    topic_key = "from" if direction == "out" else "to"
-    wrong = "to" if direction == "out" else "from"
+    topic_key = "to" if direction == "in" else "from"
+    wrong = "from" if direction == "in" else "to"
     if wrong in t:
         raise ConfigError(f"{here}: [[{direction}]] routes use '{topic_key}', not '{wrong}'")
     topics = _strings(t.get(topic_key, []), f"{here} {topic_key}") if topic_key in t else ()
@@ -158,7 +166,7 @@ def _route(direction: str, n: int, t: Any, where: str) -> Route:
 
 def parse_bridge(doc: dict[str, Any], source: str = "<bridge>") -> BridgeConfig:
     """Build a BridgeConfig from a parsed TOML document; raises ConfigError with the place."""
-    unknown = set(doc) - {"ros", "zenoh", "frames", "out", "in"}
+    unknown = set(doc) - {"ros", "zenoh", "frames", "out", "in", "export"}
     if unknown:
         raise ConfigError(f"{source}: unknown table(s) {sorted(unknown)}")
     ros = _table(doc, "ros", _ROS_KEYS, source)
@@ -189,7 +197,7 @@ def parse_bridge(doc: dict[str, Any], source: str = "<bridge>") -> BridgeConfig:
         raise ConfigError(f"{source}: [frames] values must be non-empty strings")
 
     routes: list[Route] = []
-    for direction, kinds in (("out", OUT_KINDS), ("in", IN_KINDS)):
+    for direction, kinds in (("out", OUT_KINDS), ("in", IN_KINDS), ("export", OUT_KINDS)):
         items = doc.get(direction, [])
         if not isinstance(items, list):
             raise ConfigError(f"{source}: use [[{direction}]] (an array of tables)")
@@ -221,9 +229,9 @@ def parse_bridge(doc: dict[str, Any], source: str = "<bridge>") -> BridgeConfig:
 
 
 def _check_shared_topics(cfg: BridgeConfig) -> None:
-    """Routes feeding one ROS topic must carry one type with one QoS."""
+    """Routes feeding one ROS topic (live or in an exported bag) must carry one type with one QoS."""
     seen: dict[str, Route] = {}
-    for r in cfg.out_routes():
+    for r in cfg.export_routes():
         first = seen.setdefault(r.ros, r)
         if OUT_KINDS[first.kind].ros_type != OUT_KINDS[r.kind].ros_type:
             raise ConfigError(f"{cfg.source}: /{r.ros.lstrip('/')} gets two ROS types "
@@ -241,6 +249,9 @@ def _check_yielding(cfg: BridgeConfig) -> None:
             raise ConfigError(f"{here}: options.yield must be true or false, got {value!r}")
         if not value:
             continue
+        if r.direction == "export":
+            raise ConfigError(f"{here}: options.yield has no meaning for an [[export]] route (a bag has "
+                              "no other producers)")
         kinds = OUT_KINDS if r.direction == "out" else IN_KINDS
         kind = kinds[r.kind]
         if kind.per_sensor or not kind.needs_source:

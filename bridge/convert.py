@@ -110,6 +110,11 @@ def planar_pose(x: float, y: float, yaw: float, z: float = 0.0) -> Any:
     return Pose(position=Point(x=float(x), y=float(y), z=float(z)), orientation=yaw_quaternion(float(yaw)))
 
 
+def planar_twist(vx: float, vy: float, wz: float) -> Any:
+    """geometry_msgs/Twist of a planar velocity (m/s, m/s, rad/s)."""
+    return Twist(linear=Vector3(x=float(vx), y=float(vy), z=0.0), angular=Vector3(x=0.0, y=0.0, z=float(wz)))
+
+
 def covariance6(cov3: np.ndarray) -> np.ndarray:
     """A 3x3 (x, y, yaw) covariance inside a flat 6x6 row-major array."""
     out = np.zeros((6, 6))
@@ -144,8 +149,7 @@ def odometry_to_ros(msg: msgs.Odometry, frames: Frames) -> Any:
         child_frame_id=frames.rename(msg.child_frame or "base_link"),
         pose=PoseWithCovariance(pose=planar_pose(x, y, yaw), covariance=covariance6(msg.pose_covariance)),
         twist=TwistWithCovariance(
-            twist=Twist(linear=Vector3(x=float(msg.twist[0]), y=float(msg.twist[1]), z=0.0),
-                        angular=Vector3(x=0.0, y=0.0, z=float(msg.twist[2]))),
+            twist=planar_twist(msg.twist[0], msg.twist[1], msg.twist[2]),
             covariance=covariance6(msg.twist_covariance),
         ),
     )
@@ -241,6 +245,11 @@ def wheel_tf(msg: msgs.Encoders, wheels: Sequence[Joint]) -> Any:
 def static_tf(joints: Sequence[Joint], stamp: float = 0.0) -> Any:
     """/tf_static of the robot's fixed joints (sensor frames)."""
     return tf_message([transform(j.parent, j.child, stamp, j.xyz[0], j.xyz[1], j.yaw, j.xyz[2]) for j in joints])
+
+
+def twist_to_ros(msg: msgs.Twist) -> Any:
+    """geometry_msgs/Twist (body frame) of an omnizen Twist: the inverse of `twist_from_ros`."""
+    return planar_twist(msg.vx, msg.vy, msg.wz)
 
 
 def clock_to_ros(msg: msgs.Clock) -> Any:
@@ -363,6 +372,7 @@ OUT_KINDS: dict[str, Kind] = {
     "plan": Kind("nav_msgs/msg/Path", msgs.Path),
     "pose": Kind("geometry_msgs/msg/PoseWithCovarianceStamped", msgs.PoseEstimate),
     "clock": Kind("rosgraph_msgs/msg/Clock", msgs.Clock),
+    "twist": Kind("geometry_msgs/msg/Twist", msgs.Twist),  # cmd/twist as /cmd_vel (bag export)
 }
 
 IN_KINDS: dict[str, Kind] = {

@@ -67,6 +67,10 @@ def test_shipped_config_routes() -> None:
         (lambda d: _route(d, "out", "map_tf").update(options={"yield": True}), "only route to ROS topic 'tf'"),
         (lambda d: _route(d, "out", "sonar").update(options={"yield": True}), "cannot yield"),
         (lambda d: _route(d, "out", "tf_static").update(options={"yield": True}), "cannot yield"),
+        (lambda d: _route(d, "export", "twist").update(options={"yield": True}), "no meaning"),
+        (lambda d: _route(d, "export", "twist").update(to="cmd/twist"), "use 'from'"),
+        (lambda d: _route(d, "export", "twist").update(kind="goal"), "unknown kind"),
+        (lambda d: _route(d, "export", "twist").update(ros="odom"), "two ROS types"),
     ],
 )
 def test_config_errors(edit, message: str) -> None:  # type: ignore[no-untyped-def]
@@ -93,6 +97,15 @@ def test_two_types_on_one_topic_is_an_error() -> None:
     doc["out"].append({"ros": "odom", "kind": "plan", "from": ["plan/path"], "qos": {"depth": 10}})
     with pytest.raises(ConfigError, match="two ROS types"):
         parse_bridge(doc, "test.toml")
+
+
+def test_export_routes_are_for_bags_only() -> None:
+    cfg = load_bridge()
+    exports = [r for r in cfg.export_routes() if r.direction == "export"]
+    assert [(r.ros, r.kind, r.topics) for r in exports] == [("cmd_vel", "twist", ("cmd/twist",))]
+    assert cfg.export_routes()[: len(cfg.out_routes())] == cfg.out_routes()
+    assert all(r.direction == "out" for r in cfg.out_routes())  # the live bridge never sees them
+    assert OUT_KINDS["twist"].omnizen_type is TOPICS["cmd/twist"]
 
 
 def test_router_mode_defaults() -> None:

@@ -254,6 +254,15 @@ def test_twist_in() -> None:
         cv.twist_from_ros(roundtrip(bad))
 
 
+def test_twist_out_and_back() -> None:
+    t = msgs.Twist(vx=0.25, vy=-0.125, wz=0.75)
+    ros = roundtrip(cv.twist_to_ros(t))
+    assert ros.__msgtype__ == "geometry_msgs/msg/Twist"
+    assert (ros.linear.z, ros.angular.x, ros.angular.y) == (0.0, 0.0, 0.0)
+    back = cv.twist_from_ros(ros)
+    assert (back.vx, back.vy, back.wz) == (t.vx, t.vy, t.wz)
+
+
 def test_goal_in() -> None:
     ros = cv.PoseStamped(header=cv.header(2.0, "map"), pose=cv.planar_pose(3.0, -1.0, 1.2))
     g = cv.goal_from_ros(roundtrip(ros), goal_id=7, frames=FRAMES)

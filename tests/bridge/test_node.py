@@ -18,7 +18,8 @@ import zenoh
 import zenoh.ext as zext
 
 from omnizen.bridge import convert
-from omnizen.bridge.bridge_node import BridgeNode, SourceSelector
+from omnizen.bridge.bridge_node import BridgeNode
+from omnizen.bridge.outbound import SourceSelector
 from omnizen.bridge.rmw_zenoh import Attachment, Entity, EntityKind, keyexpr_gid, topic_keyexpr
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.node import Node

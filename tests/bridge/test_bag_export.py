@@ -29,10 +29,14 @@ T0 = 100.0  # s, sim time of the first message
 MAP_TO_ODOM = (0.5, -0.25, 0.3)
 
 
+def wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
 def compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
     """Pose b (in frame B) expressed in frame A, with a = B's pose in A."""
     c, s = math.cos(a[2]), math.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2])
+    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], wrap(a[2] + b[2]))
 
 
 def stamped(msg: msgs.Message, t: float, frame: str = "") -> msgs.Message:
@@ -43,7 +47,7 @@ def stamped(msg: msgs.Message, t: float, frame: str = "") -> msgs.Message:
 
 
 def odom_pose(k: int) -> tuple[float, float, float]:
-    return (0.1 * k, 0.05 * k, 0.2 * k - 0.5)
+    return (0.1 * k, 0.05 * k, wrap(0.2 * k - 0.5))
 
 
 def sonar(k: int) -> msgs.Ranges:
@@ -123,10 +127,6 @@ def stamp_s(stamp: Any) -> float:
 
 def yaw_of(q: Any) -> float:
     return math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
-
-
-def wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 @pytest.fixture(scope="module")
@@ -327,3 +327,21 @@ def test_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
         run("export", str(bag), "--to", "ros1", "-o", out)
     (tmp_path / "bad.mcap").write_text("x")
     assert run("export", str(tmp_path / "bad.mcap"), "-o", str(tmp_path / "o2")) == 2
+
+
+def test_redundant_sources_pick_as_the_bridge_does(tmp_path: Path) -> None:
+    """/odom from state/pose while it runs; odom/wheel only once state/pose has been silent for
+    [ros] source_timeout (1 s) of the bag's own clock."""
+    with BagWriter(tmp_path / "run.mcap") as w:
+        for k in range(40):  # 10 Hz for 4 s; the fused pose stops after 1 s
+            t = T0 + 0.1 * k
+            for topic, x in (("state/pose", 1.0), ("odom/wheel", 2.0)):
+                if topic == "state/pose" and k >= 10:
+                    continue
+                w.write(topic, stamped(msgs.Odometry(pose=[x, 0.0, 0.0]), t, "odom").encode(), 1.7e9 + t)
+    report = export_ros2(tmp_path / "run.mcap", tmp_path / "out")
+    xs = [(round(stamp_s(m.header.stamp) - T0, 3), m.pose.pose.position.x)
+          for _, _, _, m in read_back(tmp_path / "out")["/odom"]]
+    assert [x for t, x in xs if t < 0.95] == [1.0] * 10  # the fused pose only
+    assert [t for t, x in xs if x == 2.0][0] == pytest.approx(1.9)  # wheel odometry after 1 s of silence
+    assert report.written["/odom"] == 10 + len([t for t, x in xs if x == 2.0]) == len(xs)

@@ -345,3 +345,12 @@ def test_redundant_sources_pick_as_the_bridge_does(tmp_path: Path) -> None:
     assert [x for t, x in xs if t < 0.95] == [1.0] * 10  # the fused pose only
     assert [t for t, x in xs if x == 2.0][0] == pytest.approx(1.9)  # wheel odometry after 1 s of silence
     assert report.written["/odom"] == 10 + len([t for t, x in xs if x == 2.0]) == len(xs)
+
+
+def test_omnizen_bag_export_is_wired(tmp_path: Path) -> None:
+    from omnizen.stack.cli.bag_cli import main_bag
+
+    bag = make_bag(tmp_path / "run.mcap", steps=2)
+    assert main_bag(["export", str(bag), "--to", "ros2", "-o", str(tmp_path / "ros2"), "--quiet"]) == 0
+    with Reader(tmp_path / "ros2") as r:
+        assert {c.topic for c in r.connections} >= {"/odom", "/scan", "/cmd_vel", "/map", "/sonar_1"}

@@ -1,0 +1,106 @@
+"""What recording costs: the maze Bug2 run through processes, with and without `--record`.
+
+Issue 17's target: recording every topic of the run (truth included) adds at most 5 % to its
+wall time. Each pair runs `omnizen scenario maze --behaviour bug2` (configs/bug2.toml through
+processes, lockstep: the same run each time) once plain and once with `--record`, in
+alternating order (ABBA), so drift in the machine's load falls on both. Sensors: the robot's
+own (encoders + sonar + IR), as the group file sets them.
+
+Also checks that nothing was lost: the bag's counts per topic equal what the recorder
+received, and the bag holds every clock tick of the run.
+
+Run: .venv/bin/python benchmarks/bench_recording.py [--pairs 3] [--world maze]
+Writes benchmarks/results/recording.md and recording.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioRunner
+from omnizen.stack.recording.bag import BagReader
+from omnizen.stack.runtime.testing import private_network
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TARGET = 1.05  # recorded / plain wall time, medians
+
+
+def run(world: str, record: Path | None) -> dict[str, Any]:
+    transport, ns = private_network()
+    opts = ScenarioOptions(world=world, behaviour="bug2", record=str(record) if record else None)
+    with open(os.devnull, "w") as quiet:
+        r = ScenarioRunner(opts, transport=transport, namespace=ns, log=quiet).run()
+    out: dict[str, Any] = {"outcome": r.outcome, "sim_time_s": r.sim_time_s, "wall_time_s": r.wall_time_s,
+                           "path_length_m": r.path_length_m}
+    if record is not None:
+        assert r.recording is not None
+        summary = BagReader(record).summary()
+        counts = {t: s.count for t, s in summary.topics.items()}
+        out.update(messages=r.recording["messages"], bag_mb=round(summary.bytes / 1e6, 2),
+                   lossless=counts == r.recording["topics"], topics=len(counts))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--pairs", type=int, default=3)
+    p.add_argument("--world", default="maze")
+    args = p.parse_args(argv)
+    plain: list[dict[str, Any]] = []
+    recorded: list[dict[str, Any]] = []
+    started = time.strftime("%Y-%m-%d %H:%M")
+    load0 = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(args.pairs):
+            order = ("plain", "record") if i % 2 == 0 else ("record", "plain")
+            for kind in order:
+                bag = Path(tmp) / f"run{i}.mcap" if kind == "record" else None
+                result = run(args.world, bag)
+                (recorded if bag else plain).append(result)
+                print(f"pair {i + 1}/{args.pairs} {kind:<6} {result['outcome']:<9} {result['sim_time_s']:7.1f} s sim "
+                      f"{result['wall_time_s']:7.1f} s wall" + (f"  {result['messages']} msgs, {result['bag_mb']} MB"
+                                                                if bag else ""), flush=True)
+    median_plain = statistics.median(r["wall_time_s"] for r in plain)
+    median_rec = statistics.median(r["wall_time_s"] for r in recorded)
+    ratio = median_rec / median_plain
+    pair_ratios = [b["wall_time_s"] / a["wall_time_s"] for a, b in zip(plain, recorded, strict=True)]
+    same_run = all(abs(a["path_length_m"] - b["path_length_m"]) < 1e-3 for a, b in zip(plain, recorded, strict=True))
+    lossless = all(r["lossless"] for r in recorded)
+    ok = ratio <= TARGET and lossless and same_run
+    data = {"started": started, "world": args.world, "pairs": args.pairs, "plain": plain, "recorded": recorded,
+            "median_plain_s": median_plain, "median_recorded_s": median_rec, "ratio": ratio,
+            "pair_ratios": pair_ratios, "lossless": lossless, "same_run": same_run, "target": TARGET,
+            "load_at_start": load0, "met": ok}
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "recording.json").write_text(json.dumps(data, indent=1))
+    lines = [
+        "# Recording overhead (issue 17)", "",
+        f"Run {started} by `benchmarks/bench_recording.py --pairs {args.pairs} --world {args.world}`: "
+        f"`omnizen scenario {args.world} --behaviour bug2` through processes in lockstep, sensors encoders + "
+        f"sonar + IR, plain and with `--record` (every topic, truth included), in ABBA order. "
+        f"Load average at the start {load0:.1f} (2 cores).", "",
+        "| pair | plain wall s | recorded wall s | ratio | sim s | messages | bag MB | bag = recorder |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for i, (a, b) in enumerate(zip(plain, recorded, strict=True), 1):
+        lines.append(f"| {i} | {a['wall_time_s']:.1f} | {b['wall_time_s']:.1f} | {b['wall_time_s'] / a['wall_time_s']:.3f} "
+                     f"| {b['sim_time_s']:.1f} | {b['messages']} | {b['bag_mb']} | {'yes' if b['lossless'] else 'NO'} |")
+    lines += ["", f"**Median wall time: plain {median_plain:.1f} s, recorded {median_rec:.1f} s: ratio "
+                  f"{ratio:.3f}** (target ≤ {TARGET}: {'met' if ratio <= TARGET else 'MISSED'}). "
+                  f"Every bag held what its recorder received: {'yes' if lossless else 'NO'}. "
+                  f"The same run each time (path within 1 mm): {'yes' if same_run else 'NO'}.", ""]
+    (RESULTS / "recording.md").write_text("\n".join(lines))
+    print("\n".join(lines[-2:]))
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -73,7 +73,8 @@ def cmd_launch(args: argparse.Namespace) -> int:
     if group.sensors:  # an unknown name is an error here, not in every node
         group.sensors = "+".join(load_robot().resolve_sensors(group.sensors))
     if args.record:
-        group.nodes[RECORDER] = recorder_config(group, args.record)
+        # first in the start order: the bag holds the group's start-up too
+        group.nodes = {RECORDER: recorder_config(group, args.record), **group.nodes}
     if args.lockstep:
         if not group.use_sim_time:
             raise ConfigError(f"{args.group}: --lockstep needs a sim group (use_sim_time = true)")

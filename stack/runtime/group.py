@@ -14,6 +14,7 @@ Schema::
 
     [nodes.kinematics]
     class = "omnizen.stack.motion.kinematics_node:KinematicsNode"   # or: command = ["prog", "arg"]
+                                 # ("{python}" in a command: the launching Python)
     restart = "on-failure"       # never | on-failure | always
     max_restarts = 5
     backoff = 0.5                # s, doubles after each restart

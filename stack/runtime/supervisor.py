@@ -59,6 +59,9 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
+PYTHON = "{python}"  # in a group's `command`, the supervisor's own Python
+
+
 @dataclass
 class Child:
     """A supervised process and its restart bookkeeping."""
@@ -183,8 +186,8 @@ class Supervisor:
 
     # ------------------------------------------------------------------ processes
     def _command(self, cfg: NodeConfig) -> list[str]:
-        if cfg.command is not None:
-            return list(cfg.command)
+        if cfg.command is not None:  # "{python}": this interpreter (the venv's omnizen)
+            return [sys.executable if part == PYTHON else part for part in cfg.command]
         sim_time = self.group.uses_sim_time(cfg)
         cmd = [sys.executable, "-m", "omnizen.stack.runtime.noderun", str(cfg.cls), "--name", cfg.name,
                "--ns", self.group.namespace, "--params-json", json.dumps(cfg.params)]

@@ -121,6 +121,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    from omnizen.stack.recording.plot import plot_bag
+
+    print(f"picture: {plot_bag(args.bag, args.output)}", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="omnizen bag", description=__doc__)
     verbs = p.add_subparsers(dest="verb", metavar="<verb>", required=True)
@@ -164,6 +171,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("-o", "--output", metavar="FILE.mcap", help="record what the replayed nodes publish")
     rp.add_argument("--json", action="store_true")
     rp.set_defaults(func=cmd_replay)
+
+    pt = verbs.add_parser("plot", help="a PNG of a bag: map and trajectories, and a timeline of its topics")
+    pt.add_argument("bag")
+    pt.add_argument("-o", "--output", required=True, metavar="FILE.png")
+    pt.set_defaults(func=cmd_plot)
 
     try:
         from omnizen.stack.cli.bag_export_cli import add_export_parser

@@ -57,7 +57,13 @@ from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import save_map
 from omnizen.stack.core.robot import config_path, load_robot
 from omnizen.stack.evaluation.trajectory import ate_rmse, judge_loop, relative_error
-from omnizen.stack.recording.recorder_node import RecorderNode
+from omnizen.stack.recording.bag import BagReader
+from omnizen.stack.recording.recorder_node import (
+    RECORDER,
+    RecorderNode,
+    ready_token_key,
+    recorder_config,
+)
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.group import GroupConfig, NodeConfig, load_group
@@ -806,17 +812,19 @@ class ScenarioRunner:
         sup = Supervisor(self.group, self.transport, out=logs, colour=False)
         self._check_namespace_free()
         obs: ScenarioObserver | None = None
-        recorder: RecorderNode | None = None
+        if self.opts.record:  # its own process, started first: the runner's must not share its load
+            self.group.nodes = {RECORDER: recorder_config(self.group, self.opts.record, overwrite=True,
+                                                          run=self._run_metadata()), **self.group.nodes}
         try:
             sup.start_router()
-            recorder = self._recorder(transport=sup.transport)
             obs = self._observer(transport=sup.transport)
             spinner = threading.Thread(target=obs.spin, name="scenario-observer", daemon=True)
             spinner.start()
             sup.start_nodes()
             sup.supervise_in_background()
             deadline = time.monotonic() + 60.0
-            while not (sup.wait_alive([self.main_node], 0.5) and self._takes_goals(obs.session)):
+            while not (sup.wait_alive([self.main_node], 0.5) and self._takes_goals(obs.session)
+                       and self._recording(obs.session)):
                 if sup.exit_code or time.monotonic() > deadline:
                     raise RuntimeError(f"the {self.main_node} node never came up; the group's last "
                                        f"log lines:\n{logs.tail()}")
@@ -843,7 +851,8 @@ class ScenarioRunner:
             sup.stop()
             if obs is not None:
                 obs.close()
-            self._finish_recording(recorder)
+        if self.opts.record:
+            self._read_recording()
         self.logs = logs
         return obs, outcome
 
@@ -876,28 +885,43 @@ class ScenarioRunner:
             if self.progress:
                 self.progress.write("\n")
         finally:
-            self._finish_recording(recorder)
+            if recorder is not None:
+                recorder.close()
             group.close()
+        if recorder is not None:
+            self._read_recording()
         return obs, obs.outcome or ("aborted" if aborted else "")
 
+    def _run_metadata(self) -> str:
+        return json.dumps({"world": str(self.world_path), "behaviour": self.opts.behaviour, "seed": self.opts.seed,
+                           "goal": list(self.goal) if self.goal else None})
+
+    def _recording(self, session: zenoh.Session) -> bool:
+        """Whether the recorder (if the run has one) has subscribed: then the run may start."""
+        return not self.opts.record or token_alive(session, ready_token_key(self.group.namespace), 0.5)
+
     def _recorder(self, **kw: Any) -> RecorderNode | None:
-        """With `record`: the recorder of every topic of the namespace, built before the group
-        starts sim time, so the bag holds the whole run. It keeps the group (replayable)."""
+        """In-process with `record`: the recorder of every topic of the namespace, on the group's
+        bus, built before sim time starts, so the bag holds the whole run (and the group)."""
         if not self.opts.record:
             return None
-        run = {"world": str(self.world_path), "behaviour": self.opts.behaviour, "seed": self.opts.seed,
-               "goal": list(self.goal) if self.goal else None}
-        return RecorderNode(ns=self.group.namespace, use_sim_time=True, sensors=self.group.sensors,
-                            params={"file": self.opts.record, "overwrite": True, "group": json.dumps(self.group.to_dict()),
-                                    "run": json.dumps(run)}, **kw)
+        cfg = recorder_config(self.group, self.opts.record, overwrite=True, run=self._run_metadata())
+        return RecorderNode(ns=self.group.namespace, params=cfg.params, **kw)
 
-    def _finish_recording(self, recorder: RecorderNode | None) -> None:
-        if recorder is None:
-            return
-        recorder.close()
-        received = recorder.counts()
-        self.recording = {"files": [str(f) for f in recorder.writer.files], "messages": sum(received.values()),
-                          "topics": received, "rejected": recorder.writer.rejected}
+    def _read_recording(self) -> None:
+        """The result's `recording`: the bag's files and the messages the recorder wrote (its
+        own tally, kept in the bag) per topic."""
+        assert self.opts.record is not None
+        try:
+            reader = BagReader(self.opts.record)
+            tally = reader.recorded_counts()
+        except ConfigError as exc:
+            raise RuntimeError(f"--record: the recorder left no bag ({exc})") from exc
+        if tally is None:
+            raise RuntimeError(f"--record: {self.opts.record} was cut short (the recorder did not finish)")
+        counts, rejected = tally
+        self.recording = {"files": [str(f) for f in reader.files], "messages": sum(counts.values()),
+                          "topics": counts, "rejected": rejected}
 
     def _save_map(self, grid: msgs.OccupancyGrid | None) -> None:
 

@@ -44,6 +44,7 @@ SCHEMA_PREFIX = "omnizen."
 PROFILE = "omnizen"
 LIBRARY = "omnizen-bag"
 NS = 1_000_000_000  # nanoseconds per second
+RECORDING = "recording"  # metadata: what the writer put in each file (counts per topic, rejected)
 COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
@@ -162,10 +163,16 @@ class BagWriter:
         self._schemas.clear()
         self._part_bytes = 0
         self._part_start = None
+        self._part_counts: dict[str, int] = {}
+        self._part_rejected = 0
         self.files.append(path)
 
     def _close_part(self) -> None:
         if self._writer is not None:
+            # The writer's own tally of this part, to check a file against (`recorded_counts`).
+            self._writer.add_metadata(RECORDING, {"messages": str(sum(self._part_counts.values())),
+                                                  "topics": json.dumps(self._part_counts),
+                                                  "rejected": str(self._part_rejected)})
             self._writer.finish()
             self._stream.close()
             self._writer = None
@@ -188,10 +195,10 @@ class BagWriter:
         try:
             type_name, stamp, seq = peek_header(payload)
         except DecodeError:
-            self.rejected += 1
-            return False
+            type_name = ""
         if type_name not in msgs.MESSAGE_TYPES:
             self.rejected += 1
+            self._part_rejected += 1
             return False
         log_ns = int(round(log_time * NS))
         if self._part_due(log_ns):
@@ -208,6 +215,7 @@ class BagWriter:
         if self._part_start is None:
             self._part_start = log_ns
         self.counts[topic] = self.counts.get(topic, 0) + 1
+        self._part_counts[topic] = self._part_counts.get(topic, 0) + 1
         return True
 
     def _part_due(self, log_ns: int) -> bool:
@@ -277,6 +285,9 @@ class BagSummary:
     metadata: dict[str, dict[str, str]]
     bytes: int
     cut_short: list[str] = field(default_factory=list)  # files read up to a cut end
+    # the writer's own tally (`BagReader.recorded_counts`): per topic, and payloads rejected
+    recorded: dict[str, int] | None = None
+    rejected: int = 0
 
     @property
     def start(self) -> float:
@@ -297,6 +308,8 @@ class BagSummary:
     def to_json(self) -> dict[str, Any]:
         return {"files": [str(f) for f in self.files], "bytes": self.bytes, "start": self.start, "end": self.end,
                 "duration": self.duration, "messages": self.count, "metadata": self.metadata,
+                "recorder": None if self.recorded is None else {"topics": self.recorded, "rejected": self.rejected},
+                "cut_short": self.cut_short,
                 "topics": {t.topic: {"type": t.type, "count": t.count, "rate": t.rate, "stamp_rate": t.stamp_rate,
                                      "first": t.first, "last": t.last, "first_stamp": t.first_stamp,
                                      "last_stamp": t.last_stamp} for t in self.topics.values()}}
@@ -327,6 +340,10 @@ class BagSummary:
             row = f"  {t.topic:<{width}}  {t.type:<15} {t.count:>8} msgs  {t.rate:9.2f}"
             lines.append(row + (f" {t.stamp_rate:9.2f}" if sim else ""))
         lines += [f"Cut short:   {note}" for note in self.cut_short]
+        if self.recorded is not None:
+            same = self.recorded == {t: s.count for t, s in self.topics.items()}
+            lines.append(f"Recorder:    wrote {sum(self.recorded.values())} messages "
+                         f"({'all here' if same else 'NOT what the file holds'}), rejected {self.rejected}")
         if "group" in self.metadata:
             name = json.loads(self.metadata["group"]["json"]).get("group", {}).get("name", "?")
             lines.append(f"Group:       {name} (replayable: omnizen bag replay)")
@@ -409,7 +426,7 @@ class BagReader:
 
         with open(self.files[0], "rb") as stream:
             if self._complete[self.files[0]]:
-                return {m.name: dict(m.metadata) for m in make_reader(stream).iter_metadata()}
+                return {m.name: dict(m.metadata) for m in make_reader(stream).iter_metadata() if m.name != RECORDING}
             out: dict[str, dict[str, str]] = {}
             try:
                 for record in StreamReader(stream).records:
@@ -418,6 +435,26 @@ class BagReader:
             except Exception:  # noqa: BLE001 - the cut end
                 pass
             return out
+
+    def recorded_counts(self) -> tuple[dict[str, int], int] | None:
+        """What the writer said it wrote, per topic, and how many payloads it rejected, summed
+        over the parts; None if a part lacks the record (a recording cut short)."""
+        from mcap.records import Metadata
+
+        counts: dict[str, int] = {}
+        rejected = 0
+        for f in self.files:
+            if not self._complete[f]:
+                return None
+            with open(f, "rb") as stream:
+                record: Metadata | None = next((m for m in make_reader(stream).iter_metadata() if m.name == RECORDING),
+                                               None)
+            if record is None:
+                return None
+            for topic, n in json.loads(record.metadata["topics"]).items():
+                counts[topic] = counts.get(topic, 0) + int(n)
+            rejected += int(record.metadata["rejected"])
+        return counts, rejected
 
     def messages(self, topics: Iterable[str] | None = None, start: float | None = None,
                  end: float | None = None) -> Iterator[BagMessage]:
@@ -465,4 +502,6 @@ class BagReader:
                     s.first_stamp = st
                 elif st > s.last_stamp:
                     s.last_stamp = st
-        return BagSummary(self.files, topics, self.metadata(), size, list(self.cut_short))
+        tally = self.recorded_counts()
+        return BagSummary(self.files, topics, self.metadata(), size, list(self.cut_short),
+                          recorded=None if tally is None else tally[0], rejected=0 if tally is None else tally[1])

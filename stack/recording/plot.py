@@ -51,8 +51,8 @@ def plot_bag(path: str | Path, out: str | Path, max_ticks: int = 4000) -> Path:
                 continue
             if isinstance(msg, msgs.OccupancyGrid):
                 grid = msg
-            elif (xy := _xy(msg)) is not None:
-                tracks[m.topic].append(xy)
+            elif (point := _xy(msg)) is not None:
+                tracks[m.topic].append(point)
     fig, (ax_map, ax_time) = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1, 1.3]})
     if grid is not None and grid.data.size:
         h, w = grid.data.shape

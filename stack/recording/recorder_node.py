@@ -25,20 +25,29 @@ import zenoh
 from omnizen.stack.recording.bag import BagWriter
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.group import GroupConfig, NodeConfig
-from omnizen.stack.runtime.node import Node, topic_key
+from omnizen.stack.runtime.node import Node, endpoint_token_key, topic_key
 
 _STOP = object()
 RECORDER = "recorder"
 
 
-def recorder_config(group: GroupConfig, file: str) -> NodeConfig:
+def ready_token_key(ns: str, name: str = RECORDER) -> str:
+    """The liveliness token a recorder declares once it is subscribed."""
+    return endpoint_token_key(ns, "sub", name, "raw", "all")
+
+
+def recorder_config(group: GroupConfig, file: str, overwrite: bool = False, run: str = "") -> NodeConfig:
     """The recorder node a group gets with `omnizen launch --record FILE`: every topic, the
     group itself in the bag's metadata (so `omnizen bag replay` can re-run its nodes), never
     restarted (a restart would begin the file again)."""
     if RECORDER in group.nodes:
         raise ConfigError(f"group '{group.name}' already has a node named '{RECORDER}'")
-    params = {"file": file, "group": json.dumps(group.to_dict())}
-    return NodeConfig(name=RECORDER, cls=f"{__name__}:RecorderNode", command=None, params=params, restart="never")
+    params: dict[str, Any] = {"file": file, "group": json.dumps(group.to_dict()), "overwrite": overwrite}
+    if run:
+        params["run"] = run
+    # Wall time, outside lockstep: it only listens, and the rounds must not wait for it.
+    return NodeConfig(name=RECORDER, cls=f"{__name__}:RecorderNode", command=None, params=params,
+                      restart="never", use_sim_time=False, stop_timeout=15.0)
 
 
 class RecorderNode(Node):
@@ -81,6 +90,8 @@ class RecorderNode(Node):
         self._writer_thread = threading.Thread(target=self._write_loop, name=f"{name}-writer", daemon=True)
         self._writer_thread.start()
         self._subs = [self.bus.subscribe_keyed(str(expr), self._on_sample_of(i)) for i, expr in enumerate(self._include)]
+        # Said once the subscriptions exist: a runner waits for it before starting the run.
+        self._ready = self.bus.token(ready_token_key(self.ns, name))
         self.log.info("recording", file=self.file, topics=self.topics, exclude=self.exclude)
 
     def _records(self, key: str, index: int) -> bool:
@@ -128,6 +139,7 @@ class RecorderNode(Node):
         self._finished = True
         for sub in self._subs:
             sub.undeclare()
+        self._ready.undeclare()
         self._samples.put(_STOP)
         self._writer_thread.join()
         self.writer.close()

@@ -34,6 +34,7 @@ from omnizen.stack.runtime.node import endpoint_token_key
 from omnizen.stack.runtime.params import parse_overrides
 from omnizen.stack.runtime.supervisor import Supervisor
 from omnizen.stack.runtime.transport import TransportConfig
+from omnizen.stack.viz import DEFAULT_HOST, DEFAULT_PORT, add_view
 
 # Nouns implemented in other packages: noun -> (module, function taking argv).
 DELEGATED: dict[str, tuple[str, str, str]] = {
@@ -74,6 +75,11 @@ def cmd_launch(args: argparse.Namespace) -> int:
         if not group.use_sim_time:
             raise ConfigError(f"{args.group}: --lockstep needs a sim group (use_sim_time = true)")
         group.lockstep = True
+    if args.view or args.view_port is not None:
+        node = add_view(group, args.view_port)
+        port = node.params.get("port", DEFAULT_PORT)
+        print(f"live view: open Foxglove on ws://{node.params.get('host', DEFAULT_HOST)}:{port} "
+              "(docs/viewer.md)", file=sys.stderr)
     return Supervisor(group, _transport(args), grace=args.grace, log_dir=args.log_dir).run()
 
 
@@ -161,6 +167,11 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--sensors", default="",
                         help="the sensors the run has: a set of robot.toml [sensors.sets] or a '+' sum "
                              "(default: the group's, else robot.toml's default: the robot's own)")
+    launch.add_argument("--view", action="store_true",
+                        help=f"serve the live view for Foxglove (the viz node) on ws://{DEFAULT_HOST}:{DEFAULT_PORT}; "
+                             "see docs/viewer.md")
+    launch.add_argument("--view-port", type=int, default=None, metavar="PORT",
+                        help=f"the live view's port (default {DEFAULT_PORT}; 0: any free port, logged); implies --view")
     launch.set_defaults(func=cmd_launch)
 
     pose = nouns.add_parser("pose", help="tell the estimators where the robot is")

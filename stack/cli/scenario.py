@@ -69,6 +69,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the group's node classes in this process, on the in-memory bus (lockstep)")
     p.add_argument("--free-run", action="store_true",
                    help="let the simulator run ahead of the nodes (no lockstep): results vary with load")
+    p.add_argument("--view", action="store_true",
+                   help=f"serve the live view for Foxglove on ws://127.0.0.1:{ScenarioOptions.view_port} "
+                        "(docs/viewer.md)")
+    p.add_argument("--view-port", type=int, default=None, metavar="PORT",
+                   help=f"the live view's port (default {ScenarioOptions.view_port}; 0: any free port); implies --view")
     p.add_argument("--param", "-p", action="append", default=[], metavar="NODE.KEY=VALUE")
     p.add_argument("--ns", help="namespace for this run's group (default: the group's, sbu)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the result")
@@ -91,7 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         wall_timeout=args.wall_timeout, sensors=args.sensors, lidar=args.lidar,
         initial_pose=False if args.no_initial_pose else None, laps=args.laps, save_map=args.save_map, group_file=args.group,
         extra_params=extra, in_process=args.in_process, lockstep=not args.free_run, slam=args.slam,
-        odometry_map=args.odometry_map,
+        odometry_map=args.odometry_map, view=args.view or args.view_port is not None,
+        view_port=ScenarioOptions.view_port if args.view_port is None else args.view_port,
     )
     log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run
     runner = ScenarioRunner(opts, namespace=args.ns or os.environ.get("OMNIZEN_NS"), progress=sys.stderr, log=log)
@@ -99,6 +105,8 @@ def main(argv: list[str] | None = None) -> int:
           f"speed {args.speed}, {'in-process' if args.in_process else 'processes'}, "
           f"{'free-running' if args.free_run else 'lockstep'}, sensors {runner.group.sensors}"
           f"{', SLAM' if args.slam else ''}", file=sys.stderr)
+    if opts.view:
+        print(f"live view: open Foxglove on ws://127.0.0.1:{opts.view_port} (docs/viewer.md)", file=sys.stderr)
     try:
         result = runner.run()
     except RuntimeError as exc:  # the group could not run: say why, no traceback

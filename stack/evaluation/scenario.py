@@ -65,6 +65,8 @@ from omnizen.stack.runtime.lockstep import member_prefix
 from omnizen.stack.runtime.node import Node, endpoint_token_key
 from omnizen.stack.runtime.supervisor import Supervisor
 from omnizen.stack.runtime.transport import TransportConfig, tcp_endpoint_open
+from omnizen.stack.viz import DEFAULT_PORT as DEFAULT_VIEW_PORT
+from omnizen.stack.viz import VIZ_NODE_CLASS, VIZ_NODE_NAME, add_view, new_view_node, view_node
 
 BEHAVIOURS = ("bug2", "wallfollow", "plan", "explore", "navigate")
 SUCCESS = {"reached"}
@@ -126,6 +128,10 @@ class ScenarioOptions:
     slam: bool = False
     # With `slam`: also run the mapper on fusion's odometry alone (to `map_odom`), scored beside
     odometry_map: bool = False
+    # The live view for Foxglove (omnizen.stack.viz): the viz node in the group, serving on
+    # ws://127.0.0.1:<view_port> (0: any free port, logged)
+    view: bool = False
+    view_port: int = DEFAULT_VIEW_PORT
 
 
 @dataclass
@@ -645,7 +651,12 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
     xmin, ymin, xmax, ymax = load_world_bounds(world_path)
     grid = {"origin_x": xmin - 1.0, "origin_y": ymin - 1.0, "width": xmax - xmin + 2.0, "height": ymax - ymin + 2.0}
     extra = {ODOMETRY_MAPPER: odometry_mapper(grid)} if opts.odometry_map else {}
+    if opts.view and view_node(group) is None:
+        extra[VIZ_NODE_NAME] = new_view_node()
     names = [*group.nodes, *extra]
+    # The live view is an observer outside the rounds: sim time does not wait for it to start
+    # (a view that cannot, its port taken say, must not hold the run).
+    observers = {name for name, node in {**group.nodes, **extra}.items() if node.cls == VIZ_NODE_CLASS}
     for node in MAP_BUILDERS:
         if node in group.nodes:
             overrides[node] = dict(grid)
@@ -655,13 +666,15 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
         raise ConfigError("--in-process runs in lockstep: it cannot free-run")
     if opts.lockstep:
         # Sim time starts once every node of the group and the runner's observer take part.
-        overrides["sim"]["lockstep_wait_for"] = [*(n for n in names if n != "sim"), "scenario"]
+        overrides["sim"]["lockstep_wait_for"] = [*(n for n in names if n != "sim" and n not in observers), "scenario"]
         if "planner" in group.nodes:  # RRT* on a fixed iteration count, seeded: the same paths
             overrides["planner"] = {"seed": opts.seed, **overrides.get("planner", {})}
         if "localization" in group.nodes:  # the same particle draws
             overrides["localization"] = {"seed": opts.seed, **overrides.get("localization", {})}
     group = load_group(group_file, overrides)
     group.nodes.update(extra)
+    if opts.view:
+        add_view(group, opts.view_port)
     group.lockstep = opts.lockstep
     group.sensors = "+".join(run_sensors(opts, group))
     return group
@@ -762,7 +775,9 @@ class ScenarioRunner:
         start = tuple(float(v) for v in self.world.start) if tells_start_pose(self.opts) else None
         return ScenarioObserver(self.status_name, self.goal, self.opts.max_sim_time, ns=self.group.namespace,
                                 use_sim_time=True, lockstep=self.group.lockstep,
-                                wait_for=set(self.group.nodes), initial_pose=start,  # type: ignore[arg-type]
+                                wait_for={name for name, node in self.group.nodes.items()  # not the view
+                                          if node.cls != VIZ_NODE_CLASS},
+                                initial_pose=start,  # type: ignore[arg-type]
                                 goal_frame=GOAL_FRAME.get(b, "map"), estimate_topic=self.estimate_topic,
                                 localizer_status=LOCALIZER_STATUS if "localization" in self.group.nodes else None,
                                 slam=self.opts.slam, **kw)

@@ -13,6 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from omnizen.sim.maze import maze_world
+from omnizen.sim.viewer import require_display
 from omnizen.sim.world import World, dump_world, load_world, resolve_world, shipped_worlds
 from omnizen.sim.worldgen import FAMILIES, generate, image_world
 from omnizen.stack.runtime import noderun
@@ -123,6 +124,8 @@ def main_sim(argv: list[str] | None = None) -> int:
     run.add_argument("--ns", help="namespace (default $OMNIZEN_NS or sbu)")
     run.add_argument("--param", "-p", action="append", default=[], metavar="KEY=VALUE",
                      help="any other SimNode parameter (TOML value), repeatable")
+    run.add_argument("--viewer", action="store_true",
+                     help="open MuJoCo's own viewer on the simulation (a desktop window; docs/simulator.md)")
     r = sub.add_parser("render", help="offscreen MuJoCo render of a world with the robot")
     r.add_argument("world")
     r.add_argument("--out", type=Path, required=True)
@@ -138,6 +141,13 @@ def main_sim(argv: list[str] | None = None) -> int:
             speed = args.speed  # "max", or an error the node reports
         params = {"world": args.world, "speed": speed, "seed": args.seed,
                   "wheel_model": args.wheel_model}
+        if args.viewer:
+            try:
+                require_display()  # before anything starts: a clear error, no traceback
+            except ConfigError as exc:
+                print(f"error: {exc}", file=sys.stderr)
+                return 2
+            params["viewer"] = True
         node_argv = ["omnizen.sim.sim_node:SimNode", "--params-json", json.dumps(params)]
         node_argv += ["--ns", args.ns] if args.ns else []
         node_argv += ["--sensors", args.sensors] if args.sensors else []

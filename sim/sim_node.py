@@ -45,6 +45,7 @@ from omnizen.sim.sensors import (
     TruthReading,
 )
 from omnizen.sim.simulator import Simulator
+from omnizen.sim.viewer import PassiveViewer
 from omnizen.stack.core.robot import declare_robot, node_sensors
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
@@ -167,6 +168,9 @@ class SimNode(Node):
                 self.subscribe(self.start_on, self.on_start_signal)
             except (KeyError, ValueError) as exc:
                 raise ConfigError(f"sim: start_on = {self.start_on!r}: {exc}") from exc
+        self.viewer: PassiveViewer | None = None
+        if self.declare_param("viewer", False, "open MuJoCo's passive viewer on the simulation (needs a display)"):
+            self.viewer = PassiveViewer(self.sim.model, self.sim.data)
         self.lockstep_timeout = self.declare_param(
             "lockstep_timeout", DEFAULT_TIMEOUT, "wall s a node may take for one lockstep round")
         self.lockstep_wait_for: list[str] = self.declare_param(
@@ -201,6 +205,8 @@ class SimNode(Node):
         return {"median": float(np.median(lags)), "p95": float(np.percentile(lags, 95)), "max": float(lags.max())}
 
     def on_shutdown(self) -> None:
+        if self.viewer is not None:
+            self.viewer.close()
         lag = self.control_lag()
         if lag:
             self.log.info("control lag (sim s, data to wheels)", **{k: round(v, 4) for k, v in lag.items()},
@@ -224,6 +230,10 @@ class SimNode(Node):
             self.log.info("cmd/wheels silent: wheels stopped", sim_time=round(self.sim.time, 3))
         self.publish_readings(self.sim.step(self.chunk))
         self.publish_clock()
+        if self.viewer is not None and not self.viewer.sync():
+            self.log.info("MuJoCo viewer closed: the simulator stops")
+            self.viewer = None
+            self.request_shutdown()
 
     def spin(self, until: Any = None) -> None:
         """Step, publish and serve subscriptions until shutdown (paced by `speed`)."""

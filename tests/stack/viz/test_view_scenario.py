@@ -30,7 +30,7 @@ def test_in_process_scenario_with_the_view(tmp_path: Path):
         assert {"/pose", "/tf", "/truth", "/sonar", "/ir", "/robot", "/goal"} <= counts.keys()
         assert counts["/pose"] >= 2
         last_truth = None
-        for schema, channel, message in reader.iter_messages(topics=["/truth"]):
+        for schema, _channel, message in reader.iter_messages(topics=["/truth"]):
             assert schema is not None
             last_truth = decode_bytes(schema.name, schema.data, message.data)
     assert last_truth is not None and last_truth["frame_id"] == "map"

@@ -18,7 +18,7 @@ from omnizen.stack.estimation.pose_source import GOAL_FRAMES
 from omnizen.stack.runtime import msgs, noderun
 from omnizen.stack.runtime.bus import MemoryBus
 from omnizen.stack.runtime.errors import ConfigError, DecodeError, OmnizenError
-from omnizen.stack.runtime.group import load_group
+from omnizen.stack.runtime.group import GroupConfig, load_group
 from omnizen.stack.runtime.introspect import (
     build_message,
     echo,
@@ -34,7 +34,7 @@ from omnizen.stack.runtime.node import endpoint_token_key
 from omnizen.stack.runtime.params import parse_overrides
 from omnizen.stack.runtime.supervisor import Supervisor
 from omnizen.stack.runtime.transport import TransportConfig
-from omnizen.stack.viz import DEFAULT_HOST, DEFAULT_PORT, add_view
+from omnizen.stack.viz import DEFAULT_HOST, DEFAULT_PORT, VIZ_NODE_NAME, add_view
 
 # Nouns implemented in other packages: noun -> (module, function taking argv).
 DELEGATED: dict[str, tuple[str, str, str]] = {
@@ -56,13 +56,17 @@ def _transport(args: argparse.Namespace):  # noqa: ANN202 - small local helper
     return TransportConfig.from_env().with_overrides(connect=args.connect)
 
 
-def cmd_launch(args: argparse.Namespace) -> int:
+def launch_group(args: argparse.Namespace) -> GroupConfig:
+    """The group `omnizen launch` runs: the file with --param, --ns, --sensors, --lockstep and
+    --view applied (the viz node's --param values go to the node --view adds)."""
     overrides: dict[str, dict[str, object]] = {}
     for item in args.param:
         node, sep, rest = item.partition(".")
         if not sep:
             raise ConfigError(f"--param {item!r}: expected node.key=value")
         overrides.setdefault(node, {}).update(parse_overrides([rest]))
+    view = args.view or args.view_port is not None
+    view_params = overrides.pop(VIZ_NODE_NAME, {}) if view else {}
     group = load_group(args.group, overrides)
     namespace = args.ns or os.environ.get("OMNIZEN_NS")
     if namespace:
@@ -75,11 +79,17 @@ def cmd_launch(args: argparse.Namespace) -> int:
         if not group.use_sim_time:
             raise ConfigError(f"{args.group}: --lockstep needs a sim group (use_sim_time = true)")
         group.lockstep = True
-    if args.view or args.view_port is not None:
-        node = add_view(group, args.view_port)
+    if view:
+        node = add_view(group, args.view_port, view_params)
         port = node.params.get("port", DEFAULT_PORT)
-        print(f"live view: open Foxglove on ws://{node.params.get('host', DEFAULT_HOST)}:{port} "
-              "(docs/viewer.md)", file=sys.stderr)
+        if node.params.get("serve", True):
+            print(f"live view: open Foxglove on ws://{node.params.get('host', DEFAULT_HOST)}:{port} "
+                  "(docs/viewer.md)", file=sys.stderr)
+    return group
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    group = launch_group(args)
     return Supervisor(group, _transport(args), grace=args.grace, log_dir=args.log_dir).run()
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from omnizen.sim.world import resolve_world
-from omnizen.stack.cli.main import build_parser
+from omnizen.stack.cli.main import build_parser, launch_group
 from omnizen.stack.core.robot import config_path
 from omnizen.stack.evaluation.scenario import ScenarioOptions, build_group
 from omnizen.stack.runtime.group import load_group
@@ -50,3 +50,13 @@ def test_a_group_can_include_viz_toml(tmp_path: Path):
 def test_launch_flags(argv: list[str], view: bool, port: int | None):
     args = build_parser().parse_args(argv)
     assert (args.view, args.view_port) == (view, port)
+
+
+def test_launch_view_adds_the_node_with_its_params():
+    args = build_parser().parse_args(["launch", str(config_path("bug2.toml")), "--view-port", "0",
+                                      "-p", "viz.mcap_file=run.mcap", "-p", "viz.serve=false"])
+    group = launch_group(args)
+    viz = view_node(group)
+    assert viz is not None and viz.params == {"port": 0, "mcap_file": "run.mcap", "serve": False}
+    plain = launch_group(build_parser().parse_args(["launch", str(config_path("bug2.toml"))]))
+    assert view_node(plain) is None

@@ -83,9 +83,8 @@ def launch_group(args: argparse.Namespace) -> GroupConfig:
         node = add_view(group, args.view_port, view_params)
         port = node.params.get("port", DEFAULT_PORT)
         if node.params.get("serve", True):
-            where = f"port {port}" if port else "the port the viz node logs"
-            print(f"live view: open Foxglove on ws://{node.params.get('host', DEFAULT_HOST)}, {where} "
-                  "(docs/viewer.md)", file=sys.stderr)
+            url = f"ws://{node.params.get('host', DEFAULT_HOST)}:{port or '<the port the viz node logs>'}"
+            print(f"live view: open Foxglove on {url} (docs/viewer.md)", file=sys.stderr)
     return group
 
 

@@ -106,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{'free-running' if args.free_run else 'lockstep'}, sensors {runner.group.sensors}"
           f"{', SLAM' if args.slam else ''}", file=sys.stderr)
     if opts.view:
-        where = f"port {opts.view_port}" if opts.view_port else "the port the viz node logs"
-        print(f"live view: open Foxglove on ws://127.0.0.1, {where} (docs/viewer.md)", file=sys.stderr)
+        url = f"ws://127.0.0.1:{opts.view_port or '<the port the viz node logs>'}"
+        print(f"live view: open Foxglove on {url} (docs/viewer.md)", file=sys.stderr)
     try:
         result = runner.run()
     except RuntimeError as exc:  # the group could not run: say why, no traceback

@@ -157,26 +157,10 @@ class VizNode(Node):
         self._stop_sender = threading.Event()
         self.mcap: Any = None
         self.server: Any = None
-        self.port: int | None = None
-        if mcap_file:
-            path = Path(mcap_file)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            self.mcap = foxglove.open_mcap(path, allow_overwrite=True, context=self.context)
-            self.log.info("writing Foxglove MCAP", file=str(path))
-        if self.serve:
-            try:
-                self.server = foxglove.start_server(
-                    name=f"omnizen {self.ns}", host=self.host, port=port, context=self.context,
-                    capabilities=[Capability.Time], server_listener=_Resender(self._on_viewer_subscribe))
-            except Exception as exc:  # the port is taken, the address is not ours, ...
-                if self.mcap is not None:
-                    self.mcap.close()
-                raise ConfigError(f"viz: cannot serve on {self.host}:{port}: {exc}") from exc
-            self.port = int(self.server.port)
-            self.log.info("Foxglove WebSocket server listening", url=f"ws://{self.host}:{self.port}",
-                          port=self.port)
-        self._sender = threading.Thread(target=self._send_loop, name=f"{name}-sender", daemon=True)
-        self._sender.start()
+        self.port: int | None = None  # the server's, once started
+        self._requested_port = port
+        self._mcap_path = Path(mcap_file) if mcap_file else None
+        self._sender: threading.Thread | None = None
         observe = {"in_lockstep": False}
         self.subscribe("map", self.on_map, **observe)
         self.subscribe("sensors/sonar", self.on_sonar, **observe)
@@ -187,6 +171,27 @@ class VizNode(Node):
         self.subscribe("sim/truth", self.on_truth, **observe)
         self.subscribe("plan/path", self.on_path, **observe)
         self.subscribe("goal", self.on_goal, **observe)
+
+    def on_start(self) -> None:
+        """Open the MCAP file and start the server and the sender thread (here, not in the
+        constructor, so `omnizen node params` opens no port and writes no file)."""
+        if self._mcap_path is not None:
+            self._mcap_path.parent.mkdir(parents=True, exist_ok=True)
+            self.mcap = foxglove.open_mcap(self._mcap_path, allow_overwrite=True, context=self.context)
+            self.log.info("writing Foxglove MCAP", file=str(self._mcap_path))
+        if self.serve:
+            port = self._requested_port
+            try:
+                self.server = foxglove.start_server(
+                    name=f"omnizen {self.ns}", host=self.host, port=port, context=self.context,
+                    capabilities=[Capability.Time], server_listener=_Resender(self._on_viewer_subscribe))
+            except Exception as exc:  # the port is taken, the address is not ours, ...
+                raise ConfigError(f"viz: cannot serve on {self.host}:{port}: {exc}") from exc
+            self.port = int(self.server.port)
+            self.log.info("Foxglove WebSocket server listening", url=f"ws://{self.host}:{self.port}",
+                          port=self.port)
+        self._sender = threading.Thread(target=self._send_loop, name=f"{self.name}-sender", daemon=True)
+        self._sender.start()
 
     # ------------------------------------------------------------------ logging helpers
     def _log(self, channel: Any, picture: Any, stamp: float) -> None:
@@ -316,8 +321,9 @@ class VizNode(Node):
     def on_shutdown(self) -> None:
         self._stop_sender.set()
         self._wake.set()
-        if self._sender.is_alive() and self._sender is not threading.current_thread():
-            self._sender.join(2.0)
+        sender = self._sender
+        if sender is not None and sender.is_alive() and sender is not threading.current_thread():
+            sender.join(2.0)
         if self.server is not None:
             with contextlib.suppress(Exception):
                 self.server.stop()

@@ -209,11 +209,22 @@ def test_nothing_to_do_is_a_config_error(network: MemoryNetwork):
 
 def test_a_taken_port_is_a_config_error(network: MemoryNetwork):
     first = start_viz(network, port=0)
+    second = VizNode(name="viz2", bus=network.bus(), ns=NS, params={"port": first.port})
     try:
         with pytest.raises(ConfigError, match="cannot serve"):
-            VizNode(name="viz2", bus=network.bus(), ns=NS, params={"port": first.port})
+            second.begin()  # the server starts with the node, not when it is built
     finally:
+        second.close()
         first.close()
+
+
+def test_building_the_node_opens_no_port_and_writes_no_file(network: MemoryNetwork, tmp_path: Path):
+    out = tmp_path / "never.mcap"
+    viz = VizNode(bus=network.bus(), ns=NS, params={"port": 0, "mcap_file": str(out)})  # as `node params` does
+    try:
+        assert viz.server is None and viz.port is None and not out.exists()
+    finally:
+        viz.close()
 
 
 def test_in_lockstep_it_takes_no_part_in_the_rounds(network: MemoryNetwork):

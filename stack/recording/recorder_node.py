@@ -29,6 +29,7 @@ from omnizen.stack.runtime.node import Node, endpoint_token_key, topic_key
 
 _STOP = object()
 RECORDER = "recorder"
+RECORDER_CLASS = f"{__name__}:RecorderNode"
 
 
 def ready_token_key(ns: str, name: str = RECORDER) -> str:
@@ -46,7 +47,7 @@ def recorder_config(group: GroupConfig, file: str, overwrite: bool = False, run:
     if run:
         params["run"] = run
     # Wall time, outside lockstep: it only listens, and the rounds must not wait for it.
-    return NodeConfig(name=RECORDER, cls=f"{__name__}:RecorderNode", command=None, params=params,
+    return NodeConfig(name=RECORDER, cls=RECORDER_CLASS, command=None, params=params,
                       restart="never", use_sim_time=False, stop_timeout=15.0)
 
 

@@ -16,7 +16,7 @@ from omnizen.stack.recording.bag import BagReader
 from omnizen.stack.recording.player_node import PlayerNode
 from omnizen.stack.recording.recorder_node import RecorderNode
 from omnizen.stack.runtime.errors import ConfigError
-from omnizen.stack.runtime.params import parse_overrides
+from omnizen.stack.runtime.params import parse_node_overrides
 from omnizen.stack.runtime.transport import TransportConfig
 
 
@@ -108,12 +108,7 @@ def cmd_play(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    overrides: dict[str, dict[str, Any]] = {}
-    for item in args.param:
-        node, sep, rest = item.partition(".")
-        if not sep:
-            raise ConfigError(f"--param {item!r}: expected node.key=value")
-        overrides.setdefault(node, {}).update(parse_overrides([rest]))
+    overrides = parse_node_overrides(args.param)
     nodes = [n for n in (args.nodes or "").split(",") if n]
     result = replay_bag(args.bag, nodes or None, group_file=args.group, overrides=overrides, out=args.output,
                         progress=sys.stderr)

@@ -32,7 +32,7 @@ from omnizen.stack.runtime.introspect import (
     token_alive,
 )
 from omnizen.stack.runtime.node import endpoint_token_key
-from omnizen.stack.runtime.params import parse_overrides
+from omnizen.stack.runtime.params import parse_node_overrides, parse_overrides
 from omnizen.stack.runtime.supervisor import Supervisor
 from omnizen.stack.runtime.transport import TransportConfig
 from omnizen.stack.viz import DEFAULT_HOST, DEFAULT_PORT, VIZ_NODE_NAME, add_view
@@ -61,12 +61,7 @@ def _transport(args: argparse.Namespace):  # noqa: ANN202 - small local helper
 def launch_group(args: argparse.Namespace) -> GroupConfig:
     """The group `omnizen launch` runs: the file with --param, --ns, --sensors, --lockstep and
     --view applied (the viz node's --param values go to the node --view adds)."""
-    overrides: dict[str, dict[str, object]] = {}
-    for item in args.param:
-        node, sep, rest = item.partition(".")
-        if not sep:
-            raise ConfigError(f"--param {item!r}: expected node.key=value")
-        overrides.setdefault(node, {}).update(parse_overrides([rest]))
+    overrides = parse_node_overrides(args.param)
     view = args.view or args.view_port is not None
     view_params = overrides.pop(VIZ_NODE_NAME, {}) if view else {}
     group = load_group(args.group, overrides)

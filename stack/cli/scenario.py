@@ -11,11 +11,9 @@ import argparse
 import json
 import os
 import sys
-from typing import Any
 
 from omnizen.stack.evaluation.scenario import BEHAVIOURS, ScenarioOptions, ScenarioRunner
-from omnizen.stack.runtime.errors import ConfigError
-from omnizen.stack.runtime.params import parse_overrides
+from omnizen.stack.runtime.params import parse_node_overrides
 
 
 def _goal(text: str) -> tuple[float, float]:
@@ -86,12 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    extra: dict[str, dict[str, Any]] = {}
-    for item in args.param:
-        node, sep, rest = item.partition(".")
-        if not sep:
-            raise ConfigError(f"--param {item!r}: expected node.key=value")
-        extra.setdefault(node, {}).update(parse_overrides([rest]))
+    extra = parse_node_overrides(args.param)
     opts = ScenarioOptions(
         world=args.world, behaviour=args.behaviour, goal=args.goal, speed=args.speed,
         max_sim_time=args.max_sim_time, seed=args.seed, map_file=args.map_file,

@@ -30,6 +30,9 @@ from omnizen.stack.runtime.node import Node, endpoint_token_key, topic_key
 _STOP = object()
 RECORDER = "recorder"
 RECORDER_CLASS = f"{__name__}:RecorderNode"
+# Its own process runs at a lower CPU priority: on a busy machine the recorder takes the CPU the
+# group leaves idle (its queue holds what it has not written yet) instead of slowing the group.
+RECORDER_NICE = 10
 
 
 def ready_token_key(ns: str, name: str = RECORDER) -> str:
@@ -48,7 +51,7 @@ def recorder_config(group: GroupConfig, file: str, overwrite: bool = False, run:
         params["run"] = run
     # Wall time, outside lockstep: it only listens, and the rounds must not wait for it.
     return NodeConfig(name=RECORDER, cls=RECORDER_CLASS, command=None, params=params,
-                      restart="never", use_sim_time=False, stop_timeout=15.0)
+                      restart="never", use_sim_time=False, stop_timeout=15.0, nice=RECORDER_NICE)
 
 
 class RecorderNode(Node):

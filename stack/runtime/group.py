@@ -26,6 +26,8 @@ Schema::
                                  # list takes the place of each one the group has (the SLAM
                                  # node: ["mapper", "map_server", "localization"])
     log_file = "kin.log"         # optional, relative to the launch directory
+    nice = 10                    # optional: lower CPU priority (0..19), for a node off the
+                                 # critical path (the recorder)
     [nodes.kinematics.params]
     rate = 50.0
 
@@ -46,7 +48,7 @@ RESTART_POLICIES = ("never", "on-failure", "always")
 GROUP_KEYS = {"name", "namespace", "use_sim_time", "lockstep", "include", "router", "description", "sensors"}
 NODE_KEYS = {
     "class", "command", "restart", "max_restarts", "backoff", "required", "after", "enabled",
-    "log_file", "params", "use_sim_time", "stop_timeout", "replaces",
+    "log_file", "params", "use_sim_time", "stop_timeout", "replaces", "nice",
 }
 
 
@@ -66,6 +68,7 @@ class NodeConfig:
     log_file: str | None = None
     use_sim_time: bool | None = None
     stop_timeout: float = 3.0
+    nice: int = 0  # > 0: a lower CPU priority (os.nice) for a node off the critical path
 
 
 @dataclass
@@ -86,7 +89,7 @@ class GroupConfig:
         for n in self.nodes.values():
             t: dict[str, Any] = {"class": n.cls} if n.cls is not None else {"command": list(n.command or [])}
             t.update(params=dict(n.params), restart=n.restart, max_restarts=n.max_restarts, backoff=n.backoff,
-                     required=n.required, after=list(n.after), stop_timeout=n.stop_timeout)
+                     required=n.required, after=list(n.after), stop_timeout=n.stop_timeout, nice=n.nice)
             if n.use_sim_time is not None:
                 t["use_sim_time"] = n.use_sim_time
             nodes[n.name] = t
@@ -210,7 +213,14 @@ def _node(name: str, t: dict[str, Any]) -> NodeConfig:
         log_file=t.get("log_file"),
         use_sim_time=None if sim_time is None else _expect(sim_time, bool, f"{where}.use_sim_time", "true/false"),
         stop_timeout=_expect(t.get("stop_timeout", 3.0), float, f"{where}.stop_timeout", "seconds"),
+        nice=_nice(t.get("nice", 0), f"{where}.nice"),
     )
+
+
+def _nice(value: Any, where: str) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value <= 19:
+        raise ConfigError(f"{where}: expected an integer 0..19 (a lower CPU priority), got {value!r}")
+    return value
 
 
 def _apply_replacements(path: Path, tables: dict[str, Any], nodes: dict[str, NodeConfig]) -> None:

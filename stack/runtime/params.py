@@ -66,6 +66,17 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def parse_node_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
+    """The CLI's `--param NODE.KEY=VALUE` list -> {node: {key: value}}."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        node, sep, rest = item.partition(".")
+        if not sep:
+            raise ConfigError(f"--param {item!r}: expected node.key=value")
+        out.setdefault(node, {}).update(parse_overrides([rest]))
+    return out
+
+
 def _coerce(spec: ParamSpec, value: Any, where: str) -> Any:
     kind = spec.kind
     if kind is float and isinstance(value, int) and not isinstance(value, bool):

@@ -43,17 +43,21 @@ PR_SET_PDEATHSIG = 1
 ROUTER_NAME = "router"
 
 
-def dies_with_this_process() -> Callable[[], None]:
+def dies_with_this_process(nice: int = 0) -> Callable[[], None]:
     """A `preexec_fn` for `subprocess.Popen`: the child is sent SIGTERM when this process (the
     thread that starts it, in fact) dies, even by SIGKILL. For benchmarks and tests that start
-    processes of their own, as the supervisor does."""
-    return functools.partial(_die_with_parent, os.getpid())
+    processes of their own, as the supervisor does. `nice` > 0 lowers the child's CPU priority
+    (a node that must not take CPU from the others: the recorder)."""
+    return functools.partial(_die_with_parent, os.getpid(), nice)
 
 
-def _die_with_parent(parent_pid: int) -> None:
+def _die_with_parent(parent_pid: int, nice: int = 0) -> None:
     """Runs in the child before exec: get SIGTERM when the supervisor dies, however it dies."""
     with contextlib.suppress(Exception):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    if nice:
+        with contextlib.suppress(OSError):
+            os.nice(nice)
     # The parent may have died between fork and prctl: then no signal would ever come.
     if os.getppid() != parent_pid:
         os._exit(1)
@@ -211,7 +215,7 @@ class Supervisor:
             log = path.open("ab")
         child.proc = subprocess.Popen(
             self._command(cfg), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
-            preexec_fn=dies_with_this_process(), process_group=0,
+            preexec_fn=dies_with_this_process(cfg.nice), process_group=0,
         )
         assert child.proc.stdout is not None
         t = threading.Thread(target=self._pump, args=(cfg.name, child.proc.stdout, child.colour, log),

@@ -156,3 +156,25 @@ def test_the_bag_cli_says_what_is_wrong(network: Network, tmp_path: Path) -> Non
     assert r.returncode == 2 and "exists" in r.stderr
     r = network.cli("bag", "replay", str(tmp_path / "junk.mcap"))
     assert r.returncode == 2
+
+
+def test_launch_record_keeps_the_group_and_a_complete_file_on_stop(launch, tmp_path: Path) -> None:
+    bag = tmp_path / "launched.mcap"
+    group = launch("""
+        [group]
+        name = "sim_alone"
+        use_sim_time = true
+        [nodes.sim]
+        class = "omnizen.sim.sim_node:SimNode"
+        params = { world = "room", speed = 4.0 }
+    """, "--record", str(bag))
+    group.wait_for(r"\\[recorder\\].*recording")
+    group.wait_for(r"\\[sim\\].*simulator ready")
+    time.sleep(2.0)
+    group.proc.send_signal(signal.SIGTERM)
+    assert group.proc.wait(timeout=30) == 0, group.output()[-2000:]
+    summary = BagReader(bag).summary()
+    assert not summary.cut_short
+    assert summary.recorded == {t: s.count for t, s in summary.topics.items()}  # the tally matches
+    assert summary.topics["clock"].count > 100 and "sim/truth" in summary.topics
+    assert json.loads(summary.metadata["group"]["json"])["nodes"]["sim"]["params"]["world"] == "room"

@@ -2,20 +2,23 @@
 
 Subscribes to `{ns}/<pattern>` for each of `topics` (default `**`: every topic; Zenoh's `**`
 never matches the `@`-chunks of liveliness and lockstep control), skips `exclude`, and
-writes each payload unchanged with the wall time it arrived. It is an observer: it never
-publishes, and in a lockstep group the rounds do not wait for it (it takes samples as they
-come, off the bus, not through the node's lockstep port).
+writes each payload unchanged with the wall time it was taken in. It is an observer: it
+never publishes, and in a lockstep group the rounds do not wait for it (it takes samples off
+the bus, not through the node's lockstep port).
 
-Zenoh delivers samples on its own threads; they are queued and written by one writer
-thread, so a slow disk never holds up a Zenoh thread. Nothing is dropped on the way: the
-queue is unbounded, and the counts the node logs when it closes (`received` per topic) are
-what the bag holds plus what was not an omnizen message (`rejected`).
+Samples wait in the subscription's own FIFO (Zenoh's, on the Rust side: no Python callback
+and no thread hand-off per sample) and one writer thread takes them in batches every
+`poll_period` (10 ms), so a message's log time is when its batch was taken, within that of
+its arrival, and the order is the order of arrival. Nothing is dropped: a full FIFO holds the
+link back. The counts the node logs when it closes (`received` per topic) are what the bag
+holds plus what was not an omnizen message (`rejected`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
-import queue
+import resource
 import threading
 import time
 from typing import Any
@@ -27,7 +30,6 @@ from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.group import GroupConfig, NodeConfig
 from omnizen.stack.runtime.node import Node, endpoint_token_key, topic_key
 
-_STOP = object()
 RECORDER = "recorder"
 RECORDER_CLASS = f"{__name__}:RecorderNode"
 # Its own process runs at a lower CPU priority: on a busy machine the recorder takes the CPU the
@@ -68,10 +70,13 @@ class RecorderNode(Node):
         overwrite = bool(self.declare_param("overwrite", False, "replace an existing bag file"))
         group_json = str(self.declare_param("group", "", "the recorded group (GroupConfig.to_dict() as JSON)"))
         run_json = str(self.declare_param("run", "", "what the run was (JSON: world, behaviour, seed, ...)"))
+        self.poll_period = float(self.declare_param("poll_period", 0.01, "s between takes of what arrived"))
         if not self.file:
             raise ConfigError(f"node '{name}': param 'file' (the bag to write) is required")
         if not self.topics:
             raise ConfigError(f"node '{name}': 'topics' is empty: nothing to record")
+        if not 0 < self.poll_period <= 1.0:
+            raise ConfigError(f"node '{name}': poll_period must be in (0, 1] s")
         try:
             self._include = [zenoh.KeyExpr(topic_key(self.ns, t)) for t in self.topics]
             self._exclude = [zenoh.KeyExpr(topic_key(self.ns, t)) for t in self.exclude]
@@ -88,12 +93,12 @@ class RecorderNode(Node):
         self.received: dict[str, int] = {}
         self._prefix = len(self.ns) + 1
         self._verdict: dict[str, int] = {}  # key -> index of the subscription that records it (-1: none)
-        self._samples: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._lock = threading.Lock()
         self._finished = False
+        self._stop_writing = threading.Event()
+        self._subs = [self.bus.subscribe_polled(str(expr)) for expr in self._include]
         self._writer_thread = threading.Thread(target=self._write_loop, name=f"{name}-writer", daemon=True)
         self._writer_thread.start()
-        self._subs = [self.bus.subscribe_keyed(str(expr), self._on_sample_of(i)) for i, expr in enumerate(self._include)]
         # Said once the subscriptions exist: a runner waits for it before starting the run.
         self._ready = self.bus.token(ready_token_key(self.ns, name))
         self.log.info("recording", file=self.file, topics=self.topics, exclude=self.exclude)
@@ -111,25 +116,23 @@ class RecorderNode(Node):
             self._verdict[key] = verdict
         return verdict == index
 
-    def _on_sample_of(self, index: int) -> Any:
-        def on_sample(key: str, payload: bytes, _attachment: bytes | None) -> None:
-            if self._records(key, index):
-                self._samples.put((key[self._prefix:], payload, time.time()))
-
-        return on_sample
+    def _take(self) -> None:
+        """Write what has arrived on every subscription since the last take."""
+        log_time = time.time()
+        with self._lock:
+            for index, sub in enumerate(self._subs):
+                for key, payload in sub.drain():
+                    if self._records(key, index):
+                        topic = key[self._prefix:]
+                        self.received[topic] = self.received.get(topic, 0) + 1
+                        self.writer.write(topic, payload, log_time)
 
     def _write_loop(self) -> None:
-        while True:
-            item = self._samples.get()
-            if item is _STOP:
-                return
-            topic, payload, log_time = item
-            with self._lock:
-                self.received[topic] = self.received.get(topic, 0) + 1
-                self.writer.write(topic, payload, log_time)
+        while not self._stop_writing.wait(self.poll_period):
+            self._take()
 
     def counts(self) -> dict[str, int]:
-        """Messages received per topic so far (written once the queue drains)."""
+        """Messages taken in per topic so far."""
         with self._lock:
             return dict(self.received)
 
@@ -141,13 +144,18 @@ class RecorderNode(Node):
         if self._finished:
             return
         self._finished = True
+        self._stop_writing.set()
+        self._writer_thread.join()
+        self._take()
         for sub in self._subs:
             sub.undeclare()
         self._ready.undeclare()
-        self._samples.put(_STOP)
-        self._writer_thread.join()
+        with contextlib.suppress(Exception):  # what came between the last take and the undeclare
+            self._take()
         self.writer.close()
         total = sum(self.received.values())
+        usage = resource.getrusage(resource.RUSAGE_SELF)  # the process's: in a group, the recorder's own
         self.log.info("recorded", file=",".join(str(f) for f in self.writer.files), messages=total,
-                      topics=len(self.received), rejected=self.writer.rejected)
+                      topics=len(self.received), rejected=self.writer.rejected,
+                      process_cpu_s=round(usage.ru_utime + usage.ru_stime, 2))
 

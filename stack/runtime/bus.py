@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -27,8 +28,6 @@ from omnizen.stack.runtime.exit_hooks import close_before_exit
 
 # A sample as a subscriber sees it: the payload and the attachment (None when there is none).
 OnSample = Callable[[bytes, bytes | None], None]
-# A sample with the key it came on (a wildcard subscription's): key, payload, attachment.
-OnKeyedSample = Callable[[str, bytes, bytes | None], None]
 # A liveliness change: the token's key and whether it is alive now.
 OnToken = Callable[[str, bool], None]
 
@@ -41,6 +40,16 @@ class Declaration(Protocol):
 
 class BusPublisher(Protocol):
     def put(self, payload: bytes, attachment: bytes | None = None) -> None: ...
+
+    def undeclare(self) -> None: ...
+
+
+class PolledSubscription(Protocol):
+    """What `Bus.subscribe_polled` returns."""
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        """The samples that came since the last drain, in arrival order: (key, payload)."""
+        ...
 
     def undeclare(self) -> None: ...
 
@@ -63,9 +72,10 @@ class Bus(Protocol):
         `latched`: also get the last sample of latched publishers that came before."""
         ...
 
-    def subscribe_keyed(self, key: str, on_sample: OnKeyedSample) -> Declaration:
-        """Call `on_sample(key, payload, attachment)` for each sample on keys matching `key`,
-        with the sample's own key (a recorder's `{ns}/**`)."""
+    def subscribe_polled(self, key: str, capacity: int = 1 << 16) -> PolledSubscription:
+        """Keep the samples on keys matching `key` until `drain()` takes them: no callback per
+        sample, for a reader that takes them in batches (the recorder's `{ns}/**`). Once
+        `capacity` samples wait, the transport holds back more (Zenoh: the link blocks)."""
         ...
 
     def token(self, key: str) -> Declaration:
@@ -93,6 +103,24 @@ class _ZenohPublisher:
     def undeclare(self) -> None:
         with contextlib.suppress(Exception):
             self._pub.undeclare()
+
+
+class _ZenohPolled:
+    """Samples wait in Zenoh's own FIFO (Rust side, no Python thread per sample) until drained."""
+
+    def __init__(self, sub: Any) -> None:
+        self._sub = sub
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        out = []
+        take = self._sub.try_recv
+        while (sample := take()) is not None:
+            out.append((str(sample.key_expr), sample.payload.to_bytes()))
+        return out
+
+    def undeclare(self) -> None:
+        with contextlib.suppress(Exception):
+            self._sub.undeclare()
 
 
 class ZenohBus:
@@ -134,12 +162,8 @@ class ZenohBus:
             sub = self.session.declare_subscriber(key, handler)
         return sub
 
-    def subscribe_keyed(self, key: str, on_sample: OnKeyedSample) -> Declaration:
-        def handler(sample: zenoh.Sample) -> None:
-            att = sample.attachment
-            on_sample(str(sample.key_expr), sample.payload.to_bytes(), None if att is None else att.to_bytes())
-
-        return self.session.declare_subscriber(key, handler)  # type: ignore[no-any-return]
+    def subscribe_polled(self, key: str, capacity: int = 1 << 16) -> PolledSubscription:
+        return _ZenohPolled(self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity)))
 
     def token(self, key: str) -> Declaration:
         return self.session.liveliness().declare_token(key)
@@ -163,7 +187,7 @@ def _matches(expr: str, key: str) -> bool:
 @dataclass(eq=False)
 class _Subscription:
     key: str
-    on_sample: Any  # OnSample, or OnKeyedSample when `keyed`
+    on_sample: Any  # OnSample, or (key, payload, attachment) when `keyed`
     network: MemoryNetwork
     keyed: bool = False
     matched: dict[str, bool] = field(default_factory=dict)  # concrete key -> matches
@@ -290,6 +314,29 @@ class MemoryNetwork:
             w.on_change(token.key, False)
 
 
+class _MemoryPolled:
+    """Samples of an in-memory subscription kept until drained (appends are thread-safe)."""
+
+    def __init__(self) -> None:
+        self._kept: deque[tuple[str, bytes]] = deque()
+        self.sub: Declaration | None = None
+
+    def keep(self, key: str, payload: bytes, _attachment: bytes | None) -> None:
+        self._kept.append((key, payload))
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        out = []
+        pop = self._kept.popleft
+        with contextlib.suppress(IndexError):
+            for _ in range(len(self._kept)):
+                out.append(pop())
+        return out
+
+    def undeclare(self) -> None:
+        if self.sub is not None:
+            self.sub.undeclare()
+
+
 class MemoryBus:
     """One node's view of a MemoryNetwork; `close()` undeclares what it declared."""
 
@@ -308,10 +355,11 @@ class MemoryBus:
         self._declared.append(sub)
         return sub
 
-    def subscribe_keyed(self, key: str, on_sample: OnKeyedSample) -> Declaration:
-        sub = self.network.subscribe(key, on_sample, latched=False, keyed=True)
-        self._declared.append(sub)
-        return sub
+    def subscribe_polled(self, key: str, capacity: int = 1 << 16) -> PolledSubscription:
+        polled = _MemoryPolled()
+        polled.sub = self.network.subscribe(key, polled.keep, latched=False, keyed=True)
+        self._declared.append(polled.sub)
+        return polled
 
     def token(self, key: str) -> Declaration:
         token = self.network.token(key)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -18,6 +19,7 @@ import pytest
 from omnizen.stack.evaluation.replay import replay_bag
 from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioRunner
 from omnizen.stack.recording.bag import BagReader
+from omnizen.stack.recording.recorder_node import RECORDER_NICE
 from omnizen.stack.runtime.supervisor import dies_with_this_process
 
 from .conftest import REPO, Launched, Network
@@ -168,8 +170,12 @@ def test_launch_record_keeps_the_group_and_a_complete_file_on_stop(launch, tmp_p
         class = "omnizen.sim.sim_node:SimNode"
         params = { world = "room", speed = 4.0 }
     """, "--record", str(bag))
-    group.wait_for(r"\\[recorder\\].*recording")
-    group.wait_for(r"\\[sim\\].*simulator ready")
+    group.wait_for(r"\[recorder\].*recording")
+    group.wait_for(r"\[sim\].*simulator ready")
+    pids = group.pids()
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    assert os.getpriority(os.PRIO_PROCESS, pids["recorder"]) == min(19, base + RECORDER_NICE)  # yields to the group
+    assert os.getpriority(os.PRIO_PROCESS, pids["sim"]) == base
     time.sleep(2.0)
     group.proc.send_signal(signal.SIGTERM)
     assert group.proc.wait(timeout=30) == 0, group.output()[-2000:]

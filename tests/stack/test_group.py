@@ -57,6 +57,7 @@ def test_includes_merge_params_key_by_key(tmp_path: Path) -> None:
         ('[nodes.a]\nclass = "m:A"\ncolour = 1\n', "nodes.a: unknown key(s) ['colour']"),
         ('[nodes.a]\nclass = "m:A"\nmax_restarts = "5"\n', "nodes.a.max_restarts: expected an integer"),
         ('[nodes.a]\n', "give exactly one of 'class'"),
+        ('[nodes.a]\nclass = "m:A"\nnice = 40\n', "nodes.a.nice: expected an integer 0..19"),
         ('[nodes.a]\nclass = "m:A"\nafter = ["b"]\n[nodes.b]\nclass = "m:B"\nafter = ["a"]\n', "dependency cycle"),
         ('[group]\nnamespac = "x"\n[nodes.a]\nclass = "m:A"\n', "[group] unknown key(s) ['namespac']"),
         ('[nodes.a\n', "invalid TOML"),

@@ -99,8 +99,9 @@ def test_a_bug2_run_is_recorded_and_played_back(network: Network, tmp_path: Path
     assert [m.data for m in BagReader(tmp_path / "played.mcap").messages(["state/pose"])] == original
 
     # --clock: a free-running sim-time fusion node runs on the played stamps and publishes the
-    # recorded pose again (its inputs come from one publisher each, in order). Which stamps it
-    # publishes at depends on when clock ticks arrive (free-running), so most, not all, match.
+    # recorded pose again. Which stamps it publishes at depends on when clock ticks arrive
+    # (free-running), so most, not all, match. Order across topics is not kept at the node (each
+    # subscription delivers on its own thread), so the start pose is played first, on its own.
     fusion_ns = network.ns + "_fusion"
     group: Launched = launch(f"""
         [group]
@@ -113,12 +114,14 @@ def test_a_bug2_run_is_recorded_and_played_back(network: Network, tmp_path: Path
     group.wait_for(r"started fusion")
     rec = start_recorder(network, fusion_ns, tmp_path / "fused.mcap", "state/pose")
     time.sleep(1.0)
-    play = network.cli("bag", "play", str(bag), "--ns", fusion_ns, "--rate", "10", "--clock", "--delay", "1",
-                       "--topics", "sensors/encoders", "initialpose", timeout=120)
-    assert play.returncode == 0, play.stderr
+    for topics in (["initialpose"], ["sensors/encoders"]):
+        play = network.cli("bag", "play", str(bag), "--ns", fusion_ns, "--rate", "10", "--clock", "--delay", "1",
+                           "--topics", *topics, timeout=120)
+        assert play.returncode == 0, play.stderr
+        if topics == ["initialpose"]:
+            group.wait_for("initial pose set", timeout=30)
     time.sleep(1.0)
     stop_recorder(rec)
-    assert "initial pose set" in group.output()
     recorded = {m.publish_time: m.decode() for m in BagReader(bag).messages(["state/pose"])}
     fused = [m.decode() for m in BagReader(tmp_path / "fused.mcap").messages(["state/pose"])]
     pairs = [(recorded[m.header.stamp], m) for m in fused if m.header.stamp in recorded]

@@ -46,6 +46,7 @@ DELEGATED: dict[str, tuple[str, str, str]] = {
     "scenario": ("omnizen.stack.cli.scenario", "main", "run a behaviour in a simulated world"),
     "router": ("omnizen.stack.runtime.router", "main", "run a Zenoh router for this machine"),
     "bag": ("omnizen.stack.cli.bag_cli", "main_bag", "record, inspect, play, replay and export MCAP bags"),
+    "keys": ("omnizen.stack.cli.keys_cli", "main_keys", "make the CA and certificates for --secure"),
 }
 
 

@@ -11,24 +11,13 @@ import time
 from types import FrameType
 from typing import Any
 
+from omnizen.stack.cli.transport_args import add_transport_args, transport_from_args
 from omnizen.stack.evaluation.replay import replay_bag
 from omnizen.stack.recording.bag import BagReader
 from omnizen.stack.recording.player_node import PlayerNode
 from omnizen.stack.recording.recorder_node import RecorderNode
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.params import parse_node_overrides
-from omnizen.stack.runtime.transport import TransportConfig
-
-
-def _common(p: argparse.ArgumentParser) -> None:
-    import os
-
-    p.add_argument("--ns", default=os.environ.get("OMNIZEN_NS", "sbu"), help="namespace (default sbu)")
-    p.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
-
-
-def _transport(args: argparse.Namespace) -> TransportConfig:
-    return TransportConfig.from_env().with_overrides(connect=args.connect)
 
 
 class _Stop:
@@ -51,7 +40,7 @@ def cmd_record(args: argparse.Namespace) -> int:
                               "split_size": args.split_size, "split_duration": args.split_duration,
                               "compression": args.compression, "overwrite": args.force}
     stop = _Stop()
-    node = RecorderNode(ns=args.ns, transport=_transport(args), params=params)
+    node = RecorderNode(ns=args.ns, transport=transport_from_args(args), params=params)
     t0 = time.monotonic()
     last = t0
     try:
@@ -83,7 +72,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     params: dict[str, Any] = {"file": args.bag, "rate": args.rate, "start": args.start, "topics": args.topics,
                               "loop": args.loop, "clock": args.clock, "delay": args.delay}
     stop = _Stop()
-    node = PlayerNode(ns=args.ns, transport=_transport(args), params=params)
+    node = PlayerNode(ns=args.ns, transport=transport_from_args(args), params=params)
     summary = node.reader.summary()
     duration = summary.duration
     if args.clock:  # progress in the stamps' time
@@ -128,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     verbs = p.add_subparsers(dest="verb", metavar="<verb>", required=True)
 
     r = verbs.add_parser("record", help="record topics into an MCAP bag until Ctrl-C")
-    _common(r)
+    add_transport_args(r)
     r.add_argument("topics", nargs="*", help="key expressions under the namespace (default: all, '**')")
     r.add_argument("-o", "--output", required=True, metavar="FILE.mcap")
     r.add_argument("--exclude", action="append", default=[], metavar="TOPIC", help="not these (repeatable)")
@@ -146,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.set_defaults(func=cmd_info)
 
     pl = verbs.add_parser("play", help="publish a bag's messages with their timing")
-    _common(pl)
+    add_transport_args(pl)
     pl.add_argument("bag")
     pl.add_argument("--rate", type=float, default=1.0, help="x real time (default 1)")
     pl.add_argument("--start", type=float, default=0.0, metavar="S", help="start S s into the bag")

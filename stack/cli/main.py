@@ -12,6 +12,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from omnizen.stack.cli.transport_args import add_transport_args, transport_from_args
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.core.robot import load_robot
 from omnizen.stack.estimation.pose_source import GOAL_FRAMES
@@ -31,10 +32,10 @@ from omnizen.stack.runtime.introspect import (
     publish,
     token_alive,
 )
+from omnizen.stack.runtime.keys import ROBOT
 from omnizen.stack.runtime.node import endpoint_token_key
 from omnizen.stack.runtime.params import parse_node_overrides, parse_overrides
 from omnizen.stack.runtime.supervisor import Supervisor
-from omnizen.stack.runtime.transport import TransportConfig
 from omnizen.stack.viz import DEFAULT_HOST, DEFAULT_PORT, VIZ_NODE_NAME, add_view
 
 # Nouns implemented in other packages: noun -> (module, function taking argv).
@@ -48,15 +49,6 @@ DELEGATED: dict[str, tuple[str, str, str]] = {
     "bag": ("omnizen.stack.cli.bag_cli", "main_bag", "record, inspect, play, replay and export MCAP bags"),
     "keys": ("omnizen.stack.cli.keys_cli", "main_keys", "make the CA and certificates for --secure"),
 }
-
-
-def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--ns", default=os.environ.get("OMNIZEN_NS", "sbu"), help="namespace (default sbu)")
-    p.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447)")
-
-
-def _transport(args: argparse.Namespace):  # noqa: ANN202 - small local helper
-    return TransportConfig.from_env().with_overrides(connect=args.connect)
 
 
 def launch_group(args: argparse.Namespace) -> GroupConfig:
@@ -91,11 +83,11 @@ def launch_group(args: argparse.Namespace) -> GroupConfig:
 
 def cmd_launch(args: argparse.Namespace) -> int:
     group = launch_group(args)
-    return Supervisor(group, _transport(args), grace=args.grace, log_dir=args.log_dir).run()
+    return Supervisor(group, transport_from_args(args), grace=args.grace, log_dir=args.log_dir).run()
 
 
 def cmd_node_list(args: argparse.Namespace) -> int:
-    with open_session(_transport(args)) as s:
+    with open_session(transport_from_args(args)) as s:
         names = list_nodes(s, args.ns, args.timeout)
     print("\n".join(names) if names else "(no nodes)")
     return 0
@@ -117,27 +109,27 @@ def cmd_node_run(args: argparse.Namespace) -> int:
 
 
 def cmd_topic_list(args: argparse.Namespace) -> int:
-    with open_session(_transport(args)) as s:
+    with open_session(transport_from_args(args)) as s:
         print(format_topics(list_topics(s, args.ns, args.timeout)))
     return 0
 
 
 def cmd_topic_echo(args: argparse.Namespace) -> int:
-    with open_session(_transport(args)) as s:
+    with open_session(transport_from_args(args)) as s:
         n = echo(s, args.ns, args.topic, once=args.once, count=args.count, as_json=args.json,
                  timeout=args.timeout)
     return 0 if n or not (args.once or args.count) else 1
 
 
 def cmd_topic_hz(args: argparse.Namespace) -> int:
-    with open_session(_transport(args)) as s:
+    with open_session(transport_from_args(args)) as s:
         stats = hz(s, args.ns, args.topic, window=args.window, duration=args.duration)
     return 0 if stats else 1
 
 
 def cmd_topic_pub(args: argparse.Namespace) -> int:
     msg = build_message(args.topic, args.json)
-    with open_session(_transport(args)) as s:
+    with open_session(transport_from_args(args)) as s:
         publish(s, args.ns, args.topic, msg, rate=args.rate, count=args.count if args.rate else max(args.count, 1))
     return 0
 
@@ -152,7 +144,7 @@ def cmd_pose_set(args: argparse.Namespace) -> int:
                                                                         else args.yaw)]),
                             covariance=np.diag(np.square(np.array(args.std, dtype=float))))
     msg.header.frame = args.frame
-    with open_session(_transport(args)) as s:
+    with open_session(transport_from_args(args)) as s:
         # Sent once: wait (briefly) until an estimator's subscription is known, so it is heard.
         listener = endpoint_token_key(args.ns, "sub", "*", msgs.PoseEstimate.TYPE, "initialpose")
         if not token_alive(s, listener, timeout=args.timeout):
@@ -171,8 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     launch.add_argument("--param", "-p", action="append", default=[], metavar="NODE.KEY=VALUE")
     launch.add_argument("--grace", type=float, default=3.0, help="s between SIGTERM and SIGKILL")
     launch.add_argument("--log-dir", help="folder for per-node log files")
-    launch.add_argument("--ns", default=None, help="override the group's namespace (or OMNIZEN_NS)")
-    launch.add_argument("--connect", action="append", help="router endpoint")
+    add_transport_args(launch, identity=ROBOT, ns_default=None)
     launch.add_argument("--lockstep", action="store_true",
                         help="sim time waits for every node (reproducible; see docs/architecture.md)")
     launch.add_argument("--record", metavar="FILE.mcap",
@@ -190,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     pose = nouns.add_parser("pose", help="tell the estimators where the robot is")
     pose_verbs = pose.add_subparsers(dest="verb", metavar="<verb>", required=True)
     ps = pose_verbs.add_parser("set", help="publish an initial pose (topic initialpose)")
-    _add_common(ps)
+    add_transport_args(ps)
     ps.add_argument("x", type=float, help="m")
     ps.add_argument("y", type=float, help="m")
     ps.add_argument("yaw", type=float, help="rad (degrees with --deg)")
@@ -204,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     node = nouns.add_parser("node", help="list or run nodes")
     node_verbs = node.add_subparsers(dest="verb", metavar="<verb>", required=True)
     nl = node_verbs.add_parser("list", help="nodes alive on the network")
-    _add_common(nl)
+    add_transport_args(nl)
     nl.add_argument("--timeout", type=float, default=3.0)
     nl.set_defaults(func=cmd_node_list)
     np_ = node_verbs.add_parser("params", help="a node class's parameters: type, default, doc")
@@ -219,11 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
     topic = nouns.add_parser("topic", help="inspect and publish topics")
     tv = topic.add_subparsers(dest="verb", metavar="<verb>", required=True)
     tl = tv.add_parser("list", help="live topics with types, publishers and subscribers")
-    _add_common(tl)
+    add_transport_args(tl)
     tl.add_argument("--timeout", type=float, default=3.0)
     tl.set_defaults(func=cmd_topic_list)
     te = tv.add_parser("echo", help="print decoded messages")
-    _add_common(te)
+    add_transport_args(te)
     te.add_argument("topic", help="topic under the namespace, wildcards allowed (e.g. 'sensors/**')")
     te.add_argument("--once", action="store_true")
     te.add_argument("--count", type=int, default=0)
@@ -231,13 +222,13 @@ def build_parser() -> argparse.ArgumentParser:
     te.add_argument("--timeout", type=float, default=None, help="give up after S seconds")
     te.set_defaults(func=cmd_topic_echo)
     th = tv.add_parser("hz", help="message rate and period statistics")
-    _add_common(th)
+    add_transport_args(th)
     th.add_argument("topic")
     th.add_argument("--window", type=int, default=1000)
     th.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     th.set_defaults(func=cmd_topic_hz)
     tp = tv.add_parser("pub", help="publish a message given as JSON (validated)")
-    _add_common(tp)
+    add_transport_args(tp)
     tp.add_argument("topic")
     tp.add_argument("json", nargs="?", default="{}", help="fields, e.g. '{\"vx\": 0.1}'")
     tp.add_argument("--rate", type=float, default=0.0, help="Hz; repeat until Ctrl-C or --count")

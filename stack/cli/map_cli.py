@@ -8,18 +8,19 @@ serve publishes a saved map on `map` (latched) until interrupted.
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import time
 from pathlib import Path
 from types import FrameType
 
+from omnizen.stack.cli.transport_args import add_transport_args, transport_from_args
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import MODES, save_map
 from omnizen.stack.mapping.map_server_node import MapServerNode
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import OmnizenError
+from omnizen.stack.runtime.keys import OPERATOR, ROBOT
 from omnizen.stack.runtime.node import Node
 from omnizen.stack.runtime.transport import TransportConfig
 
@@ -32,12 +33,8 @@ def _parser() -> argparse.ArgumentParser:
         ("serve", "publish a saved map"),
     ):
         s = sub.add_parser(name, help=help_)
-        s.add_argument(
-            "--ns", default=os.environ.get("OMNIZEN_NS", "sbu"), help="namespace (default sbu)"
-        )
-        s.add_argument(
-            "--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447)"
-        )
+        # a map server publishes as a node of the robot; saving only reads
+        add_transport_args(s, identity=ROBOT if name == "serve" else OPERATOR)
         if name == "save":
             s.add_argument("name", help="output path without extension (NAME.yaml + NAME.pgm)")
             s.add_argument("--format", choices=("pgm", "png"), default="pgm", help="image format")
@@ -94,8 +91,8 @@ def serve(args: argparse.Namespace, transport: TransportConfig) -> int:
 
 def main_map(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    transport = TransportConfig.from_env().with_overrides(connect=args.connect)
     try:
+        transport = transport_from_args(args)
         return save(args, transport) if args.verb == "save" else serve(args, transport)
     except OmnizenError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -756,6 +756,7 @@ class ScenarioRunner:
         self.estimate_topic = SLAM_POSE if opts.slam else ESTIMATE_TOPIC.get(opts.behaviour, "state/pose")
         if namespace:
             self.group.namespace = namespace
+        self.transport = self.transport.with_overrides(namespace=self.group.namespace)  # guarded, if secure
         self.progress = progress
         self.log = log
         self._last_progress = 0.0  # wall s of the last progress line

@@ -93,17 +93,51 @@ def _san(hosts: tuple[str, ...]) -> x509.SubjectAlternativeName:
     return x509.SubjectAlternativeName(names)
 
 
+def _issue(folder: Path, name: str, ca: x509.Certificate, ca_key: ec.EllipticCurvePrivateKey,
+           hosts: tuple[str, ...], not_after: dt.datetime) -> None:
+    """Write `name`.pem / `name`.key: a new key and its certificate, signed by the CA."""
+    now = dt.datetime.now(dt.UTC)
+    key = ec.generate_private_key(ec.SECP256R1())
+    cn = COMMON_NAMES.get(name, f"omnizen-{name}")
+    cert = (x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(ca.subject).public_key(key.public_key())
+            .serial_number(x509.random_serial_number()).not_valid_before(now).not_valid_after(not_after)
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.KeyUsage(digital_signature=True, key_encipherment=False, key_cert_sign=False,
+                                         crl_sign=False, content_commitment=False, data_encipherment=False,
+                                         key_agreement=True, encipher_only=False, decipher_only=False),
+                           critical=True)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
+                                                  ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
+            .add_extension(_san((*DEFAULT_HOSTS, *hosts)), critical=False)
+            .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
+                           critical=False)
+            .sign(ca_key, hashes.SHA256()))
+    (folder / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    _write_key(folder / f"{name}.key", key)
+
+
+def _refuse_existing(files: list[Path], force: bool) -> None:
+    existing = [str(f) for f in files if f.exists()]
+    if existing and not force:
+        raise ConfigError(f"keys: {', '.join(existing)} exist: pass --force to replace them")
+
+
+def _check_name(name: str) -> None:
+    if not name.replace("-", "").replace("_", "").isalnum() or name == "ca":
+        raise ConfigError(f"keys: identity name {name!r}: use letters, digits, - and _ (not 'ca')")
+
+
 def init_keys(folder: str | Path, hosts: tuple[str, ...] = (), days: int = 365,
               identities: tuple[str, ...] = (ROBOT, OPERATOR), force: bool = False) -> KeyStore:
     """Make the CA and one certificate per identity in `folder` (see the module docstring)."""
     if days < 1:
         raise ConfigError(f"keys: days must be >= 1, got {days}")
+    for name in identities:
+        _check_name(name)
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
-    files = [out / "ca.pem", out / "ca.key", *(out / f"{n}.{ext}" for n in identities for ext in ("pem", "key"))]
-    existing = [str(f) for f in files if f.exists()]
-    if existing and not force:
-        raise ConfigError(f"keys: {', '.join(existing)} exist: pass --force to replace them")
+    _refuse_existing([out / "ca.pem", out / "ca.key", *(out / f"{n}.{ext}" for n in identities
+                                                         for ext in ("pem", "key"))], force)
     now = dt.datetime.now(dt.UTC)
     not_after = now + dt.timedelta(days=days)
     ca_key = ec.generate_private_key(ec.SECP256R1())
@@ -118,23 +152,29 @@ def init_keys(folder: str | Path, hosts: tuple[str, ...] = (), days: int = 365,
           .sign(ca_key, hashes.SHA256()))
     (out / "ca.pem").write_bytes(ca.public_bytes(serialization.Encoding.PEM))
     _write_key(out / "ca.key", ca_key)
-    all_hosts = (*DEFAULT_HOSTS, *hosts)
     for name in identities:
-        key = ec.generate_private_key(ec.SECP256R1())
-        cn = COMMON_NAMES.get(name, f"omnizen-{name}")
-        cert = (x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(ca_name).public_key(key.public_key())
-                .serial_number(x509.random_serial_number()).not_valid_before(now).not_valid_after(not_after)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .add_extension(x509.KeyUsage(digital_signature=True, key_encipherment=False, key_cert_sign=False,
-                                             crl_sign=False, content_commitment=False, data_encipherment=False,
-                                             key_agreement=True, encipher_only=False, decipher_only=False),
-                               critical=True)
-                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH,
-                                                      ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
-                .add_extension(_san(all_hosts), critical=False)
-                .add_extension(x509.AuthorityKeyIdentifier.from_issuer_public_key(ca_key.public_key()),
-                               critical=False)
-                .sign(ca_key, hashes.SHA256()))
-        (out / f"{name}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-        _write_key(out / f"{name}.key", key)
+        _issue(out, name, ca, ca_key, hosts, not_after)
     return KeyStore(out)
+
+
+def add_identity(folder: str | Path, name: str, hosts: tuple[str, ...] = (), days: int = 365,
+                 force: bool = False) -> Identity:
+    """Sign one more identity (CN `omnizen-<name>`, or a known one's) with the folder's CA.
+
+    An identity the access control does not name gets nothing: this is how a second operator
+    machine, or a visitor to deny, gets a certificate."""
+    if days < 1:
+        raise ConfigError(f"keys: days must be >= 1, got {days}")
+    _check_name(name)
+    out = Path(folder)
+    ca_pem, ca_key_path = out / "ca.pem", out / "ca.key"
+    if not ca_pem.is_file() or not ca_key_path.is_file():
+        raise ConfigError(f"keys folder {out}: no ca.pem and ca.key to sign with (run `omnizen keys init`)")
+    _refuse_existing([out / f"{name}.pem", out / f"{name}.key"], force)
+    ca = x509.load_pem_x509_certificate(ca_pem.read_bytes())
+    ca_key = serialization.load_pem_private_key(ca_key_path.read_bytes(), password=None)
+    if not isinstance(ca_key, ec.EllipticCurvePrivateKey):
+        raise ConfigError(f"{ca_key_path}: not an EC private key")
+    not_after = min(dt.datetime.now(dt.UTC) + dt.timedelta(days=days), ca.not_valid_after_utc)
+    _issue(out, name, ca, ca_key, hosts, not_after)
+    return KeyStore(out).identity(name)

@@ -96,7 +96,8 @@ class Supervisor:
         extra_env: dict[str, str] | None = None,
     ) -> None:
         self.group = group
-        self.transport = transport or TransportConfig.from_env()
+        # The access control, when secure, guards this group's namespace.
+        self.transport = (transport or TransportConfig.from_env()).with_overrides(namespace=group.namespace)
         self.out = out or sys.stderr
         self.colour = self.out.isatty() if colour is None else colour
         self.grace = grace
@@ -147,7 +148,8 @@ class Supervisor:
         self.router = subprocess.Popen(
             [sys.executable, "-m", "omnizen.stack.runtime.router", "--listen", endpoint],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=dies_with_this_process(),
-            process_group=0, env={**os.environ, SUPERVISOR_PID_ENV: str(os.getpid())},
+            process_group=0, env={**os.environ, **self.transport.to_env(), "OMNIZEN_NS": self.group.namespace,
+                                  SUPERVISOR_PID_ENV: str(os.getpid())},
         )
         assert self.router.stdout is not None
         threading.Thread(target=self._pump, args=(ROUTER_NAME, self.router.stdout, "", None),

@@ -5,7 +5,11 @@ Defaults keep every byte on loopback: multicast scouting off, peers listening on
 rmw_zenoh uses, so a running ROS 2 `rmw_zenohd` serves as well as omnizen's own router).
 Environment variables let a whole process group move to other endpoints (tests use them):
 OMNIZEN_CONNECT, OMNIZEN_LISTEN (comma-separated endpoints), OMNIZEN_ZENOH_CONFIG (a JSON5
-file applied first).
+file applied first), OMNIZEN_SECURITY / OMNIZEN_IDENTITY (mutual TLS and access control with a
+keys folder: omnizen.stack.runtime.security) and OMNIZEN_INSECURE.
+
+Listening beyond loopback without security is refused unless `insecure` is set: on a shared
+network an open session could read everything and drive the robot.
 
 Links between machines are compressed by Zenoh itself (LZ4, negotiated per link: a peer
 without compression, such as a ROS 2 router, gets plain bytes). That is where compression
@@ -26,6 +30,15 @@ import zenoh
 
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.exit_hooks import close_before_exit
+from omnizen.stack.runtime.keys import ROBOT
+from omnizen.stack.runtime.security import (
+    IDENTITY_ENV,
+    INSECURE_ENV,
+    SECURITY_ENV,
+    Security,
+    check_exposure,
+    secure_endpoint,
+)
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
@@ -44,9 +57,13 @@ class TransportConfig:
     config_file: str | None = None
     mode: str = "peer"
     multicast_scouting: bool = False
+    security: Security | None = None
+    insecure: bool = False  # listening beyond loopback without security is accepted
 
     @classmethod
-    def from_env(cls, env: dict[str, str] | None = None) -> TransportConfig:
+    def from_env(cls, env: dict[str, str] | None = None, *, identity: str | None = None) -> TransportConfig:
+        """The settings the environment gives; `identity` (default OMNIZEN_IDENTITY, else the
+        robot's) picks the certificate when OMNIZEN_SECURITY names a keys folder."""
         env = dict(os.environ if env is None else env)
         tc = cls()
         if env.get("OMNIZEN_CONNECT"):
@@ -54,29 +71,57 @@ class TransportConfig:
         if env.get("OMNIZEN_LISTEN"):
             tc.listen = _split(env["OMNIZEN_LISTEN"])
         tc.config_file = env.get("OMNIZEN_ZENOH_CONFIG") or None
+        if env.get(SECURITY_ENV):
+            tc.security = Security.load(env[SECURITY_ENV], identity or env.get(IDENTITY_ENV) or ROBOT,
+                                        env.get("OMNIZEN_NS") or "sbu")
+        tc.insecure = env.get(INSECURE_ENV, "") not in ("", "0")
         return tc
 
     def with_overrides(
         self, connect: list[str] | None = None, listen: list[str] | None = None,
-        config_file: str | None = None,
+        config_file: str | None = None, *, security: Security | None = None, insecure: bool | None = None,
+        namespace: str | None = None,
     ) -> TransportConfig:
+        """A copy with the given settings replaced (`namespace`: the one access control guards)."""
+        secured = security or self.security
+        if secured is not None and namespace:
+            secured = secured.for_namespace(namespace)
         return TransportConfig(
             connect=connect or self.connect,
             listen=listen or self.listen,
             config_file=config_file or self.config_file,
             mode=self.mode,
             multicast_scouting=self.multicast_scouting,
+            security=secured,
+            insecure=self.insecure if insecure is None else insecure,
         )
+
+    @property
+    def connect_endpoints(self) -> list[str]:
+        """The endpoints sessions connect to: `tls/` in place of `tcp/` when secure."""
+        return [secure_endpoint(e) for e in self.connect] if self.security else list(self.connect)
+
+    @property
+    def listen_endpoints(self) -> list[str]:
+        return [secure_endpoint(e) for e in self.listen] if self.security else list(self.listen)
 
     def to_env(self) -> dict[str, str]:
         """The environment that makes a child process join the same network."""
         env = {"OMNIZEN_CONNECT": ",".join(self.connect), "OMNIZEN_LISTEN": ",".join(self.listen)}
         if self.config_file:
             env["OMNIZEN_ZENOH_CONFIG"] = self.config_file
+        if self.security:
+            env[SECURITY_ENV] = str(self.security.folder)
+            env[IDENTITY_ENV] = self.security.identity
+        if self.insecure:
+            env[INSECURE_ENV] = "1"
         return env
 
     def zenoh_config(self) -> zenoh.Config:
-        """Build the zenoh.Config; a JSON5 file, when given, is the base and our keys win."""
+        """Build the zenoh.Config; a JSON5 file, when given, is the base and our keys win.
+        Raises ConfigError for a listener beyond loopback without security (see check_exposure)."""
+        connect, listen = self.connect_endpoints, self.listen_endpoints
+        check_exposure(listen, secure=self.security is not None, insecure=self.insecure)
         if self.config_file:
             try:
                 cfg = zenoh.Config.from_file(self.config_file)
@@ -88,12 +133,14 @@ class TransportConfig:
         try:
             cfg.insert_json5("mode", json.dumps(self.mode))
             cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
-            cfg.insert_json5("connect/endpoints", json.dumps(self.connect))
-            cfg.insert_json5("listen/endpoints", json.dumps(self.listen))
+            cfg.insert_json5("connect/endpoints", json.dumps(connect))
+            cfg.insert_json5("listen/endpoints", json.dumps(listen))
             # Advanced (latched) publishers need timestamps on samples.
             cfg.insert_json5("timestamping/enabled", "true")
         except Exception as exc:
-            raise ConfigError(f"invalid Zenoh endpoint in {self.connect + self.listen}: {exc}") from exc
+            raise ConfigError(f"invalid Zenoh endpoint in {connect + listen}: {exc}") from exc
+        if self.security:
+            self.security.apply(cfg)
         return cfg
 
 
@@ -109,8 +156,8 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
 
 
 def tcp_endpoint_open(endpoint: str, timeout: float = 0.3) -> bool:
-    """True if something accepts TCP connections at a `tcp/host:port` endpoint."""
-    if not endpoint.startswith("tcp/"):
+    """True if something accepts TCP connections at a `tcp/host:port` or `tls/host:port` endpoint."""
+    if not endpoint.startswith(("tcp/", "tls/")):
         return False
     host, _, port = endpoint[4:].rpartition(":")
     try:

@@ -83,7 +83,7 @@ def launch_group(args: argparse.Namespace) -> GroupConfig:
 
 def cmd_launch(args: argparse.Namespace) -> int:
     group = launch_group(args)
-    return Supervisor(group, transport_from_args(args), grace=args.grace, log_dir=args.log_dir).run()
+    return Supervisor(group, transport_from_args(args, client=False), grace=args.grace, log_dir=args.log_dir).run()
 
 
 def cmd_node_list(args: argparse.Namespace) -> int:

@@ -35,9 +35,16 @@ def add_transport_args(p: argparse.ArgumentParser, *, identity: str = OPERATOR, 
                    help="accept listening beyond loopback without --secure")
 
 
-def transport_from_args(args: argparse.Namespace, namespace: str | None = None) -> TransportConfig:
-    """The TransportConfig of a command's arguments, over the environment's."""
+def transport_from_args(args: argparse.Namespace, namespace: str | None = None, *,
+                        client: bool = True) -> TransportConfig:
+    """The TransportConfig of a command's arguments, over the environment's.
+
+    A tool (`client`) joins as a Zenoh client of the router: everything flows over its one
+    link, so it works from another machine whose loopback the robot's nodes cannot reach (the
+    nodes are peers of each other, listening on their own machine's loopback)."""
     tc = TransportConfig.from_env(identity=args.identity)
+    if client:
+        tc.mode = "client"
     security = None
     if args.secure is not None:
         folder = args.secure or os.environ.get(SECURITY_ENV, "")

@@ -55,7 +55,7 @@ class TransportConfig:
     connect: list[str] = field(default_factory=lambda: [DEFAULT_ROUTER])
     listen: list[str] = field(default_factory=lambda: [DEFAULT_LISTEN])
     config_file: str | None = None
-    mode: str = "peer"
+    mode: str = "peer"  # or "client": one link, to the router (the CLI's tools)
     multicast_scouting: bool = False
     security: Security | None = None
     insecure: bool = False  # listening beyond loopback without security is accepted
@@ -133,6 +133,10 @@ class TransportConfig:
         try:
             cfg.insert_json5("mode", json.dumps(self.mode))
             cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))
+            if self.mode == "client":
+                # A client's one link is its router; gossip about peers' locators, which a
+                # client never dials, delays its first samples by seconds (measured: 4.6 s).
+                cfg.insert_json5("scouting/gossip/enabled", "false")
             cfg.insert_json5("connect/endpoints", json.dumps(connect))
             cfg.insert_json5("listen/endpoints", json.dumps(listen))
             # Advanced (latched) publishers need timestamps on samples.

@@ -9,7 +9,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-
 from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.keys import init_keys

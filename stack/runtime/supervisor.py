@@ -35,6 +35,7 @@ import zenoh
 from omnizen.stack.runtime.group import GroupConfig, NodeConfig
 from omnizen.stack.runtime.lifecycle import SUPERVISOR_PID_ENV
 from omnizen.stack.runtime.node import node_token_key
+from omnizen.stack.runtime.security import check_exposure
 from omnizen.stack.runtime.transport import TransportConfig, open_session, tcp_endpoint_open
 
 COLOURS = ["\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[31m", "\033[96m", "\033[92m"]
@@ -233,7 +234,11 @@ class Supervisor:
         self.start_nodes()
 
     def start_router(self) -> None:
-        """Start the router if none listens, and watch the group's liveliness tokens."""
+        """Start the router if none listens, and watch the group's liveliness tokens.
+        Raises ConfigError if the router would listen beyond loopback without security."""
+        if self.group.router != "none" and self.transport.connect:
+            endpoint = self.transport.connect[0] if self.group.router == "auto" else self.group.router
+            check_exposure([endpoint], secure=self.transport.security is not None, insecure=self.transport.insecure)
         self._ensure_router()
         self._watch_liveliness()
 

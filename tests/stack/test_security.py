@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from omnizen.stack.cli.main import main
 from omnizen.stack.recording.recorder_node import ready_token_key
 from omnizen.stack.runtime import lockstep, router
 from omnizen.stack.runtime.errors import ConfigError
@@ -136,3 +137,10 @@ def test_only_the_robot_and_the_operator_get_through(tmp_path: Path) -> None:
     assert results["operator"] == (10, {"cmd/twist": 10, "cmd/wheels": 0})
     for name in ("visitor", "other-ca", "plain"):
         assert results[name] == (0, {"cmd/twist": 0, "cmd/wheels": 0}), name
+
+
+def test_launch_refuses_an_open_router_before_starting_anything(capsys: pytest.CaptureFixture[str]) -> None:
+    repo = Path(__file__).resolve().parents[2]
+    assert main(["launch", str(repo / "configs/sim.toml"), "--connect", f"tcp/0.0.0.0:{free_tcp_port()}"]) == 2
+    err = capsys.readouterr().err
+    assert "refusing to listen on tcp/0.0.0.0" in err and "started" not in err

@@ -188,9 +188,9 @@ def replay_bag(bag: str | Path, nodes: list[str] | None = None, group_file: str 
                         lockstep=True, sensors=source.sensors)
     for n in group.nodes.values():
         n.after = [a for a in n.after if a in group.nodes]
-    # The inputs are known once the nodes have declared their endpoints: build them, then the
-    # replay node with those topics, and add it to the group as its simulator.
-    replay_cfg = {"file": str(bag), "topics": ["clock"], "lockstep_wait_for": chosen}
+    # The inputs are known once the nodes have declared their endpoints: the replay node, the
+    # group's simulator, is told them after the group is built.
+    replay_cfg = {"file": str(bag), "lockstep_wait_for": chosen}
 
     group.nodes[REPLAY_NODE] = NodeConfig(name=REPLAY_NODE, cls="omnizen.stack.recording.replay_node:ReplayNode",
                                           command=None, params=replay_cfg)
@@ -203,7 +203,7 @@ def replay_bag(bag: str | Path, nodes: list[str] | None = None, group_file: str 
         outputs = sorted(t for t in pubs if not t.startswith("@"))
         replay = inproc.simulator
         assert isinstance(replay, ReplayNode)
-        replay.topics = inputs
+        replay.set_topics(inputs)
         collector = _Collector(outputs, ns=group.namespace, bus=inproc.bus(), use_sim_time=True)
         inproc.add(collector)
         if out:

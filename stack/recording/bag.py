@@ -120,9 +120,9 @@ class BagWriter:
     compression: str = "zstd"
     chunk_size: int = 1024 * 1024
     overwrite: bool = False  # else an existing file is an error (as `ros2 bag record` has it)
-    counts: dict[str, int] = field(default_factory=dict, init=False)
+    counts: dict[str, int] = field(default_factory=dict, init=False)  # written, per topic
     files: list[Path] = field(default_factory=list, init=False)
-    rejected: int = field(default=0, init=False)
+    rejected_by_topic: dict[str, int] = field(default_factory=dict, init=False)  # not omnizen messages
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
@@ -188,6 +188,11 @@ class BagWriter:
         self._channels[topic] = channel
         return channel
 
+    @property
+    def rejected(self) -> int:
+        """Payloads refused, on every topic."""
+        return sum(self.rejected_by_topic.values())
+
     def write(self, topic: str, payload: bytes, log_time: float) -> bool:
         """Add one message received on `topic` at wall time `log_time` (s). False (and counted
         in `rejected`) for bytes that are not an omnizen message: a bag holds only what a
@@ -197,7 +202,7 @@ class BagWriter:
         except DecodeError:
             type_name = ""
         if type_name not in msgs.MESSAGE_TYPES:
-            self.rejected += 1
+            self.rejected_by_topic[topic] = self.rejected_by_topic.get(topic, 0) + 1
             self._part_rejected += 1
             return False
         log_ns = int(round(log_time * NS))
@@ -364,13 +369,19 @@ def bag_parts(path: str | Path) -> list[Path]:
     return [f for _, f in parts]
 
 
-def _complete(path: Path) -> bool:
-    """Whether the file has its summary (a recording that was closed, not cut short)."""
-    try:
-        with open(path, "rb") as stream:
-            return make_reader(stream).get_summary() is not None
-    except Exception:  # noqa: BLE001 - any failure to read the footer means: cut short
-        return False
+def _open_part(path: Path) -> bool:
+    """Check that a file is MCAP (ConfigError if not); True if it has its summary (a recording
+    that was closed, not cut short)."""
+    with open(path, "rb") as stream:
+        try:
+            reader = make_reader(stream)
+            reader.get_header()
+        except Exception as exc:
+            raise ConfigError(f"{path}: not an MCAP file ({type(exc).__name__}: {exc})") from exc
+        try:
+            return reader.get_summary() is not None
+        except Exception:  # noqa: BLE001 - any failure to read the footer means: cut short
+            return False
 
 
 def _stream_records(path: Path, cut: list[str]) -> Iterator[tuple[Channel, Message]]:
@@ -398,14 +409,9 @@ class BagReader:
 
     def __init__(self, path: str | Path) -> None:
         self.files = bag_parts(path)
-        for f in self.files:
-            with open(f, "rb") as stream:
-                try:
-                    make_reader(stream).get_header()
-                except Exception as exc:
-                    raise ConfigError(f"{f}: not an MCAP file ({type(exc).__name__}: {exc})") from exc
-        self._complete = {f: _complete(f) for f in self.files}
+        self._complete = {f: _open_part(f) for f in self.files}
         self.cut_short: list[str] = []
+        self._summary: BagSummary | None = None
 
     def _records(self, f: Path, starting_at: int | None = None, ending_before: int | None = None,
                  ordered: bool = True) -> Iterator[tuple[Channel, Message]]:
@@ -480,7 +486,13 @@ class BagReader:
 
     def summary(self) -> BagSummary:
         """Topics, types, counts, rates and times (read from every message's record, not its
-        payload: a scan of the file, so a bag cut short without a summary section works too)."""
+        payload: a scan of the file, so a bag cut short without a summary section works too).
+        Scanned once per reader."""
+        if self._summary is None:
+            self._summary = self._scan()
+        return self._summary
+
+    def _scan(self) -> BagSummary:
         topics: dict[str, TopicSummary] = {}
         size = 0
         self.cut_short.clear()

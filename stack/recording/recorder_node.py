@@ -10,8 +10,8 @@ Samples wait in the subscription's own FIFO (Zenoh's, on the Rust side: no Pytho
 and no thread hand-off per sample) and one writer thread takes them in batches every
 `poll_period` (10 ms), so a message's log time is when its batch was taken, within that of
 its arrival, and the order is the order of arrival. Nothing is dropped: a full FIFO holds the
-link back. The counts the node logs when it closes (`received` per topic) are what the bag
-holds plus what was not an omnizen message (`rejected`).
+link back. The counts the node logs when it closes are what the bag holds (its writer's
+`counts` per topic) and what was not an omnizen message (`rejected`).
 """
 
 from __future__ import annotations
@@ -90,7 +90,6 @@ class RecorderNode(Node):
             metadata["run"] = {"json": run_json}
         self.writer = BagWriter(self.file, metadata=metadata, split_bytes=int(split_mb * 1e6),
                                 split_seconds=split_s, compression=compression, overwrite=overwrite)
-        self.received: dict[str, int] = {}
         self._prefix = len(self.ns) + 1
         self._verdict: dict[str, int] = {}  # key -> index of the subscription that records it (-1: none)
         self._lock = threading.Lock()
@@ -123,18 +122,16 @@ class RecorderNode(Node):
             for index, sub in enumerate(self._subs):
                 for key, payload in sub.drain():
                     if self._records(key, index):
-                        topic = key[self._prefix:]
-                        self.received[topic] = self.received.get(topic, 0) + 1
-                        self.writer.write(topic, payload, log_time)
+                        self.writer.write(key[self._prefix:], payload, log_time)
 
     def _write_loop(self) -> None:
         while not self._stop_writing.wait(self.poll_period):
             self._take()
 
     def counts(self) -> dict[str, int]:
-        """Messages taken in per topic so far."""
+        """Messages written per topic so far (`writer.rejected_by_topic`: those refused)."""
         with self._lock:
-            return dict(self.received)
+            return dict(self.writer.counts)
 
     def on_shutdown(self) -> None:
         self.finish()
@@ -153,9 +150,9 @@ class RecorderNode(Node):
         with contextlib.suppress(Exception):  # what came between the last take and the undeclare
             self._take()
         self.writer.close()
-        total = sum(self.received.values())
+        total = sum(self.writer.counts.values())
         usage = resource.getrusage(resource.RUSAGE_SELF)  # the process's: in a group, the recorder's own
         self.log.info("recorded", file=",".join(str(f) for f in self.writer.files), messages=total,
-                      topics=len(self.received), rejected=self.writer.rejected,
+                      topics=len(self.writer.counts), rejected=self.writer.rejected,
                       process_cpu_s=round(usage.ru_utime + usage.ru_stime, 2))
 

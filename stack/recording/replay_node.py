@@ -36,13 +36,14 @@ class ReplayNode(Node):
     def __init__(self, name: str = "replay", **kw: Any) -> None:
         super().__init__(name, **kw)
         self.file = str(self.declare_param("file", "", "the bag to replay (required)"))
-        self.topics: list[str] = list(self.declare_param("topics", [], "recorded topics to publish (required)"))
+        self.topics: list[str] = list(self.declare_param(
+            "topics", [], "recorded topics to publish (required; or set_topics before spin)"))
         self.lockstep_timeout = float(self.declare_param("lockstep_timeout", DEFAULT_TIMEOUT,
                                                          "wall s a node may take for one lockstep round"))
         self.lockstep_wait_for: list[str] = list(self.declare_param(
             "lockstep_wait_for", [], "nodes that must take part before sim time starts"))
-        if not self.file or not self.topics:
-            raise ConfigError(f"node '{name}': params 'file' and 'topics' are required")
+        if not self.file:
+            raise ConfigError(f"node '{name}': param 'file' is required")
         if self.lockstep is None:
             raise ConfigError(f"node '{name}': replay runs in lockstep only (a lockstep group, or --lockstep)")
         self.reader = BagReader(self.file)
@@ -54,6 +55,11 @@ class ReplayNode(Node):
         self.published = 0
         self.bad = 0
         self.done = False
+
+    def set_topics(self, topics: list[str]) -> None:
+        """The recorded topics to publish, when they are known only once the group is built
+        (`omnizen bag replay` works them out from the nodes' endpoints). Call before `spin`."""
+        self.topics = list(topics)
 
     def _publish(self, m: BagMessage) -> None:
         try:
@@ -75,6 +81,8 @@ class ReplayNode(Node):
 
     def spin(self, until: Callable[[], bool] | None = None) -> None:
         """Replay the bag step by step; stops at its end, on shutdown or `until()`."""
+        if not self.topics:
+            raise ConfigError(f"node '{self.name}': no recorded topics to publish (param 'topics')")
         self.begin()
         assert self.lockstep is not None
         coord = self.coordinator = LockstepCoordinator(self.ns, self.bus, self.lockstep, self.log,

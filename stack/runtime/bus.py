@@ -24,7 +24,7 @@ from typing import Any, Protocol
 import zenoh
 import zenoh.ext as zext
 
-from omnizen.stack.runtime.exit_hooks import close_before_exit
+from omnizen.stack.runtime.transport import open_session
 
 # A sample as a subscriber sees it: the payload and the attachment (None when there is none).
 OnSample = Callable[[bytes, bytes | None], None]
@@ -133,11 +133,8 @@ class ZenohBus:
 
     @classmethod
     def open(cls, config: zenoh.Config) -> ZenohBus:
-        session = zenoh.open(config)
-        bus = cls(session)
-        # A bus nobody closed still lets its process exit (see omnizen.stack.runtime.exit_hooks).
-        close_before_exit(session.close)
-        return bus
+        """A bus on a new session (closed before interpreter exit if nobody closed it)."""
+        return cls(open_session(config))
 
     def publisher(self, key: str, *, latched: bool = False, block: bool = False,
                   express: bool = False) -> BusPublisher:

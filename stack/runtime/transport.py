@@ -154,7 +154,15 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
     An unclosed session keeps non-daemon callback threads alive, and the process would
     never exit (see omnizen.stack.runtime.exit_hooks). Closing twice is harmless.
     """
-    session = zenoh.open(config)
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        if "Unable to connect" not in str(exc):
+            raise
+        # A client (the CLI's tools) needs its router; a peer opens without one.
+        endpoints = ", ".join(json.loads(config.get_json("connect/endpoints")))
+        raise ConfigError(f"no Zenoh router reachable at {endpoints}: start the group (omnizen launch) or a "
+                          "router (omnizen router), or pass --connect") from None
     close_before_exit(session.close)
     return session
 

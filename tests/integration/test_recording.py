@@ -21,6 +21,7 @@ from omnizen.stack.evaluation.scenario import ScenarioOptions, ScenarioRunner
 from omnizen.stack.recording.bag import BagReader
 from omnizen.stack.recording.recorder_node import RECORDER_NICE
 from omnizen.stack.runtime.supervisor import dies_with_this_process
+from omnizen.stack.runtime.transport import TransportConfig, open_session
 
 from .conftest import REPO, Launched, Network
 
@@ -157,7 +158,13 @@ def test_the_bag_cli_says_what_is_wrong(network: Network, tmp_path: Path) -> Non
     (tmp_path / "junk.mcap").write_bytes(b"junk" * 10)
     r = network.cli("bag", "info", str(tmp_path / "junk.mcap"))
     assert r.returncode == 2 and "not an MCAP file" in r.stderr
-    r = network.cli("bag", "record", "-o", str(tmp_path / "junk.mcap"), "--duration", "0.1")
+    r = network.cli("bag", "record", "-o", str(tmp_path / "new.mcap"), "--duration", "0.1")
+    assert r.returncode == 2 and "no Zenoh router reachable" in r.stderr  # a tool needs its router
+    router = open_session(TransportConfig(connect=[], listen=network.transport.connect, mode="router").zenoh_config())
+    try:
+        r = network.cli("bag", "record", "-o", str(tmp_path / "junk.mcap"), "--duration", "0.1")
+    finally:
+        router.close()
     assert r.returncode == 2 and "exists" in r.stderr
     r = network.cli("bag", "replay", str(tmp_path / "junk.mcap"))
     assert r.returncode == 2

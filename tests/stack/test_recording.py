@@ -166,8 +166,8 @@ def test_the_recorder_keeps_each_message_once_and_what_is_excluded_out(tmp_path:
         probe.network.put("rc/cmd/twist", b"not msgpack", None)
         rec.finish()
         counts = rec.counts()
-    assert counts == {"clock": 20, "sensors/sonar": 20, "cmd/twist": 1}
-    assert rec.writer.rejected == 1
+    assert counts == {"clock": 20, "sensors/sonar": 20}
+    assert rec.writer.rejected_by_topic == {"cmd/twist": 1} and rec.writer.rejected == 1
     summary = BagReader(path).summary()
     assert {t: s.count for t, s in summary.topics.items()} == {"clock": 20, "sensors/sonar": 20}
 

@@ -71,6 +71,20 @@ class Launched:
         """Latest pid of each node, from the supervisor's 'started X (pid N)' lines."""
         return {m[0]: int(m[1]) for m in re.findall(r"started (\S+) \(pid (\d+)\)", self.output())}
 
+    def stop(self) -> None:
+        """SIGTERM the supervisor (SIGKILL after 10 s), then kill any node still alive."""
+        pids = self.pids()
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        for pid in pids.values():  # belt and braces: never leave a node behind
+            if pid_alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
 
 def process_state(pid: int) -> str:
     """What a process is doing, for a failure message: its command, state and kernel wait."""
@@ -116,14 +130,4 @@ def launch(network: Network, tmp_path: Path) -> Iterator[Callable[..., Launched]
 
     yield _launch
     for launched in started:
-        pids = launched.pids()
-        if launched.proc.poll() is None:
-            launched.proc.send_signal(signal.SIGTERM)
-            try:
-                launched.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                launched.proc.kill()
-                launched.proc.wait()
-        for pid in pids.values():  # belt and braces: never leave a node behind
-            if pid_alive(pid):
-                os.kill(pid, signal.SIGKILL)
+        launched.stop()

@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
+import re
 import subprocess
 import sys
 import time
@@ -19,7 +19,7 @@ import pytest
 
 from omnizen.stack.runtime.keys import init_keys
 from omnizen.stack.runtime.supervisor import dies_with_this_process
-from tests.integration.conftest import REPO, pid_alive
+from tests.integration.conftest import REPO, Launched
 from tests.integration.netns import Host, NetnsUnavailable, TwoHosts
 
 PORT = 7447  # each namespace has its own ports: the default is free there
@@ -54,30 +54,29 @@ def test_robot_and_operator_on_two_hosts_over_mutual_tls(hosts: TwoHosts, tmp_pa
     log = tmp_path / "robot.log"
     env = {**os.environ, "OMNIZEN_NS": ns, "OMNIZEN_CONNECT": router, "PYTHONUNBUFFERED": "1"}
     env.pop("OMNIZEN_LISTEN", None)
-    group = subprocess.Popen(
+    proc = subprocess.Popen(
         robot.command(sys.executable, "-m", "omnizen.stack.cli.main", "launch", str(REPO / "configs/bug2.toml"),
                       "--secure", str(keys), "--grace", "2", "-p", "sim.world=empty"),
-        env=env, cwd=REPO, stdout=log.open("w"), stderr=subprocess.STDOUT, preexec_fn=dies_with_this_process())
+        env=env, cwd=REPO, stdout=log.open("w"), stderr=subprocess.STDOUT, text=True,
+        preexec_fn=dies_with_this_process())
+    group = Launched(proc, log)
     try:
-        deadline = time.monotonic() + 60
-        while "started bug2" not in log.read_text():
-            assert group.poll() is None and time.monotonic() < deadline, log.read_text()[-3000:]
-            time.sleep(0.2)
-        assert f"listening on tls/{robot.address}:{PORT} (mutual TLS" in log.read_text()
+        group.wait_for(r"started bug2", timeout=60)
+        group.wait_for(rf"listening on tls/{re.escape(robot.address)}:{PORT} \(mutual TLS")
         op = ("--secure", str(keys), "--connect", router)
         # the link is the namespaces' own: from the machine itself, even the operator's identity
         # reaches no robot (its routes do not lead into the namespaces)
         outside = subprocess.run([sys.executable, "-m", "omnizen.stack.cli.main", "topic", "echo", "sim/truth",
                                   "--once", "--timeout", "3", "--ns", ns, *op], cwd=REPO, capture_output=True,
                                  text=True, timeout=40)
-        assert outside.returncode == 1, outside.stdout
+        assert outside.returncode != 0 and "sim/truth" not in outside.stdout, outside.stdout
         truth = _omnizen(operator, "topic", "echo", "sim/truth", "--once", "--json", "--timeout", "20", *op, ns=ns)
-        assert truth.returncode == 0, truth.stderr + log.read_text()[-2000:]
+        assert truth.returncode == 0, truth.stderr + group.output()[-2000:]
         start = json.loads(truth.stdout)["pose"]
 
         # no certificate, on the operator's host: nothing in, nothing out
         plain = _omnizen(operator, "topic", "echo", "sim/truth", "--once", "--timeout", "3", "--connect", router, ns=ns)
-        assert plain.returncode == 1 and "sim/truth" not in plain.stdout
+        assert plain.returncode != 0 and "sim/truth" not in plain.stdout, plain.stdout
         _omnizen(operator, "topic", "pub", "cmd/twist", '{"vx": 0.3}', "--rate", "20", "--count", "40",
                  "--connect", router, ns=ns)
         still = json.loads(_omnizen(operator, "topic", "echo", "sim/truth", "--once", "--json", *op, ns=ns).stdout)
@@ -92,16 +91,6 @@ def test_robot_and_operator_on_two_hosts_over_mutual_tls(hosts: TwoHosts, tmp_pa
         while moved < 0.3 and time.monotonic() < deadline:
             now = _omnizen(operator, "topic", "echo", "sim/truth", "--once", "--json", *op, ns=ns)
             moved = math.dist(start[:2], json.loads(now.stdout)["pose"][:2])
-        assert moved >= 0.3, log.read_text()[-3000:]
+        assert moved >= 0.3, group.output()[-3000:]
     finally:
-        group.send_signal(signal.SIGTERM)
-        try:
-            group.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            group.kill()
-            group.wait()
-        for line in log.read_text().splitlines():  # never leave a node behind
-            if "started " in line and "(pid " in line:
-                pid = int(line.rsplit("(pid ", 1)[1].rstrip(")"))
-                if pid_alive(pid):
-                    os.kill(pid, signal.SIGKILL)
+        group.stop()

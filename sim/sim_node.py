@@ -128,6 +128,41 @@ class ControlGate:
         return self.last_sim is None or sim_time - self.last_sim > self.deadman
 
 
+class LagStats:
+    """Median, 95th percentile and max of the control lags of a run, in bounded memory.
+
+    A histogram of 1 ms bins up to `span` s (lags beyond fall in the last bin; the max is kept
+    exactly), not a list of every lag: that grew by one float per new wheel command, ~2.3 MB
+    per hour of sim time, without end (benchmarks/bench_soak.py found it). Lags are on the
+    simulator's step grid (10 ms), so the bins lose nothing the log line shows.
+    """
+
+    BIN = 0.001  # s
+
+    def __init__(self, span: float = 2.0) -> None:
+        self.counts = np.zeros(int(round(span / self.BIN)) + 1, dtype=np.int64)
+        self.count = 0
+        self.max = -math.inf
+
+    def add(self, lag: float) -> None:
+        self.counts[min(max(int(round(lag / self.BIN)), 0), len(self.counts) - 1)] += 1
+        self.count += 1
+        self.max = max(self.max, lag)
+
+    def quantile(self, q: float) -> float:
+        """The smallest bin value with at least `q` of the lags at or below it (NaN: none yet)."""
+        if not self.count:
+            return math.nan
+        k = int(np.searchsorted(np.cumsum(self.counts), q * self.count))
+        return min(k, len(self.counts) - 1) * self.BIN
+
+    def summary(self) -> dict[str, float]:
+        """median, p95 and max (sim s); empty before any lag."""
+        if not self.count:
+            return {}
+        return {"median": self.quantile(0.5), "p95": self.quantile(0.95), "max": self.max}
+
+
 class SimNode(Node):
     """MuJoCo simulator node (see the module docstring)."""
 
@@ -176,7 +211,7 @@ class SimNode(Node):
         self.lockstep_wait_for: list[str] = self.declare_param(
             "lockstep_wait_for", [], "lockstep: nodes that must take part before sim time starts")
         self.stalled = 0.0  # wall seconds spent waiting for the controller
-        self.control_lags: list[float] = []
+        self.control_lags = LagStats()
         self._last_command_stamp = -math.inf
         self.coordinator: LockstepCoordinator | None = None
         self.log.info("simulator ready", world=self.sim.world.name, speed=self.speed,
@@ -194,15 +229,12 @@ class SimNode(Node):
         # command repeated with the same stamp, the kinematics node's refresh, is not new).
         if msg.header.stamp > self._last_command_stamp:
             self._last_command_stamp = msg.header.stamp
-            self.control_lags.append(self.sim.time - msg.header.stamp)
+            self.control_lags.add(self.sim.time - msg.header.stamp)
 
     def control_lag(self) -> dict[str, float]:
         """Sim seconds from the data a wheel command was computed on to its taking effect:
         median, 95th percentile and max over the run (empty before any command)."""
-        if not self.control_lags:
-            return {}
-        lags = np.asarray(self.control_lags)
-        return {"median": float(np.median(lags)), "p95": float(np.percentile(lags, 95)), "max": float(lags.max())}
+        return self.control_lags.summary()
 
     def on_shutdown(self) -> None:
         if self.viewer is not None:
@@ -210,7 +242,7 @@ class SimNode(Node):
         lag = self.control_lag()
         if lag:
             self.log.info("control lag (sim s, data to wheels)", **{k: round(v, 4) for k, v in lag.items()},
-                          commands=len(self.control_lags))
+                          commands=self.control_lags.count)
 
     def publish_readings(self, readings: list[tuple[str, Reading]]) -> None:
         for name, reading in readings:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from omnizen.sim.sim_node import ControlGate, SimNode, parse_speed, to_message
+from omnizen.sim.sim_node import ControlGate, LagStats, SimNode, parse_speed, to_message
 from omnizen.sim.simulator import Simulator
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import ConfigError
@@ -38,6 +38,24 @@ def test_speed_parameter() -> None:
     for bad in (-1, "fast", True):
         with pytest.raises(ConfigError, match="'speed'"):
             parse_speed(bad)
+
+
+def test_lag_stats_in_bounded_memory() -> None:
+    stats = LagStats(span=1.0)
+    assert stats.summary() == {}
+    lags = [0.0] * 50 + [0.01] * 40 + [0.03] * 9 + [5.0]  # the step grid, and one beyond the span
+    for lag in lags:
+        stats.add(lag)
+    size = stats.counts.nbytes
+    for _ in range(10_000):  # a long run holds no more
+        stats.add(0.02)
+    assert stats.counts.nbytes == size
+    stats = LagStats(span=1.0)
+    for lag in lags:
+        stats.add(lag)
+    assert stats.summary() == {"median": 0.0, "p95": pytest.approx(0.03), "max": 5.0}
+    assert stats.count == 100
+    assert stats.quantile(0.9) == pytest.approx(0.01)  # 90 of 100 at or below 10 ms
 
 
 def test_gate_throttles_only_a_live_lagging_stream_and_expires() -> None:

@@ -69,6 +69,7 @@ LAPS = 1_000_000  # "end after N laps", set beyond reach: the lap count is logge
 RSS_TARGET_PCT = 10.0  # growth after the first minute
 LOST_TARGET = 0
 BASELINE_S = 60.0  # RSS growth is measured from the sample at this wall time after the start
+LATE_S = 600.0  # the late trend: RSS slope from here on (a step early on, or growth that goes on?)
 STARTUP_S = 180.0  # wall s the group may take to start before the soak's own clock runs
 NODE_DROP_LINES = ("dropped invalid message", "callback failed")
 
@@ -249,7 +250,7 @@ def _watch(monitor: Monitor, runner: ScenarioRunner, thread: threading.Thread, t
                 runner.opts.wall_timeout = (now - t_run) + minutes * 60.0
                 next_sample, next_minute = now, now + 60.0
             continue
-        if now >= next_sample:
+        if now >= next_sample and now - start < minutes * 60.0:  # (not while the group shuts down)
             next_sample += sample_s
             t = now - start
             for name, pid in group_processes(me).items():
@@ -287,6 +288,10 @@ def _watch(monitor: Monitor, runner: ScenarioRunner, thread: threading.Thread, t
             "collisions_seen": monitor.collisions}
 
 
+def _round(v: float, digits: int) -> float | None:
+    return round(v, digits) if math.isfinite(v) else None
+
+
 def _num(v: float) -> float:
     return -math.inf if math.isnan(v) else v
 
@@ -315,6 +320,7 @@ def summarise(data: dict[str, Any]) -> dict[str, Any]:
                        "rss_peak_mib": round(max(v for _, v in pts) / 1024, 2),
                        "growth_pct": round(growth(pts, BASELINE_S), 2),
                        "slope_mib_per_h": round(slope_per_hour(pts, BASELINE_S) / 1024, 2),
+                       "late_slope_mib_per_h": _round(slope_per_hour(pts, LATE_S) / 1024, 2),
                        "restarted": len(data["pids"].get(name, [])) > 1}
         use = data["usage"][name]
         at1 = next((u for u in use if u[0] >= BASELINE_S), use[-1])
@@ -379,16 +385,19 @@ def write(data: dict[str, Any], out: str, command: str) -> list[str]:
         "",
         "## Memory (VmRSS, sampled every "
         f"{data['sample_s']:g} s; growth = last sample vs the sample at {BASELINE_S:g} s)", "",
-        "| process | at 1 min MiB | last MiB | peak MiB | growth % | trend MiB/h | threads | open fds | CPU % "
-        "| restarted |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| process | at 1 min MiB | last MiB | peak MiB | growth % | trend MiB/h | trend from 10 min MiB/h | "
+        "threads | open fds | CPU % | restarted |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, n in s["nodes"].items():
         lines.append(f"| {name} | {n['rss_at_1min_mib']} | {n['rss_last_mib']} | {n['rss_peak_mib']} | "
-                     f"{n['growth_pct']:+.2f} | {n['slope_mib_per_h']:+.2f} | {n['threads_at_1min']} → "
+                     f"{n['growth_pct']:+.2f} | {n['slope_mib_per_h']:+.2f} | "
+                     f"{'-' if n['late_slope_mib_per_h'] is None else format(n['late_slope_mib_per_h'], '+.2f')} | "
+                     f"{n['threads_at_1min']} → "
                      f"{n['threads_last']} | {n['fds_at_1min']} → {n['fds_last']} | {n['cpu_pct_after_1min']} | "
                      f"{'yes' if n['restarted'] else 'no'} |")
-    lines += ["", "Threads and open file descriptors at 1 min → at the end; CPU % of one core after the first minute. "
+    lines += ["", "Trend: least-squares slope of the samples after 1 min, and after 10 min. Threads and open file "
+              "descriptors at 1 min → at the end; CPU % of one core after the first minute. "
               "The router is shown, not judged: it is Zenoh's, not a node.", "",
               "## Messages (every topic of the namespace, seen by the benchmark's observer session)", "",
               "| topic | publisher | received | first seq | lost | gaps | dup | out of order |",

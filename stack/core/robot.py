@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -46,6 +47,14 @@ class RangeSensorSpec:
     @property
     def count(self) -> int:
         return len(self.yaw)
+
+    def ring_problem(self, msg: Any) -> str | None:
+        """What makes a `Ranges` message unfit to be this ring's reading (another number of
+        beams than the ring has), or None. A node that declares the robot rejects such
+        messages on sensors/sonar and sensors/ir (`declare_robot`)."""
+        if len(msg.ranges) != self.count:
+            return f"{len(msg.ranges)} beams, the ring has {self.count}"
+        return None
 
     def mount_xy(self, i: int) -> tuple[float, float]:
         """Mount position of sensor `i` in base_link (m)."""
@@ -311,16 +320,25 @@ class DeclaresParams(Protocol):
 
     def declare_param(self, name: str, default: Any, doc: str = "", kind: type | None = None) -> Any: ...
 
+    def expect(self, topic: str, check: Callable[[Any], str | None]) -> None: ...
+
 
 ROBOT_PARAM = "robot"
 ROBOT_PARAM_DOC = "robot.toml path; empty: the shipped one"
 
 
+RING_TOPICS = {"sensors/sonar": "sonar", "sensors/ir": "ir"}
+
+
 def declare_robot(node: DeclaresParams) -> RobotSpec:
     """Declare the node's `robot` parameter (every node that needs the robot has it) and load
-    that robot description."""
+    that robot description. The node then rejects sonar and IR messages that are not of its
+    robot's rings (`RangeSensorSpec.ring_problem`; omnizen.stack.runtime.validation)."""
     path: str = node.declare_param(ROBOT_PARAM, "", ROBOT_PARAM_DOC)
-    return load_robot(path or None)
+    spec = load_robot(path or None)
+    for topic, ring in RING_TOPICS.items():
+        node.expect(topic, getattr(spec, ring).ring_problem)
+    return spec
 
 
 class HasSensorChoice(Protocol):

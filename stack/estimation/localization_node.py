@@ -132,7 +132,10 @@ class LocalizationNode(Node):
         return None if self.timed is None else self.timed.mcl
 
     def on_map(self, msg: msgs.OccupancyGrid) -> None:
-        self.set_map(GridMap.from_msg(msg))
+        try:
+            self.set_map(GridMap.from_msg(msg))
+        except ConfigError as exc:  # a map it cannot localize on: keep the one it has
+            self.reject("map", str(exc))
 
     def on_initialpose(self, msg: msgs.PoseEstimate) -> None:
         """Restart around a given pose (RViz's "2D Pose Estimate", through the ROS bridge)."""

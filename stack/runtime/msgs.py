@@ -387,6 +387,8 @@ class Goal(Message):
     def validate(self) -> None:
         if self.command not in self.COMMANDS:
             raise ValueError(f"command must be one of {self.COMMANDS}, got {self.command!r}")
+        if math.isinf(self.yaw):
+            raise ValueError("yaw must be a heading or NaN (any), not inf")
 
     def repeats(self, other: Goal | None) -> bool:
         """Whether this is `other` sent again: a "go" with the same id, place and heading.

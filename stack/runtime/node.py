@@ -39,7 +39,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
-from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime import msgs, validation
 from omnizen.stack.runtime.bus import Bus, ZenohBus
 from omnizen.stack.runtime.clock import Clock
 from omnizen.stack.runtime.errors import DecodeError
@@ -83,10 +83,20 @@ class Timer:
 
 @dataclass
 class NodeStats:
-    received: int = 0
+    """What a node's inputs and callbacks did. Per topic: payloads that did not decode
+    (`decode_errors`), and messages that decoded but broke the input rule
+    (omnizen.stack.runtime.validation) or the topic's own (`Node.expect`): `rejected`."""
+
+    received: int = 0  # messages handed to callbacks
     published: int = 0
     decode_errors: dict[str, int] = field(default_factory=dict)
+    rejected: dict[str, int] = field(default_factory=dict)
     callback_errors: int = 0
+
+    def counters(self) -> dict[str, float]:
+        """Totals every status/<name> report carries (`TypedPublisher` adds them)."""
+        return {"in_received": self.received, "in_decode_errors": sum(self.decode_errors.values()),
+                "in_rejected": sum(self.rejected.values()), "callback_errors": self.callback_errors}
 
 
 class TypedPublisher(Generic[M]):
@@ -105,11 +115,15 @@ class TypedPublisher(Generic[M]):
         self._attachment = node.lockstep.attachment if node.lockstep else None
         self._pub = node.bus.publisher(self.key, latched=latched, block=node.lockstep is not None)
         self._token = node.bus.token(endpoint_token_key(node.ns, "pub", node.name, msg_type.TYPE, topic))
+        self._status = issubclass(msg_type, msgs.Status)
 
     def publish(self, msg: M, stamp: float | None = None) -> None:
-        """Send `msg`; its header gets the node's time (or `stamp`), the next seq and the frame."""
+        """Send `msg`; its header gets the node's time (or `stamp`), the next seq and the frame.
+        A `Status` report gets the node's input and callback counters (`NodeStats.counters`)."""
         if type(msg) is not self.msg_type and not isinstance(msg, self.msg_type):
             raise TypeError(f"{self.topic} carries {self.msg_type.TYPE}, got {type(msg).__name__}")
+        if self._status:
+            msg.counters = {**msg.counters, **self.node.stats.counters()}  # type: ignore[attr-defined]
         self._seq = seq = self._seq + 1
         header = msg.header
         header.stamp = self._now() if stamp is None else stamp
@@ -187,6 +201,8 @@ class Node(metaclass=_ClosesOnFailedInit):
         self._closers: list[Callable[[], None]] = []
         self._stop = threading.Event()
         self._decode_log = RateLimited(2.0)
+        self._reject_log = RateLimited(2.0)
+        self._expectations: dict[str, Callable[[Any], str | None]] = {}
         self._callback_log = RateLimited(2.0)
         if lockstep and not use_sim_time:
             raise ValueError(f"node '{name}': lockstep runs on sim time (use_sim_time=True)")
@@ -248,7 +264,9 @@ class Node(metaclass=_ClosesOnFailedInit):
     ) -> None:
         """Call `callback(msg)` on the executor thread for each valid message on the topic.
 
-        Invalid payloads are counted per topic, logged (rate-limited) and dropped.
+        Invalid payloads (they do not decode) and messages that break the input rule
+        (omnizen.stack.runtime.validation) or the topic's own (`expect`) are counted per
+        topic, logged (rate-limited) and dropped.
         `in_lockstep=False`: in a lockstep group, take the messages as they come instead of in
         the rounds (for an observer that only records, stamps and all: the rounds do not wait
         for it).
@@ -256,6 +274,8 @@ class Node(metaclass=_ClosesOnFailedInit):
         kind: Any = msg_type or msgs.topic_type(topic)
         key = topic_key(self.ns, topic)
         decode = msgs.decoder(kind)
+        check = validation.checker(kind)
+        expectations = self._expectations
         dispatch = self._dispatch
         port = self.lockstep if in_lockstep else None
 
@@ -264,6 +284,13 @@ class Node(metaclass=_ClosesOnFailedInit):
                 msg = decode(payload)
             except DecodeError as exc:
                 self._count_decode_error(topic, exc)
+                return
+            problem = check(msg)
+            if problem is None and expectations:
+                expected = expectations.get(topic)
+                problem = expected(msg) if expected is not None else None
+            if problem is not None:
+                self.reject(topic, problem)
                 return
             self.stats.received += 1
             if port is not None:
@@ -281,6 +308,12 @@ class Node(metaclass=_ClosesOnFailedInit):
             sub.undeclare()
 
         self._closers.append(close)
+
+    def expect(self, topic: str, check: Callable[[Any], str | None]) -> None:
+        """Add `topic`'s own input rule: `check(msg)` says what is wrong with a message that
+        decoded and passed the common rule, or None; such messages are rejected like those.
+        One rule per topic (a second replaces the first)."""
+        self._expectations[topic] = check
 
     def timer(self, period: float, callback: Callable[[], None]) -> Timer:
         """Run `callback()` every `period` seconds of node-clock time."""
@@ -316,6 +349,10 @@ class Node(metaclass=_ClosesOnFailedInit):
             tick = msgs.Clock.decode(payload)
         except DecodeError as exc:
             self._count_decode_error("clock", exc)
+            return
+        problem = validation.problem(tick)
+        if problem is not None:
+            self.reject("clock", problem)
             return
         if tick.time < self.clock.now() - 1.0:
             # The simulator restarted: follow it back in time.
@@ -355,6 +392,18 @@ class Node(metaclass=_ClosesOnFailedInit):
             self.log.warning(
                 "dropped invalid message", topic=topic, error=str(exc), total=counts[topic],
                 suppressed=self._decode_log.take_suppressed(),
+            )
+
+    def reject(self, topic: str, problem: str) -> None:
+        """Count and log (rate-limited) a message of `topic` that decoded but is unfit: the
+        subscriptions call it for the input rules; a callback may too, for a problem only the
+        node's state shows (a map with no free cell for the localizer)."""
+        counts = self.stats.rejected
+        counts[topic] = counts.get(topic, 0) + 1
+        if self._reject_log.ready():
+            self.log.warning(
+                "rejected implausible message", topic=topic, problem=problem, total=counts[topic],
+                suppressed=self._reject_log.take_suppressed(),
             )
 
     def _run_callback(self, fn: Callable[..., None], *args: Any) -> None:

@@ -16,6 +16,8 @@ from hypothesis import strategies as st
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.errors import DecodeError
 
+# Non-finite fields that may be NaN but not inf: a goal's heading is one, or NaN (any).
+NAN_ONLY = {(msgs.Goal, "yaw")}
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64, min_value=-1e6, max_value=1e6)
 angle = st.floats(min_value=-math.pi, max_value=math.pi)
 
@@ -48,7 +50,8 @@ def message_strategy(cls: type[msgs.Message]) -> st.SearchStrategy[msgs.Message]
         parts[name] = _array_strategy(spec)
     for name, (kind, is_finite) in scalars.items():
         if kind is float:
-            parts[name] = finite if is_finite else st.one_of(finite, st.just(math.inf), st.just(math.nan))
+            specials = [st.just(math.nan)] if (cls, name) in NAN_ONLY else [st.just(math.inf), st.just(math.nan)]
+            parts[name] = finite if is_finite else st.one_of(finite, *specials)
         elif kind is int:
             parts[name] = st.integers(0, 2**31)
         elif kind is str:

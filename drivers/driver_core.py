@@ -56,6 +56,10 @@ class DriverConfig:
     speed_window: float = 0.04  # wheel speeds are count differences over about this long
     backoff_initial: float = 0.25  # reconnect delays double from here...
     backoff_max: float = 4.0  # ...up to here
+    # An ENCODERS frame whose counts imply a wheel this many times faster than the robot's
+    # max_wheel_speed is corrupt (a CRC passes one bad frame in 65536): it is rejected.
+    implausible_speed_factor: float = 5.0
+    rejects_before_rebase: int = 3  # ...unless this many in a row: the counts jumped for good
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -167,6 +171,7 @@ class LinkCounters:
     setpoints_sent: int = 0
     stops_sent: int = 0
     deadman_trips: int = 0
+    rx_rejected: int = 0  # frames that decoded but carried impossible values (dropped)
     decoder: DecoderStats = field(default_factory=DecoderStats)
 
 
@@ -235,6 +240,8 @@ class DriverCore:
         self._speed_hist: deque[tuple[int, npt.NDArray[np.int64]]] = deque()
         self._first_counts: npt.NDArray[np.int64] | None = None
         self._fault_word = 0
+        self._rejects_in_row = 0
+        self._max_count_rate = (self.config.implausible_speed_factor * robot.max_wheel_speed / self.rad_per_count)
 
     # -------------------------------------------------------------- transport events
     def on_connected(self, now: float) -> bytes:
@@ -354,13 +361,19 @@ class DriverCore:
         elif self.state is not LinkState.STREAMING:
             return  # data from before the handshake (or a mismatched firmware): ignore
         elif frame.name == "encoders":
-            self._events.append(self._on_encoders(frame, now))
+            reading = self._on_encoders(frame, now)
+            if reading is not None:
+                self._events.append(reading)
         elif frame.name == "sonar":
             mm = np.asarray(frame["range_mm"], dtype=np.float64)
             ok = mm != self.spec.values["sonar_no_echo"]
             self._events.append(self._ranges("sonar", frame, now, mm * 1e-3, ok))
         elif frame.name == "ir":
-            r = self.ir_model.to_range(frame["adc"])
+            adc = frame["adc"]
+            if max(adc) > self.ir_model.adc_max:  # beyond the ADC's full scale: not a reading
+                self.counters.rx_rejected += 1
+                return
+            r = self.ir_model.to_range(adc)
             self._events.append(self._ranges("ir", frame, now, r, np.isfinite(r)))
         elif frame.name == "compass":
             heading = wrap_angle(float(frame["heading"]))
@@ -420,7 +433,17 @@ class DriverCore:
     def _fw_time(self, frame: Frame) -> int:
         return int(self._fw_clock([frame["time_us"]])[0])
 
-    def _on_encoders(self, frame: Frame, now: float) -> EncoderReading:
+    def _on_encoders(self, frame: Frame, now: float) -> EncoderReading | None:
+        """The reading of an ENCODERS frame; None (counted in `rx_rejected`) if its counts
+        moved faster than any wheel can since the last one. After `rejects_before_rebase`
+        of those in a row the counts are taken as a new start (angles stay continuous)."""
+        if self._implausible_counts(frame):
+            self._rejects_in_row += 1
+            if self._rejects_in_row < self.config.rejects_before_rebase:
+                self.counters.rx_rejected += 1
+                return None
+            self._rebase_encoders()
+        self._rejects_in_row = 0
         t_us = self._fw_time(frame)
         counts = self._counts(frame["counts"])
         if self._first_counts is None:
@@ -436,6 +459,17 @@ class DriverCore:
         dt = (t_us - t0) * 1e-6
         speeds = (counts - c0) * (self.rad_per_count / dt) if dt > 0 else np.zeros(len(angles))
         return EncoderReading(now, t_us, counts, angles, speeds)
+
+    def _implausible_counts(self, frame: Frame) -> bool:
+        """Whether the frame's counts, against the last accepted ones, need an impossible speed."""
+        if not self._speed_hist or self._counts.last is None or self._fw_clock.last is None:
+            return False
+        d_counts = np.asarray(frame["counts"], dtype=np.int64) - self._counts.last
+        d_counts = np.mod(d_counts + (1 << 31), 1 << 32) - (1 << 31)  # the wrap-around difference
+        d_us = (int(frame["time_us"]) - int(self._fw_clock.last[0])) % (1 << 32)
+        # A frame period at least (10 ms), so a burst of frames with equal stamps is judged fairly.
+        dt = max(d_us * 1e-6, self.spec.timing.get("encoder_period_ms", 10) * 1e-3)
+        return bool(np.max(np.abs(d_counts)) > self._max_count_rate * dt)
 
     def _ranges(
         self, kind: str, frame: Frame, now: float, ranges: FloatArray, ok: npt.NDArray[np.bool_]

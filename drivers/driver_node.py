@@ -122,7 +122,7 @@ class DriverNode(Node):
             "connects": c.connects, "handshakes": c.handshakes, "links_lost": c.links_lost,
             "rx_frames": c.decoder.frames, "rx_crc_errors": c.decoder.crc_errors,
             "rx_errors": c.decoder.errors, "rx_lost": c.rx_lost, "tx_frames": c.tx_frames,
-            "deadman_trips": c.deadman_trips,
+            "deadman_trips": c.deadman_trips, "rx_rejected": c.rx_rejected,
             **{f"published_{k}": v for k, v in self.published.items()},
         }
         if self.core.latencies:

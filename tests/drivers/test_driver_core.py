@@ -245,7 +245,7 @@ def test_silent_link_rehandshakes_then_asks_for_reopen() -> None:
 def test_angles_stay_continuous_across_a_firmware_reset() -> None:
     core, fw = streaming_core()
     core.feed(fw.encoders(0, (0, 0, 0)), 1.0)
-    (before,) = core.feed(fw.encoders(10_000, (500, 0, 0)), 1.01)
+    (before,) = core.feed(fw.encoders(100_000, (500, 0, 0)), 1.01)  # 24 rad/s: a wheel can
     core.on_disconnected(1.5, "unplugged")
     assert core.state is LinkState.DISCONNECTED and core.counters.links_lost == 1
     fw2 = FakeFirmware()

@@ -365,9 +365,14 @@ class OccupancyGrid(Message):
     origin: np.ndarray = array("f8", 3)
     data: np.ndarray = array("i1", None, None)
 
+    #: Cell sizes a map can have (m): 1 mm to 100 m. Beyond them a grid's arithmetic breaks
+    #: (a clearance search of max_distance / 5e-324 cells: int(inf)).
+    RESOLUTION_RANGE: ClassVar[tuple[float, float]] = (1e-3, 100.0)
+
     def validate(self) -> None:
-        if self.resolution <= 0:
-            raise ValueError("resolution must be > 0")
+        lo, hi = self.RESOLUTION_RANGE
+        if not lo <= self.resolution <= hi:
+            raise ValueError(f"resolution must be in [{lo}, {hi}] m, got {self.resolution!r}")
         if self.data.size and (self.data.min() < -1 or self.data.max() > 100):
             raise ValueError("cells must be -1 (unknown) or 0..100")
 

@@ -149,3 +149,23 @@ def test_the_driver_link_survives_hostile_frames() -> None:
     assert result.decoder_rejections > 5000 and result.value_rejections > 50
     assert result.max_abs_setpoint <= ROBOT.max_wheel_speed
     assert result.still_works
+
+
+def test_a_map_with_an_impossible_cell_size_does_not_reach_the_planner(probe: Probe) -> None:
+    """Found at 10⁴ per topic: a 5e-324 m resolution made the planner's clearance search
+    int(inf). The schema now keeps cells between 1 mm and 100 m."""
+    from omnizen.planners.planner_node import PlannerNode
+
+    nut = next(n for n in NODES if n.cls.endswith("PlannerNode"))
+    node = probe.start(PlannerNode, params=nut.params)
+    probe.tick(1.0)
+    probe.publish("state/pose", msgs.Odometry(pose=np.array([1.0, 1.0, 0.0])))
+    probe.publish("goal", msgs.Goal(x=2.5, y=2.5, goal_id=1))
+    grid = np.zeros((80, 80), np.int8)
+    body = msgpack.unpackb(msgs.OccupancyGrid(resolution=0.05, data=grid).encode())
+    for bad in (5e-324, 1e-9, 1e6):
+        body["resolution"] = bad
+        probe.network.put(probe.key("map"), msgpack.packb(body), None)
+    assert node.stats.decode_errors == {"map": 3} and node.stats.callback_errors == 0
+    with pytest.raises(ValueError, match="resolution"):
+        msgs.OccupancyGrid(resolution=1e-9, data=grid).encode()

@@ -77,7 +77,7 @@ def message_strategy(cls: type[msgs.Message]) -> st.SearchStrategy[msgs.Message]
         if cls is msgs.Odometry:
             values["pose"][2] = math.remainder(values["pose"][2], 2 * math.pi)
         if cls is msgs.OccupancyGrid:
-            values["resolution"] = abs(values["resolution"]) + 0.01
+            values["resolution"] = min(abs(values["resolution"]) + 0.01, 100.0)  # 1 mm to 100 m
         if cls is msgs.Goal:
             values["command"] = "go"
         if cls is msgs.BehaviourStatus:

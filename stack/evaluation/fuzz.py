@@ -58,8 +58,9 @@ from omnizen.stack.runtime.node import Node, topic_key
 from omnizen.stack.runtime.noderun import load_class
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-# Parameters no in-process run can keep: the serial port (the driver is fuzzed on its
-# cmd/wheels input; its link has its own fuzz, `fuzz_driver_link`).
+# Parameters an in-process run cannot keep: the serial port (the driver node is fuzzed on
+# its cmd/wheels input against pyserial's loopback; its link has its own fuzz,
+# `fuzz_driver_link`).
 IN_PROCESS_PARAMS: dict[str, dict[str, Any]] = {
     "omnizen.drivers.driver_node:DriverNode": {"port": "loop://"},
 }
@@ -93,7 +94,8 @@ def group_files(configs: Path = CONFIGS) -> list[Path]:
     """Every group file shipped: `configs/*.toml` and `configs/hardware/*.toml` with a [group]."""
     out = []
     for path in sorted([*configs.glob("*.toml"), *configs.glob("hardware/*.toml")]):
-        if path.read_text().lstrip().startswith("[group]") or "\n[group]" in path.read_text():
+        text = "\n" + path.read_text()
+        if "\n[group]" in text:
             out.append(path)
     return out
 
@@ -424,6 +426,9 @@ class WheelWatch:
 # --------------------------------------------------------------------------- the runner
 @dataclass
 class TopicResult:
+    """One input topic: payloads sent, dropped at the subscription (did not decode; decoded but
+    broke the input rule or were rejected by the node), and handed to the node's callback."""
+
     topic: str
     payloads: int = 0
     decode_rejections: int = 0
@@ -459,7 +464,8 @@ class NodeResult:
 
     @property
     def ok(self) -> bool:
-        return bool(self.skipped) or (not self.crashes and not self.wheel_violations and self.still_works)
+        return bool(self.skipped) or (not self.crashes and not self.callback_errors and not self.wheel_violations
+                                       and self.still_works)
 
     def to_json(self) -> dict[str, Any]:
         out = {k: v for k, v in vars(self).items() if k != "topics"}
@@ -532,6 +538,7 @@ class NodeFuzzer:
             result.wheel_violations = watch.violations[:20]
             result.max_abs_wheels = watch.max_abs
             watch.close()
+            self._watch_all.undeclare()
             node.close()
             result.wall_s = time.monotonic() - t0
         return result

@@ -365,9 +365,14 @@ class OccupancyGrid(Message):
     origin: np.ndarray = array("f8", 3)
     data: np.ndarray = array("i1", None, None)
 
+    #: Cell sizes a map can have (m): 1 mm to 100 m. Beyond them a grid's arithmetic breaks
+    #: (a clearance search of max_distance / 5e-324 cells: int(inf)).
+    RESOLUTION_RANGE: ClassVar[tuple[float, float]] = (1e-3, 100.0)
+
     def validate(self) -> None:
-        if self.resolution <= 0:
-            raise ValueError("resolution must be > 0")
+        lo, hi = self.RESOLUTION_RANGE
+        if not lo <= self.resolution <= hi:
+            raise ValueError(f"resolution must be in [{lo}, {hi}] m, got {self.resolution!r}")
         if self.data.size and (self.data.min() < -1 or self.data.max() > 100):
             raise ValueError("cells must be -1 (unknown) or 0..100")
 
@@ -387,6 +392,8 @@ class Goal(Message):
     def validate(self) -> None:
         if self.command not in self.COMMANDS:
             raise ValueError(f"command must be one of {self.COMMANDS}, got {self.command!r}")
+        if math.isinf(self.yaw):
+            raise ValueError("yaw must be a heading or NaN (any), not inf")
 
     def repeats(self, other: Goal | None) -> bool:
         """Whether this is `other` sent again: a "go" with the same id, place and heading.

@@ -16,6 +16,7 @@ import pytest
 
 from omnizen.stack.core.robot import declare_robot, load_robot
 from omnizen.stack.evaluation.fuzz import (
+    NEEDS_ZENOH,
     HostilePayloads,
     NodeFuzzer,
     fuzz_driver_link,
@@ -30,14 +31,16 @@ from omnizen.stack.runtime.testing import Probe
 
 FUZZ_COUNT = 150
 ROBOT = load_robot()
-NODES = shipped_nodes()
+# The ROS 2 bridge is not fuzzed (NEEDS_ZENOH says why): a known gap, tested as such below.
+NODES = [n for n in shipped_nodes() if n.cls not in NEEDS_ZENOH]
 
 
 def test_the_nodes_under_test_are_every_class_the_groups_launch() -> None:
     from omnizen.stack.evaluation.fuzz import group_files
 
     classes = {cfg.cls for path in group_files() for cfg in load_group(path).nodes.values() if cfg.cls}
-    assert {n.cls for n in NODES} == classes
+    assert {n.cls for n in shipped_nodes()} == classes
+    assert classes - {n.cls for n in NODES} == {"omnizen.bridge.bridge_node:BridgeNode"}  # the one not fuzzed
     assert "omnizen.drivers.driver_node:DriverNode" in classes and len(group_files()) >= 20
 
 
@@ -45,8 +48,6 @@ def test_the_nodes_under_test_are_every_class_the_groups_launch() -> None:
 @pytest.mark.parametrize("nut", NODES, ids=[f"{n.name}-{i}" for i, n in enumerate(NODES)])
 def test_a_shipped_node_survives_hostile_payloads_on_every_input(nut) -> None:  # noqa: ANN001
     result = NodeFuzzer(nut, ROBOT, FUZZ_COUNT, seed=1).run()
-    if result.skipped:
-        pytest.skip(result.skipped)
     assert result.crashes == []
     assert result.callback_errors == 0
     assert result.wheel_violations == []

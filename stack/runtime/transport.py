@@ -13,6 +13,11 @@ pays: a 40 KB map of free rooms and unknown space shrinks to a few hundred bytes
 link, while between processes on one machine Zenoh moves payloads above 3 KB through shared
 memory, where compressing would only add latency. A Zenoh config file, when given, decides
 this for itself.
+
+Reconnection: a peer that loses its router (it died; the supervisor starts a new one) tries
+its `connect` endpoints again after 0.1 s, then every 0.2, 0.4, 0.5, 0.5 ... s
+(CONNECT_RETRY, Zenoh's `connect/retry`), so it is back within half a second of the new
+router listening; Zenoh's default (1 s, doubling to 4 s) took up to 4 s.
 """
 
 from __future__ import annotations
@@ -29,6 +34,9 @@ from omnizen.stack.runtime.exit_hooks import close_before_exit
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
+# Zenoh 1.x `connect/retry`: how soon and how often a lost (or not yet listening) endpoint is
+# tried again, in ms; a config file, when given, decides this for itself.
+CONNECT_RETRY = {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}
 
 
 def _split(text: str | None) -> list[str]:
@@ -85,6 +93,7 @@ class TransportConfig:
         else:
             cfg = zenoh.Config()
             cfg.insert_json5("transport/unicast/compression/enabled", "true")
+            cfg.insert_json5("connect/retry", json.dumps(CONNECT_RETRY))
         try:
             cfg.insert_json5("mode", json.dumps(self.mode))
             cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast_scouting))

@@ -7,10 +7,13 @@
   watches that its parent is still the supervisor, and ends itself 3 s after a signal if its
   clean shutdown hangs: omnizen.stack.runtime.noderun);
 - nodes start in dependency order, each waiting for the liveliness of the nodes it is `after`;
-- restart policies never / on-failure / always, with exponential backoff and a cap; a
+- restart policies never / on-failure / always, with exponential backoff and a cap; the
+  backoff starts again from `backoff` once a node has run HEALTHY_RUN_S before it exits; a
   `required` node that fails for good takes the group down with a non-zero exit;
 - log lines are prefixed with the node name (coloured on a terminal) and optionally teed to files;
-- a router is started when none listens at the group's endpoint, and reused when one does.
+- a router is started when none listens at the group's endpoint, and reused when one does;
+  the router it started is watched like a node and started again if it exits (the nodes'
+  sessions reconnect to it by themselves: omnizen.stack.runtime.transport.CONNECT_RETRY).
 """
 
 from __future__ import annotations
@@ -41,6 +44,9 @@ COLOURS = ["\033[36m", "\033[32m", "\033[33m", "\033[35m", "\033[34m", "\033[31m
 RESET = "\033[0m"
 PR_SET_PDEATHSIG = 1
 ROUTER_NAME = "router"
+# Wall s a node must have run before it exits for its next restart to wait only `backoff`
+# again (a node that crashes at once keeps doubling its delay; one killed now and then not).
+HEALTHY_RUN_S = 10.0
 
 
 def dies_with_this_process(nice: int = 0) -> Callable[[], None]:
@@ -74,6 +80,8 @@ class Child:
     colour: str
     proc: subprocess.Popen[bytes] | None = None
     restarts: int = 0
+    streak: int = 0  # restarts in a row, each after less than HEALTHY_RUN_S: the backoff's exponent
+    started_at: float = 0.0  # monotonic s of the latest start
     next_start: float = 0.0
     failed_for_good: bool = False
     exit_codes: list[int] = field(default_factory=list)
@@ -105,6 +113,8 @@ class Supervisor:
         self.extra_env = extra_env or {}
         self.children: dict[str, Child] = {}
         self.router: subprocess.Popen[bytes] | None = None
+        self.router_endpoint: str | None = None  # where the router this supervisor started listens
+        self.router_restarts = 0
         self.alive: set[str] = set()
         self._alive_changed = threading.Condition()
         self._print_lock = threading.Lock()
@@ -144,19 +154,44 @@ class Supervisor:
             self.say("supervisor", f"using the router at {endpoint}")
             return
         self.say("supervisor", f"starting a router on {endpoint}")
+        self.router_endpoint = endpoint
+        router = self._spawn_router()
+        deadline = time.monotonic() + 10.0
+        while not tcp_endpoint_open(endpoint):
+            if router.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"could not start a Zenoh router on {endpoint}")
+            time.sleep(0.05)
+
+    def _spawn_router(self) -> subprocess.Popen[bytes]:
+        """Start the router process on `router_endpoint` (it listens a moment later)."""
+        assert self.router_endpoint is not None
         self.router = subprocess.Popen(
-            [sys.executable, "-m", "omnizen.stack.runtime.router", "--listen", endpoint],
+            [sys.executable, "-m", "omnizen.stack.runtime.router", "--listen", self.router_endpoint],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, preexec_fn=dies_with_this_process(),
             process_group=0, env={**os.environ, SUPERVISOR_PID_ENV: str(os.getpid())},
         )
         assert self.router.stdout is not None
         threading.Thread(target=self._pump, args=(ROUTER_NAME, self.router.stdout, "", None),
                          daemon=True).start()
-        deadline = time.monotonic() + 10.0
-        while not tcp_endpoint_open(endpoint):
-            if self.router.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"could not start a Zenoh router on {endpoint}")
-            time.sleep(0.05)
+        self.say("supervisor", f"started {ROUTER_NAME} (pid {self.router.pid})")
+        return self.router
+
+    def _restart_router_if_gone(self) -> None:
+        """The router this supervisor started has exited: start it again, at once (the
+        nodes keep talking peer to peer meanwhile, and reconnect to it when it listens)."""
+        if self.router is None or self.router.poll() is None or self._stop.is_set():
+            return
+        assert self.router_endpoint is not None
+        if tcp_endpoint_open(self.router_endpoint):  # another router has taken its place
+            self.say("supervisor", f"router exited; using the router now at {self.router_endpoint}")
+            self.router = None
+            return
+        self.router_restarts += 1
+        self.say("supervisor", f"router exited with code {self.router.returncode}: restarting it "
+                               f"({self.router_restarts} so far)")
+        self._event("exited", ROUTER_NAME)
+        self._spawn_router()
+        self._event("started", ROUTER_NAME)
 
     def _watch_liveliness(self) -> None:
         watcher = self.transport.with_overrides()
@@ -217,6 +252,7 @@ class Supervisor:
             self._command(cfg), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env,
             preexec_fn=dies_with_this_process(cfg.nice), process_group=0,
         )
+        child.started_at = time.monotonic()
         assert child.proc.stdout is not None
         t = threading.Thread(target=self._pump, args=(cfg.name, child.proc.stdout, child.colour, log),
                              daemon=True)
@@ -248,8 +284,10 @@ class Supervisor:
             self._spawn(child)
 
     def poll(self) -> bool:
-        """Reap exits, apply restart policies. Returns False when the group must stop."""
+        """Reap exits, apply restart policies, restart the router this supervisor started if
+        it has exited. Returns False when the group must stop."""
         now = time.monotonic()
+        self._restart_router_if_gone()
         for child in self.children.values():
             cfg, proc = child.config, child.proc
             if proc is not None and proc.poll() is not None:
@@ -260,7 +298,10 @@ class Supervisor:
                 self._event("exited", cfg.name)
                 wants = cfg.restart == "always" or (cfg.restart == "on-failure" and code != 0)
                 if wants and child.restarts < cfg.max_restarts:
-                    delay = cfg.backoff * (2 ** child.restarts)
+                    if now - child.started_at >= HEALTHY_RUN_S:
+                        child.streak = 0  # it ran well: not a crash loop
+                    delay = cfg.backoff * (2 ** child.streak)
+                    child.streak += 1
                     child.restarts += 1
                     child.next_start = now + delay
                     self.say("supervisor", f"restarting {cfg.name} in {delay:.1f}s "
@@ -309,6 +350,31 @@ class Supervisor:
                 self.router.kill()
                 self.router.wait()
         self.router = None
+
+    @property
+    def restarts(self) -> int:
+        """Node restarts so far, over the whole group (the router's are `router_restarts`)."""
+        return sum(child.restarts for child in self.children.values())
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> int | None:
+        """Send `sig` to node `name` (chaos testing; its restart policy applies as to any
+        exit). Returns the pid signalled, None if the node is not running."""
+        child = self.children.get(name)
+        proc = child.proc if child is not None else None
+        if proc is None or proc.poll() is not None:
+            return None
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(sig)
+        return proc.pid
+
+    def kill_router(self, sig: int = signal.SIGKILL) -> int | None:
+        """Send `sig` to the router this supervisor started (None if it started none or it
+        is not running); `poll()` starts it again."""
+        if self.router is None or self.router.poll() is not None:
+            return None
+        with contextlib.suppress(ProcessLookupError):
+            self.router.send_signal(sig)
+        return self.router.pid
 
     def request_stop(self) -> None:
         self._stop.set()

@@ -24,6 +24,13 @@ nothing but an `initialpose` tells the filter where the robot is: the scenario r
 the world's start pose, a user `omnizen pose set X Y YAW`. With GPS fused, `odom` is the
 GPS frame (as robot_localization's odom instance with absolute positions): it no longer drifts,
 but it may jump by a fix's correction. The maths lives in `omnizen.stack.estimation.fusion`.
+
+Restart: with `state_file` set, the node writes its state there with every `state/pose`
+(`omnizen.stack.estimation.checkpoint`). A node that finds one when it starts (its
+predecessor was killed and the supervisor started it again) resumes from it at its first
+encoder reading, integrating the wheel angles turned meanwhile, instead of starting at the
+origin; an `initialpose` that arrives afterwards still resets it, being newer. A checkpoint
+stamped after that first reading (sim time went back: another run's file) is ignored.
 """
 
 from __future__ import annotations
@@ -36,6 +43,7 @@ import numpy as np
 from omnizen.stack.core.geometry import FloatArray, wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.core.robot import declare_robot, node_sensors
+from omnizen.stack.estimation.checkpoint import PoseCheckpoint
 from omnizen.stack.estimation.fusion import EKFParams, PoseEKF
 from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.clock import DataRate
@@ -72,6 +80,10 @@ class FusionNode(Node):
         self._publish_rate = DataRate(self.rate)  # state/pose on the encoders' time grid
         self.initialized = False
         self.encoder_restarts = 0
+        self.state_file = self.declare_param(
+            "state_file", "", "file the node keeps its last state in, to resume from after a restart ('': none)")
+        self._resume = PoseCheckpoint.load(self.state_file) if self.state_file else None
+        self.resumed = False
 
         self.pose_pub = self.publisher("state/pose", frame=ODOM_FRAME)
         self.status_pub = self.publisher(f"status/{name}", msgs.Status)
@@ -88,6 +100,8 @@ class FusionNode(Node):
 
     def on_encoders(self, msg: msgs.Encoders) -> None:
         stamp, angles = msg.header.stamp, np.asarray(msg.angles, dtype=np.float64)
+        if self._angles is None and self._resume is not None:
+            self._resume_from(self._resume, stamp, angles)
         if self._angles is None or not stamp >= self._stamp:
             if self._angles is not None:  # the clock went back: a simulator reset
                 self.encoder_restarts += 1
@@ -103,6 +117,19 @@ class FusionNode(Node):
         self._angles, self._stamp = angles, stamp
         if self.initialized and self._publish_rate.due(stamp):
             self.publish_state()
+
+    def _resume_from(self, cp: PoseCheckpoint, stamp: float, angles: FloatArray) -> None:
+        """Take a predecessor's checkpoint as the state before the first reading (at `stamp`)."""
+        self._resume = None
+        if not (cp.stamp <= stamp and cp.wheel_angles.shape == angles.shape):
+            self.log.warning("ignored a checkpoint from another run", file=self.state_file,
+                             checkpoint_stamp=cp.stamp, first_reading=stamp)
+            return
+        self.ekf.reset(cp.pose, cp.covariance)
+        self._angles, self._stamp = cp.wheel_angles, cp.stamp
+        self.initialized = self.resumed = True
+        self.log.info("resumed from the last state", x=round(float(cp.pose[0]), 3), y=round(float(cp.pose[1]), 3),
+                      yaw=round(float(cp.pose[2]), 3), checkpoint_stamp=cp.stamp, gap_s=round(stamp - cp.stamp, 3))
 
     def on_compass(self, msg: msgs.Compass) -> None:
         if not self.initialized:
@@ -123,6 +150,7 @@ class FusionNode(Node):
             cov = np.diag(np.square(self.ekf.params.initial_pose_std))
         self.ekf.reset(pose, cov)
         self.initialized = True
+        self._resume = None  # a user's word is newer than any checkpoint
         self.initial_poses += 1
         self.log.info("initial pose set", x=pose[0], y=pose[1], yaw=pose[2], frame=msg.header.frame)
         if self._angles is not None:
@@ -158,6 +186,8 @@ class FusionNode(Node):
 
     def publish_state(self) -> None:
         self.pose_pub.publish(self.state_message(), stamp=self._stamp)
+        if self.state_file and self._angles is not None:
+            PoseCheckpoint(self._stamp, self.ekf.pose, self.ekf.covariance, self._angles).save(self.state_file)
 
     def on_status(self) -> None:
         counters: dict[str, float] = {
@@ -165,6 +195,7 @@ class FusionNode(Node):
             "rejected_predictions": self.ekf.rejected_predictions,
             "encoder_restarts": self.encoder_restarts,
             "initial_poses": self.initial_poses,
+            "resumed": float(self.resumed),
         }
         for sensor, st in self.ekf.stats.items():
             counters[f"{sensor}_accepted"] = st.accepted

@@ -154,3 +154,62 @@ def test_noise_parameters_default_to_the_robot_description() -> None:
         assert n.ekf.params.compass_variance == 0.01
         assert n.ekf.params.gps_variance == pytest.approx(SPEC.gps_noise_std**2)
         assert math.isclose(n.ekf.params.slip_variance, 1e-3)
+
+
+def drive_robot(probe: Probe, twist, t0: float, t1: float, angles0=None) -> np.ndarray:
+    """Encoders at 100 Hz of a constant body twist from wheel angles `angles0`; the last angles."""
+    speeds = KIN.inverse_body(twist)
+    base = np.zeros(3) if angles0 is None else np.asarray(angles0, dtype=float)
+    angles = base
+    for k in range(int(round((t1 - t0) / 0.01)) + 1):
+        t = t0 + 0.01 * k
+        probe.tick(t)
+        angles = base + speeds * (t - t0)
+        probe.publish("sensors/encoders", msgs.Encoders(angles=angles, speeds=speeds))
+    return angles
+
+
+def test_a_restarted_node_resumes_from_its_state_file_with_the_motion_meanwhile(probe: Probe, tmp_path) -> None:
+    state = tmp_path / "fusion.state"
+    first = probe.start(FusionNode, name="fusion", params={"state_file": str(state)})
+    probe.tick(0.0)
+    probe.publish("initialpose", msgs.PoseEstimate(pose=np.array([1.0, 2.0, 0.5]), covariance=np.eye(3) * 1e-4))
+    twist = np.array([0.2, 0.0, 0.3])
+    angles = drive_robot(probe, twist, 0.0, 2.0)
+    before = first.ekf.pose
+    first.close()  # killed: a new process starts from nothing but the file
+    # While it was down the robot drove on for 0.4 s: the wheel angles say so.
+    speeds = KIN.inverse_body(twist)
+    poses = probe.record("state/pose")
+    second = probe.start(FusionNode, name="fusion", params={"state_file": str(state)})
+    probe.tick(2.4)
+    probe.publish("sensors/encoders", msgs.Encoders(angles=angles + speeds * 0.4, speeds=speeds))
+    probe.advance(2.6, 0.01)
+    probe.publish("sensors/encoders", msgs.Encoders(angles=angles + speeds * 0.4, speeds=speeds))
+    assert second.resumed and second.initialized
+    truth = integrate_twist(np.array([1.0, 2.0, 0.5]), twist, 2.4)
+    assert np.allclose(before, integrate_twist(np.array([1.0, 2.0, 0.5]), twist, 2.0), atol=1e-6)
+    assert poses and np.allclose(poses[-1].pose, truth, atol=1e-6)  # not the origin, not the pose at the kill
+
+
+def test_a_checkpoint_from_later_sim_time_is_another_runs_and_ignored(probe: Probe, tmp_path) -> None:
+    from omnizen.stack.estimation.checkpoint import PoseCheckpoint
+
+    state = tmp_path / "fusion.state"
+    PoseCheckpoint(50.0, np.array([3.0, 3.0, 1.0]), np.eye(3) * 1e-4, np.zeros(3)).save(state)
+    node = probe.start(FusionNode, params={"state_file": str(state)})
+    probe.tick(0.0)
+    still(probe, 0.0)
+    assert not node.resumed and not node.initialized
+
+
+def test_an_initial_pose_after_the_restart_wins_over_the_checkpoint(probe: Probe, tmp_path) -> None:
+    from omnizen.stack.estimation.checkpoint import PoseCheckpoint
+
+    state = tmp_path / "fusion.state"
+    PoseCheckpoint(1.0, np.array([3.0, 3.0, 1.0]), np.eye(3) * 1e-4, np.zeros(3)).save(state)
+    node = probe.start(FusionNode, params={"state_file": str(state)})
+    probe.tick(2.0)
+    probe.publish("initialpose", msgs.PoseEstimate(pose=np.array([0.5, 0.5, 0.0]), covariance=np.eye(3) * 1e-4))
+    still(probe, 2.0)
+    assert not node.resumed and np.allclose(node.ekf.pose, [0.5, 0.5, 0.0])

@@ -22,7 +22,11 @@ cmd/wheels has been silent for `deadman` s of sim time.
 Lockstep (a node built with `lockstep=True`, as `omnizen scenario` runs it): the simulator is
 the coordinator of omnizen.stack.runtime.lockstep. After each physics chunk it runs the rounds until
 every node has handled everything the step caused, so the control lag above is zero and a run
-is the same whatever the machine's load; `speed` still paces it (default "max").
+is the same whatever the machine's load; `speed` still paces it (default "max"). Once sim
+time runs, a node of `lockstep_wait_for` that is gone (it died, and its supervisor is
+starting it again) cannot be waited for: until it is back, the world goes on at no more than
+`incomplete_speed` (1× real time), as it would round a real robot whose node restarts,
+instead of racing through the restart at "max".
 """
 
 from __future__ import annotations
@@ -175,6 +179,9 @@ class SimNode(Node):
             "lockstep_timeout", DEFAULT_TIMEOUT, "wall s a node may take for one lockstep round")
         self.lockstep_wait_for: list[str] = self.declare_param(
             "lockstep_wait_for", [], "lockstep: nodes that must take part before sim time starts")
+        self.incomplete_speed = parse_speed(self.declare_param(
+            "incomplete_speed", 1.0, "lockstep: the most N× real time while a node of lockstep_wait_for "
+                                     "is gone (restarting)", kind=object))
         self.stalled = 0.0  # wall seconds spent waiting for the controller
         self.control_lags: list[float] = []
         self._last_command_stamp = -math.inf
@@ -282,6 +289,7 @@ class SimNode(Node):
         required = set(self.lockstep_wait_for)
         last_clock = last_note = -math.inf
         started = False
+        was_complete = True
         wall0 = sim0 = 0.0
         try:
             while not self.shutting_down and not (until and until()):
@@ -312,8 +320,15 @@ class SimNode(Node):
                     wall0, sim0 = time.monotonic(), self.sim.time
                     continue
                 self.spin_once(0.0)  # what arrives from outside the group (a CLI, teleop)
-                if math.isfinite(self.speed):
-                    ahead = wall0 + (self.sim.time - sim0) / self.speed - time.monotonic()
+                complete = required <= set(coord.members())
+                if complete != was_complete:  # pacing starts afresh at the new speed
+                    was_complete, wall0, sim0 = complete, time.monotonic(), self.sim.time
+                    if not complete:
+                        self.log.info("lockstep: a node is gone; sim time at most",
+                                      speed=self.incomplete_speed, missing=sorted(required - set(coord.members())))
+                speed = self.speed if complete else min(self.speed, self.incomplete_speed)
+                if math.isfinite(speed):
+                    ahead = wall0 + (self.sim.time - sim0) / speed - time.monotonic()
                     if ahead > 0:
                         time.sleep(ahead)
                     elif ahead < -0.25:  # too slow to keep up: don't burst to catch up

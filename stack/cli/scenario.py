@@ -3,7 +3,11 @@
 `--slam` (explore, plan, navigate): the behaviour on the SLAM node's map and pose instead of
 the mapper's, the map server's or the localizer's (configs/slam_<behaviour>.toml); the result
 adds the trajectory error, the loop closures judged on truth and fusion's odometry beside
-them (`--odometry-map`: and the map built on that odometry alone)."""
+them (`--odometry-map`: and the map built on that odometry alone).
+
+`--chaos PERIOD`: every PERIOD s of sim time, SIGKILL a random node (not the simulator, not
+an observer; seeded by `--seed`, or one of `--chaos-nodes`); the supervisor restarts it and
+the result counts the restarts and lists the kills (omnizen.stack.evaluation.chaos)."""
 
 from __future__ import annotations
 
@@ -33,6 +37,16 @@ def _speed(text: str) -> float | str:
         raise argparse.ArgumentTypeError(f"--speed {text!r}: expected a number or 'max'") from None
     if value <= 0:
         raise argparse.ArgumentTypeError("--speed must be > 0")
+    return value
+
+
+def _period(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--chaos {text!r}: expected a period in sim seconds") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError("--chaos must be > 0 (sim seconds between kills)")
     return value
 
 
@@ -72,6 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(docs/viewer.md)")
     p.add_argument("--view-port", type=int, default=None, metavar="PORT",
                    help=f"the live view's port (default {ScenarioOptions.view_port}; 0: any free port); implies --view")
+    p.add_argument("--chaos", type=_period, metavar="PERIOD",
+                   help="SIGKILL a random node (not the simulator) every PERIOD s of sim time, seeded by --seed; "
+                        "the supervisor restarts it (through processes only)")
+    p.add_argument("--chaos-nodes", default="", metavar="A,B",
+                   help="with --chaos: the nodes it may kill (default: every node but the simulator and observers)")
     p.add_argument("--param", "-p", action="append", default=[], metavar="NODE.KEY=VALUE")
     p.add_argument("--ns", help="namespace for this run's group (default: the group's, sbu)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the result")
@@ -93,13 +112,19 @@ def main(argv: list[str] | None = None) -> int:
         extra_params=extra, in_process=args.in_process, lockstep=not args.free_run, slam=args.slam,
         odometry_map=args.odometry_map, record=args.record, view=args.view or args.view_port is not None,
         view_port=ScenarioOptions.view_port if args.view_port is None else args.view_port,
+        chaos=args.chaos, chaos_nodes=tuple(n.strip() for n in args.chaos_nodes.split(",") if n.strip()),
     )
+    if opts.chaos_nodes and opts.chaos is None:
+        print("error: --chaos-nodes goes with --chaos PERIOD", file=sys.stderr)
+        return 2
     log = open(args.log, "w") if args.log else None  # noqa: SIM115 - lives for the whole run
     runner = ScenarioRunner(opts, namespace=args.ns or os.environ.get("OMNIZEN_NS"), progress=sys.stderr, log=log)
     print(f"scenario: {args.behaviour} in {runner.world.name} ({runner.world_path}), goal {runner.goal}, "
           f"speed {args.speed}, {'in-process' if args.in_process else 'processes'}, "
           f"{'free-running' if args.free_run else 'lockstep'}, sensors {runner.group.sensors}"
-          f"{', SLAM' if args.slam else ''}", file=sys.stderr)
+          f"{', SLAM' if args.slam else ''}"
+          f"{f', chaos every {args.chaos:g} s of sim time among {runner.chaos_victims}' if args.chaos else ''}",
+          file=sys.stderr)
     if opts.view:
         url = f"ws://127.0.0.1:{opts.view_port or '<the port the viz node logs>'}"
         print(f"live view: open Foxglove on {url} (docs/viewer.md)", file=sys.stderr)

@@ -31,6 +31,17 @@ accepted and rejected and how many accepted ones were false on truth
 fusion's odometry (`state/pose`) in the same run, and, with `odometry_map`, the
 `map_agreement` of the mapper run beside the SLAM node on that odometry alone (on
 `map_odom`): the two side by side.
+
+Chaos (`chaos`: a period in sim s; through processes, in lockstep): every period the runner
+SIGKILLs a random node but the simulator and the observers, seeded by `seed`
+(`omnizen.stack.evaluation.chaos`), and the supervisor restarts it. The nodes the run may
+kill get a restart policy that survives every kill the run can make. What a restart loses
+comes back: the fusion node resumes from the state it kept in a file of the run (its
+`state_file`, set in every run through processes), the runner sends a restarted behaviour
+its goal again, and the kinematics node needs nothing. While a node is down, sim time runs
+at no more than real time (the simulator's `incomplete_speed`). The result counts the
+supervisor's `restarts` and lists the `kills`: which node, when, when it was back, and how
+long the robot took to stand still after it (from truth).
 """
 
 from __future__ import annotations
@@ -39,6 +50,7 @@ import contextlib
 import io
 import json
 import math
+import tempfile
 import threading
 import time
 from collections import deque
@@ -56,6 +68,7 @@ from omnizen.sim.world import load_world, resolve_world
 from omnizen.stack.core.gridmap import GridMap
 from omnizen.stack.core.mapio import save_map
 from omnizen.stack.core.robot import config_path, load_robot
+from omnizen.stack.evaluation.chaos import Chaos, kills_in, restart_policy, victims
 from omnizen.stack.evaluation.trajectory import ate_rmse, judge_loop, relative_error
 from omnizen.stack.recording.bag import BagReader
 from omnizen.stack.recording.recorder_node import (
@@ -110,6 +123,9 @@ SLAM_LOOPS, SLAM_STATUS = "slam/loops", "status/slam"
 # fusion's pose, publishing here instead of on `map`.
 ODOMETRY_MAPPER, ODOMETRY_MAP_TOPIC = "odom_mapper", "map_odom"
 MAP_BUILDERS = ("mapper", "slam", ODOMETRY_MAPPER)  # nodes whose grid covers the world (build_group)
+# Nodes that keep their state in a file of the run, to resume from it after a restart: node ->
+# the parameter naming the file (through processes; in one process nothing restarts).
+STATE_FILES = {"fusion": "state_file"}
 
 
 @dataclass
@@ -146,6 +162,10 @@ class ScenarioOptions:
     # ws://127.0.0.1:<view_port> (0: any free port, logged)
     view: bool = False
     view_port: int = DEFAULT_VIEW_PORT
+    # SIGKILL a random node every `chaos` sim s (omnizen.stack.evaluation.chaos), drawn from
+    # `chaos_nodes` (empty: every node but the simulator and the observers)
+    chaos: float | None = None
+    chaos_nodes: tuple[str, ...] = ()
 
 
 @dataclass
@@ -196,6 +216,12 @@ class ScenarioResult:
     odometry: dict[str, Any] | None = None
     # With `record`: the bag's files, and the messages the recorder received (in all, per topic)
     recording: dict[str, Any] | None = None
+    # Through processes: node restarts by the supervisor during the run. With `chaos`: its
+    # period (sim s) and the kills (omnizen.stack.evaluation.chaos.Kill: node, pid, at_s, back_s
+    # and stopped_s in run time, sim s; speed_mps and turn_radps at the kill, from truth)
+    restarts: int = 0
+    chaos_period_s: float | None = None
+    kills: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def success(self) -> bool:
@@ -215,6 +241,13 @@ class ScenarioResult:
             line += (f"; SLAM ATE {_fmt(self.slam.get('ate_m'))} m (odometry {_fmt(odom)} m), loops "
                      f"{self.slam['loops_accepted']} accepted ({self.slam['loops_false']} false), "
                      f"{self.slam['loops_rejected']} rejected")
+        if self.chaos_period_s is not None:
+            per_node: dict[str, int] = {}
+            for k in self.kills:
+                per_node[k["node"]] = per_node.get(k["node"], 0) + 1
+            line += (f"; chaos every {self.chaos_period_s:g} s: {len(self.kills)} kills ("
+                     f"{', '.join(f'{n} {c}' for n, c in sorted(per_node.items())) or 'none'}), "
+                     f"{self.restarts} restarts")
         return line
 
     def to_json(self) -> dict[str, Any]:
@@ -252,6 +285,7 @@ class ScenarioObserver(Node):
         self.goal_frame = goal_frame
         self.lock = threading.Lock()  # the runner's thread reads what the callbacks write
         self.truth: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
+        self.truth_speed: list[tuple[float, float, float]] = []  # t, speed (m/s), |turn rate| (rad/s)
         self.estimate: list[tuple[float, float, float, float]] = []  # t, x, y, yaw
         self.odometry: list[tuple[float, float, float, float]] = []  # SLAM runs: state/pose, t, x, y, yaw
         self.loops: list[msgs.LoopClosure] = []  # SLAM runs: every loop closure tried
@@ -271,6 +305,8 @@ class ScenarioObserver(Node):
         self._goal_sent_wall = -math.inf
         self._wait_for = set(wait_for) | {name}  # itself too: its goal must be counted
         self._members: set[str] = set()
+        self._member_ids: set[str] = set()  # the same, as participant ids (name/incarnation)
+        self._acknowledged_once = False  # the behaviour has taken the goal (a restart loses it)
         self.goal_pub = self.publisher("goal", frame="map")
         self.initial_pose_pub = self.publisher("initialpose", frame="map")
         for topic, handler in (("sim/truth", self._on_truth), (estimate_topic, self._on_pose),
@@ -292,10 +328,16 @@ class ScenarioObserver(Node):
 
     # ------------------------------------------------------------------ the goal
     def _on_member(self, key: str, alive: bool) -> None:
-        name = key[len(member_prefix(self.ns)):].partition("/")[0]
+        pid = key[len(member_prefix(self.ns)):]
         with self.lock:
-            (self._members.add if alive else self._members.discard)(name)
+            (self._member_ids.add if alive else self._member_ids.discard)(pid)
+            self._members = {m.partition("/")[0] for m in self._member_ids}
         self.call_soon(self.send_goal)
+
+    def member_ids(self) -> set[str]:
+        """The lockstep participants now (`name/incarnation`: a restarted node is a new one)."""
+        with self.lock:
+            return set(self._member_ids)
 
     def send_goal(self) -> None:
         """Send the start pose and the goal if it is time: once in lockstep, when every node
@@ -332,6 +374,17 @@ class ScenarioObserver(Node):
                                                         covariance=np.diag(np.square(START_POSE_STD))))
         self._initial_pose_sent = True
 
+    def resend_goal(self) -> None:
+        """Send the goal again, alone: the behaviour's node was restarted and lost it (its
+        status names no goal, or another). Not the start pose: the robot has moved since."""
+        if self.goal is None or self.finished.is_set():
+            return
+        msg = msgs.Goal(x=self.goal[0], y=self.goal[1], goal_id=self.goal_id)
+        msg.header.frame = self.goal_frame
+        self.goal_pub.publish(msg)
+        self.log.info("goal sent again: the behaviour lost it (restarted)", goal_id=self.goal_id,
+                      sim_time=round(self.sim_time, 3))
+
     @property
     def acknowledged(self) -> bool:
         st = self.status
@@ -360,6 +413,7 @@ class ScenarioObserver(Node):
     def _on_truth(self, m: msgs.Truth) -> None:
         with self.lock:
             self.truth.append((m.header.stamp, *m.pose.tolist()))
+            self.truth_speed.append((m.header.stamp, math.hypot(m.twist[0], m.twist[1]), abs(float(m.twist[2]))))
         self._heard(m.header.stamp)
 
     def _on_pose(self, m: msgs.Odometry | msgs.PoseEstimate) -> None:
@@ -386,8 +440,12 @@ class ScenarioObserver(Node):
         if m.behaviour != self.behaviour or self.finished.is_set():
             return
         self.status = m
-        if self.acknowledged and m.outcome:
-            self._finish(m.outcome, m.header.stamp)
+        if self.acknowledged:
+            self._acknowledged_once = True
+            if m.outcome:
+                self._finish(m.outcome, m.header.stamp)
+        elif self._acknowledged_once:  # a restarted behaviour node, without the goal
+            self.resend_goal()
 
     def _on_map(self, m: msgs.OccupancyGrid) -> None:
         with self.lock:
@@ -416,12 +474,13 @@ class ScenarioObserver(Node):
 
         with self.lock:
             truth, est, odom = rows(self.truth, 4), rows(self.estimate, 4), rows(self.odometry, 4)
+            speeds = rows(self.truth_speed, 3)
             contacts, maps, paths = during(self.contacts), during(self.maps), during(self.paths)
             loops, status, odom_maps = during(self.loops), during(self.slam_status), during(self.odom_maps)
             converged = sorted(c for c in self.converged if start <= c[0] <= end)
         return RunRecord(start, end, truth, est, contacts, maps[-1] if maps else None,
                          paths[-1].poses.copy() if paths else None, converged, odom, loops,
-                         status[-1].counters if status else {}, odom_maps[-1] if odom_maps else None)
+                         status[-1].counters if status else {}, odom_maps[-1] if odom_maps else None, speeds)
 
 
 @dataclass
@@ -440,6 +499,7 @@ class RunRecord:
     loops: list[msgs.LoopClosure] = field(default_factory=list)  # SLAM runs: the closures tried
     slam_counters: dict[str, float] = field(default_factory=dict)  # the SLAM node's last status
     odometry_map: msgs.OccupancyGrid | None = None  # the odometry-only mapper's last map
+    speeds: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # truth: t, speed, |turn rate|
 
     def loop_scores(self) -> dict[str, int]:
         """The loop closures tried: accepted, rejected, and the accepted ones false on truth
@@ -672,7 +732,7 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
     names = [*group.nodes, *extra]
     # The live view is an observer outside the rounds: sim time does not wait for it to start
     # (a view that cannot, its port taken say, must not hold the run).
-    observers = {name for name, node in {**group.nodes, **extra}.items() if node.cls in OBSERVER_CLASSES}
+    observers = observers_of({**group.nodes, **extra})
     for node in MAP_BUILDERS:
         if node in group.nodes:
             overrides[node] = dict(grid)
@@ -689,11 +749,38 @@ def build_group(opts: ScenarioOptions, world_path: Path, start: tuple[float, flo
             overrides["localization"] = {"seed": opts.seed, **overrides.get("localization", {})}
     group = load_group(group_file, overrides)
     group.nodes.update(extra)
+    if opts.chaos is not None:
+        for name in chaos_victims(opts, group, observers):
+            group.nodes[name] = restart_policy(group.nodes[name], kills_in(opts.max_sim_time, opts.chaos))
     if opts.view:
         add_view(group, opts.view_port)
     group.lockstep = opts.lockstep
     group.sensors = "+".join(run_sensors(opts, group))
     return group
+
+
+def observers_of(nodes: dict[str, NodeConfig]) -> set[str]:
+    """The nodes outside the lockstep rounds (OBSERVER_CLASSES)."""
+    return {name for name, node in nodes.items() if node.cls in OBSERVER_CLASSES}
+
+
+def chaos_victims(opts: ScenarioOptions, group: GroupConfig, observers: set[str]) -> list[str]:
+    """The nodes `opts.chaos` may kill: `opts.chaos_nodes`, else every node of the group but
+    the simulator and the observers. ConfigError when chaos cannot run as asked."""
+    if opts.in_process:
+        raise ConfigError("--chaos kills node processes: it runs through processes, not --in-process")
+    if not opts.lockstep:
+        raise ConfigError("--chaos runs in lockstep (it tells a restarted node by its lockstep membership): "
+                          "not with --free-run")
+    if opts.chaos is None or not opts.chaos > 0:
+        raise ConfigError(f"--chaos {opts.chaos}: expected a period > 0 (sim s)")
+    allowed = victims(group.nodes, observers)
+    chosen = list(opts.chaos_nodes) or allowed
+    wrong = sorted(set(chosen) - set(allowed))
+    if wrong:
+        raise ConfigError(f"--chaos-nodes {', '.join(wrong)}: not a node chaos may kill here "
+                          f"(choose from {', '.join(allowed)})")
+    return sorted(set(chosen))
 
 
 def run_sensors(opts: ScenarioOptions, group: GroupConfig) -> tuple[str, ...]:
@@ -756,6 +843,10 @@ class ScenarioRunner:
         self.estimate_topic = SLAM_POSE if opts.slam else ESTIMATE_TOPIC.get(opts.behaviour, "state/pose")
         if namespace:
             self.group.namespace = namespace
+        self.chaos_victims = (chaos_victims(opts, self.group, observers_of(self.group.nodes))
+                              if opts.chaos is not None else [])
+        self.chaos: Chaos | None = None
+        self.restarts = 0
         self.progress = progress
         self.log = log
         self._last_progress = 0.0  # wall s of the last progress line
@@ -828,6 +919,13 @@ class ScenarioRunner:
         return self._result(obs, outcome, time.monotonic() - t0)
 
     def _run_processes(self, t0: float) -> tuple[ScenarioObserver, str]:
+        with tempfile.TemporaryDirectory(prefix="omnizen-run-") as state_dir:
+            for node, param in STATE_FILES.items():  # a restarted node resumes from its own
+                if node in self.group.nodes:
+                    self.group.nodes[node].params[param] = str(Path(state_dir) / f"{node}.state")
+            return self._run_supervised(t0)
+
+    def _run_supervised(self, t0: float) -> tuple[ScenarioObserver, str]:
         logs = LogTail(self.log)
         sup = Supervisor(self.group, self.transport, out=logs, colour=False)
         self._check_namespace_free()
@@ -835,6 +933,8 @@ class ScenarioRunner:
         if self.opts.record:  # its own process, started first: the runner's must not share its load
             self.group.nodes = {RECORDER: recorder_config(self.group, self.opts.record, overwrite=True,
                                                           run=self._run_metadata()), **self.group.nodes}
+        if self.opts.chaos is not None:
+            self.chaos = Chaos(self.opts.chaos, self.opts.seed, self.chaos_victims, sup.kill)
         try:
             sup.start_router()
             obs = self._observer(transport=sup.transport)
@@ -854,6 +954,10 @@ class ScenarioRunner:
             while not obs.finished.wait(0.02):
                 wall = time.monotonic() - t0
                 obs.call_soon(obs.send_goal)  # (free-running: resent until acknowledged)
+                if self.chaos is not None and obs.sim_start is not None:
+                    kill = self.chaos.tick(obs.sim_time - obs.sim_start, obs.member_ids())
+                    if kill is not None:
+                        logs.write(f"[scenario] chaos: SIGKILL {kill.node} (pid {kill.pid}) at {kill.at_s:.2f} s\n")
                 if wall > self.opts.wall_timeout or sup.exit_code:
                     outcome = "aborted"
                     break
@@ -867,6 +971,7 @@ class ScenarioRunner:
                 self.progress.write("\n")
             obs.request_shutdown()
             spinner.join(5.0)
+            self.restarts = sup.restarts
         finally:
             sup.stop()
             if obs is not None:
@@ -1007,7 +1112,19 @@ class ScenarioRunner:
             slam=slam,
             odometry=odometry,
             recording=self.recording,
+            restarts=self.restarts,
+            chaos_period_s=self.opts.chaos,
+            kills=self._judged_kills(run),
         )
+
+    def _judged_kills(self, run: RunRecord) -> list[dict[str, Any]]:
+        """The chaos kills, with what truth says of each (`Chaos.judge`), as JSON rows."""
+        if self.chaos is None:
+            return []
+        speeds = run.speeds.copy()
+        speeds[:, 0] -= run.start  # run times, as the kills'
+        self.chaos.judge(speeds)
+        return [k.to_json() for k in self.chaos.kills]
 
     def _slam_scores(self, run: RunRecord) -> tuple[dict[str, Any], dict[str, Any]]:
         """A SLAM run's `slam` and `odometry` result fields (see the module docstring)."""

@@ -4,40 +4,13 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
-from .conftest import Network
+from .conftest import Scenario
 
 pytestmark = pytest.mark.timeout(300)
-
-
-Scenario = Callable[..., tuple[int, dict]]
-
-
-@pytest.fixture
-def run_scenario(network: Network, tmp_path: Path) -> Scenario:
-    """`run_scenario(*args)` runs `omnizen scenario ARGS --json`: (exit code, result).
-
-    It prints the result and the nodes' log lines (state changes, warnings), which pytest
-    shows only when the test fails: that is all a CI log keeps of a failed run.
-    """
-    runs = iter(range(1000))
-
-    def run(*args: str, timeout: float = 280) -> tuple[int, dict]:
-        log = tmp_path / f"nodes{next(runs)}.log"
-        r = network.cli("scenario", *args, "--json", "--log", str(log), timeout=timeout)
-        lines = [ln for ln in r.stdout.splitlines() if ln.startswith("{")]
-        print(f"$ omnizen scenario {' '.join(args)}")
-        if log.exists():
-            print("".join(ln for ln in log.read_text().splitlines(keepends=True)[-300:]))
-        print(lines[-1] if lines else r.stdout[-2000:])
-        assert lines, f"no JSON result; stderr:\n{r.stderr[-3000:]}"
-        return r.returncode, json.loads(lines[-1])
-
-    return run
 
 
 def assert_reached(code: int, result: dict) -> None:

@@ -11,7 +11,8 @@ import pytest
 
 from tests.stack.sim_worlds import small_world
 
-from .test_scenarios import Scenario, assert_reached, run_scenario  # noqa: F401 - the fixture
+from .conftest import Scenario
+from .test_scenarios import assert_reached
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -23,7 +24,7 @@ def slam_room(folder: Path) -> str:
                        boxes=(((2.0, 1.2), (0.5, 0.5)),), walls=(((2.8, 3.0), (2.8, 2.1)),))
 
 
-def test_explore_with_slam_then_navigate_on_the_saved_map(run_scenario: Scenario, tmp_path: Path) -> None:  # noqa: F811
+def test_explore_with_slam_then_navigate_on_the_saved_map(run_scenario: Scenario, tmp_path: Path) -> None:
     world = slam_room(tmp_path)
     saved = tmp_path / "slam_map"
     code, result = run_scenario(world, "--behaviour", "explore", "--slam", "--lidar", "--max-sim-time", "120",

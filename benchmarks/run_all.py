@@ -14,8 +14,9 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 TIMEOUT_S = 1800
-# Longer limits for the long ones: bench_slam's full run is 60 explorations (hours).
-TIMEOUTS_S = {"bench_slam": 12 * 3600}
+# Longer limits for the long ones: bench_slam's full run is 60 explorations (hours); bench_chaos
+# three maze runs through processes of up to 30 min each.
+TIMEOUTS_S = {"bench_slam": 12 * 3600, "bench_chaos": 3 * 1800 + 60}
 
 
 def main(argv: list[str]) -> int:

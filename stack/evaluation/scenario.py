@@ -267,7 +267,8 @@ class ScenarioObserver(Node):
     depend on how long the runner took to notice the end. In a lockstep group it sends the
     goal once the simulator has taken in every node named in `wait_for` (so the goal is
     handled at sim time 0, in the same round, however the group started); free-running, it
-    sends it again until the behaviour acknowledges it. Ground truth is read only here.
+    sends it again until the behaviour acknowledges it. A behaviour that took the goal and then
+    reports none (its node was restarted: chaos) is sent it again. Ground truth is read only here.
     """
 
     def __init__(self, behaviour: str, goal: tuple[float, float] | None, max_sim_time: float,

@@ -44,6 +44,7 @@ def run(seed: int, period: float, wall_timeout: float = WALL_TIMEOUT_S) -> dict[
         raise RuntimeError(f"seed {seed}: no result (exit {r.returncode}):\n{r.stderr[-3000:]}")
     result = json.loads(lines[-1])
     result["exit_code"], result["command_wall_s"] = r.returncode, round(time.monotonic() - t0, 1)
+    result["load_average_1m"] = round(os.getloadavg()[0], 1)  # as the run ended: wall times depend on it
     return result
 
 
@@ -63,6 +64,12 @@ def kills_per_node(result: dict[str, Any]) -> str:
     return ", ".join(f"{n} {c}" for n, c in sorted(counts.items()))
 
 
+def loads(rows: list[dict[str, Any]]) -> str:
+    """The machine's load average as each run ended, if recorded."""
+    got = [f"{r['load_average_1m']:g}" for r in rows if "load_average_1m" in r]
+    return f" (load average as each run ended: {', '.join(got)})" if got else ""
+
+
 def report(rows: list[dict[str, Any]], period: float) -> str:
     """The markdown page of a set of runs."""
     ok = [r["reached"] and r["collisions"] == 0 and r["restarts"] >= MIN_RESTARTS for r in rows]
@@ -71,9 +78,8 @@ def report(rows: list[dict[str, Any]], period: float) -> str:
         f"# Chaos: Bug2 through the maze, a random node SIGKILLed every {period:g} s of sim time", "",
         f"`omnizen scenario maze --behaviour bug2 --chaos {period:g} --seed S --json` "
         "(through processes, lockstep, encoders + sonar + IR), one private router and namespace per run; "
-        f"written by benchmarks/bench_chaos.py on {time.strftime('%Y-%m-%d %H:%M')} "
-        f"(load average {os.getloadavg()[0]:.1f} when written). Without chaos the same run reaches the goal "
-        "after 253.5 s of sim time (README).", "",
+        f"written by benchmarks/bench_chaos.py on {time.strftime('%Y-%m-%d %H:%M')}"
+        f"{loads(rows)}. Without chaos the same run reaches the goal after 253.5 s of sim time (README).", "",
         f"Target: goal reached, 0 collisions, restarts >= {MIN_RESTARTS}, for every seed: "
         f"**{'met' if all(ok) else 'missed'}** ({sum(ok)}/{len(ok)}).", "",
         "| seed | outcome | collisions | restarts | kills | sim time | wall time | path | pose RMSE | "

@@ -39,8 +39,8 @@ def gone_lines(log: str) -> tuple[int, int]:
     return log.count("node gone (liveliness lost)"), log.count("did not finish its round in time")
 
 
-# Wall time grows with the machine's load: at load average 17 on 2 vCPUs the run stopped at its
-# 840 s wall limit after 291 s of sim time (benchmarks/results/chaos.md has the runs).
+# Wall time grows with the machine's load: this test took 406 s at load average 8-10 on 2 vCPUs;
+# at 17 the same run took 884 s (benchmarks/results/chaos.md has the runs).
 @pytest.mark.timeout(1320)
 def test_bug2_reaches_the_goal_through_the_maze_while_nodes_are_killed(run_scenario: Scenario, tmp_path) -> None:
     code, result = run_scenario("maze", "--behaviour", "bug2", "--chaos", "20", "--seed", "0",

@@ -28,7 +28,7 @@ DEADMAN_S = 0.5  # the simulator's `deadman` (sim s of cmd/wheels silence)
 # On top of it: the step that sees the silence (0.01 s), the wheel motors' deceleration below
 # 0.01 m/s (about 0.06 s), the truth period (0.02 s), and
 # how far the kill lags the sim time the runner read when it sent it (a few 10 ms). Measured:
-# 0.54-0.58 s.
+# 0.54-0.60 s.
 STOP_TOLERANCE_S = 0.15
 RECONNECT_S = 2.0
 MOVING_MPS, TURNING_RADPS = 0.05, 0.2  # a robot faster than this was moving when killed
@@ -55,14 +55,17 @@ def test_bug2_reaches_the_goal_through_the_maze_while_nodes_are_killed(run_scena
     assert timed_out == 0 and dropped >= len(result["kills"])
 
 
-# Bug2's group, with the kinematics node restarted 3 s (wall) after it dies: down long enough
-# for the deadman to act even when a loaded machine runs the simulator below real time.
+# Bug2's group, with the kinematics node restarted 2 s (wall) after it dies: down long enough
+# for the deadman to act even when a loaded machine runs the simulator below real time. Killed
+# every 12 s of sim time, it has run the supervisor's HEALTHY_RUN_S (10 s wall) before each
+# kill, so the delay does not double (a longer one would hold the next kill back until the
+# node is in again, and that kill would find the robot not yet moving).
 SLOW_KINEMATICS_GROUP = f"""
 [group]
 name = "bug2_slow_kinematics"
 include = ["{REPO / 'configs' / 'bug2.toml'}"]
 [nodes.kinematics]
-backoff = 3.0
+backoff = 2.0
 """
 
 
@@ -70,8 +73,8 @@ backoff = 3.0
 def test_the_wheels_stop_within_the_deadman_while_kinematics_is_down(run_scenario: Scenario, tmp_path) -> None:
     group = tmp_path / "bug2_slow_kinematics.toml"
     group.write_text(SLOW_KINEMATICS_GROUP)
-    code, result = run_scenario("maze", "--behaviour", "bug2", "--group", str(group), "--chaos", "6",
-                                "--chaos-nodes", "kinematics", "--max-sim-time", "26", "--wall-timeout", "240",
+    code, result = run_scenario("maze", "--behaviour", "bug2", "--group", str(group), "--chaos", "12",
+                                "--chaos-nodes", "kinematics", "--max-sim-time", "40", "--wall-timeout", "240",
                                 timeout=270)
     kills = result["kills"]
     assert len(kills) >= 3 and {k["node"] for k in kills} == {"kinematics"}, kills

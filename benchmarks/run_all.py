@@ -15,8 +15,8 @@ HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 TIMEOUT_S = 1800
 # Longer limits for the long ones: bench_slam's full run is 60 explorations (hours); bench_soak
-# laps the room for 30 minutes.
-TIMEOUTS_S = {"bench_slam": 12 * 3600, "bench_soak": 2700}
+# laps the room for 30 minutes; bench_chaos makes three maze runs through processes of up to 30 min each.
+TIMEOUTS_S = {"bench_slam": 12 * 3600, "bench_soak": 2700, "bench_chaos": 3 * 1800 + 60}
 
 
 def main(argv: list[str]) -> int:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -173,6 +174,48 @@ class Bug2:
         self._cross_prev: float | None = None
         self._block = None
         self.follower.reset()
+
+    def snapshot(self) -> dict[str, Any] | None:
+        """What a restarted Bug2 needs to carry on with the running goal (JSON-friendly), or
+        None when no goal runs: the M-line, the state and, in a boundary walk, the hit point
+        and the wall side. What the sensors give back within a second (the obstacle memory,
+        the wall follower's contact) is not kept."""
+        if not self.active:
+            return None
+        st = self.status
+        snap: dict[str, Any] = {"goal": self.goal.tolist(), "goal_id": st.goal_id, "start": self.start.tolist(),
+                                "state": st.state, "started_at": self.started_at,
+                                "hit_points": st.hit_points, "leave_points": st.leave_points}
+        if st.state == BOUNDARY_FOLLOWING:
+            snap.update(hit_xy=self.hit_xy.tolist(), hit_distance=self.hit_distance, hit_t=self.hit_t,
+                        side=self.follower.params.side)
+        return snap
+
+    def resume(self, snap: dict[str, Any], pose: npt.ArrayLike, t: float) -> None:
+        """Carry on with the goal of `snapshot()` with the robot now at `pose`: the same M-line,
+        run time and, in a boundary walk, hit point and wall side. The walk's loop check is
+        anchored afresh where it resumes (a full loop from there without a leave point is a
+        full loop of the boundary). Raises ValueError for a snapshot that is not one."""
+        try:
+            self.set_goal(snap["goal"], snap["start"], float(snap["started_at"]), int(snap["goal_id"]))
+            st = self.status
+            st.hit_points = [(float(x), float(y)) for x, y in snap["hit_points"]]
+            st.leave_points = [(float(x), float(y)) for x, y in snap["leave_points"]]
+            if snap["state"] == BOUNDARY_FOLLOWING:
+                pose = np.asarray(pose, dtype=np.float64)
+                self.hit_xy = np.asarray(snap["hit_xy"], dtype=np.float64).reshape(2)
+                self.hit_distance, self.hit_t = float(snap["hit_distance"]), float(snap["hit_t"])
+                side = str(snap["side"])
+                self.follower.params = replace(self._follow_params, side=side)
+                self.loop.start(pose[:2])
+                self.follower.engage(pose)
+                st.state = BOUNDARY_FOLLOWING
+                st.message = f"resumed the boundary walk, wall on the {side}"
+            else:
+                st.message = "resumed motion to the goal"
+        except (KeyError, TypeError, ValueError) as exc:
+            self.status = Bug2Status()
+            raise ValueError(f"not a Bug2 snapshot: {exc}") from exc
 
     def stop(self, t: float) -> None:
         """Stop now; a running goal ends as aborted."""

@@ -8,6 +8,12 @@
 The goal is taken in the frame of the pose topic (`odom` for state/pose). A goal that arrives
 before the first pose waits for it. Inputs and outputs: `behaviour_node`; the maths:
 `omnizen.stack.behaviours.bug2`.
+
+Restart: with `state_file` set, the node keeps the running goal's M-line, state, hit point and
+wall side there (`Bug2.snapshot`, written when they change). Restarted by the supervisor and
+given the same goal again (same id and place: the scenario runner re-sends it), it carries on
+with that run (`Bug2.resume`) instead of starting a new one from wherever the robot stands,
+which on a long maze run under repeated restarts never got anywhere.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from omnizen.stack.behaviours.ranges import ObstacleMemory
 from omnizen.stack.core.geometry import FloatArray
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.state_file import read_state, write_state
 
 BEHAVIOUR = "bug2"
 
@@ -37,6 +44,10 @@ class Bug2Node(BehaviourNode):
         self.bug = Bug2(self.robot, params, self.follow_params, self.limits, memory,
                         OmniKinematics.from_robot(self.robot))
         self._pending: msgs.Goal | None = None
+        self.state_file = str(self.declare_param(
+            "state_file", "", "file the node keeps its running goal in, to resume after a restart ('': none)"))
+        self._resume = read_state(self.state_file) if self.state_file else None
+        self._saved_key: tuple[Any, ...] | None = None
 
     @property
     def core(self) -> Bug2:
@@ -60,15 +71,46 @@ class Bug2Node(BehaviourNode):
         if goal is None or pose is None:
             return
         self._pending = None
+        snap, self._resume = self._resume, None
+        if snap is not None and self._same_goal(snap, goal):
+            try:
+                self.bug.resume(snap, pose, t)
+                self.log.info("resumed the goal's run", goal_id=goal.goal_id, state=self.bug.status.state)
+                return
+            except ValueError as exc:
+                self.log.warning("ignored the state file", file=self.state_file, error=str(exc))
         self.bug.set_goal((goal.x, goal.y), pose, t, goal.goal_id)
+
+    @staticmethod
+    def _same_goal(snap: dict[str, Any], goal: msgs.Goal) -> bool:
+        """Whether a snapshot is of this goal (its id and place): another goal starts afresh."""
+        try:
+            gx, gy = (float(v) for v in snap["goal"])
+            return int(snap["goal_id"]) == goal.goal_id and abs(gx - goal.x) < 1e-6 and abs(gy - goal.y) < 1e-6
+        except (KeyError, TypeError, ValueError):
+            return False
+
+    def _save_state(self) -> None:
+        """Write the running goal's snapshot when what it holds has changed (a goal, hit or leave)."""
+        st = self.bug.status
+        key = (st.state, st.goal_id, len(st.hit_points), len(st.leave_points))
+        if key == self._saved_key:
+            return
+        self._saved_key = key
+        write_state(self.state_file, self.bug.snapshot() or {})
 
     def stop(self) -> None:
         self._pending = None
         self.bug.stop(self.now())
+        if self.state_file:
+            self._save_state()
 
     def control(self, pose: FloatArray, now: float) -> Twist:
         self._start_pending(pose, now)
-        return self.bug.step(pose, now)
+        cmd = self.bug.step(pose, now)
+        if self.state_file:
+            self._save_state()
+        return cmd
 
     def status(self) -> msgs.BehaviourStatus:
         st = self.bug.status

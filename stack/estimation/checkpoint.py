@@ -13,15 +13,14 @@ lives in the publishing process and dies with it.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from omnizen.stack.core.geometry import FloatArray
+from omnizen.stack.runtime.state_file import read_state, write_state
 
 
 @dataclass
@@ -35,22 +34,21 @@ class PoseCheckpoint:
 
     def save(self, path: str | Path) -> None:
         """Write atomically (a reader never sees half a file)."""
-        path = Path(path)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({"stamp": self.stamp, "pose": np.asarray(self.pose).tolist(),
-                                   "covariance": np.asarray(self.covariance).tolist(),
-                                   "wheel_angles": np.asarray(self.wheel_angles).tolist()}))
-        os.replace(tmp, path)
+        write_state(path, {"stamp": self.stamp, "pose": np.asarray(self.pose).tolist(),
+                           "covariance": np.asarray(self.covariance).tolist(),
+                           "wheel_angles": np.asarray(self.wheel_angles).tolist()})
 
     @classmethod
     def load(cls, path: str | Path) -> PoseCheckpoint | None:
         """The checkpoint in `path`; None if there is none or it is not a valid one."""
+        d = read_state(path)
+        if d is None:
+            return None
         try:
-            d = json.loads(Path(path).read_text())
             cp = cls(float(d["stamp"]), np.asarray(d["pose"], dtype=np.float64).reshape(3),
                      np.asarray(d["covariance"], dtype=np.float64).reshape(3, 3),
                      np.asarray(d["wheel_angles"], dtype=np.float64).reshape(-1))
-        except (OSError, ValueError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError):
             return None
         finite = math.isfinite(cp.stamp) and all(np.isfinite(a).all() for a in (cp.pose, cp.covariance,
                                                                                   cp.wheel_angles))

@@ -125,7 +125,7 @@ ODOMETRY_MAPPER, ODOMETRY_MAP_TOPIC = "odom_mapper", "map_odom"
 MAP_BUILDERS = ("mapper", "slam", ODOMETRY_MAPPER)  # nodes whose grid covers the world (build_group)
 # Nodes that keep their state in a file of the run, to resume from it after a restart: node ->
 # the parameter naming the file (through processes; in one process nothing restarts).
-STATE_FILES = {"fusion": "state_file"}
+STATE_FILES = {"fusion": "state_file", "bug2": "state_file"}
 
 
 @dataclass

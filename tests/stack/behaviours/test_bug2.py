@@ -211,3 +211,36 @@ def test_a_hit_with_no_fresh_echo_in_the_way_walks_on_the_followers_side() -> No
     # After hit_wait the hit is declared with no point to look at: the configured side, no error.
     bug = started()
     assert bug._choose_side(np.array(START[:2]), None) == bug.follower.params.side
+
+
+def test_a_resumed_run_keeps_its_m_line_hit_point_and_wall_side() -> None:
+    """Snapshot a run in its boundary walk, resume it in a new Bug2 (a restarted node): it
+    leaves on the first run's M-line and reaches the goal, with the first hit point kept."""
+    from omnizen.stack.behaviours.wallfollow import WallFollowParams
+
+    arena = Arena.of(world(walls=[((4.0, 1.5), (4.0, 4.5))], size=(8.0, 6.0)))
+    first = Bug2(ROBOT, follow=WallFollowParams(side="left"))
+    first.set_goal(GOAL, START, 0.0, goal_id=7)
+    walked: list[float] = []
+    run = drive(first, arena, START, 200.0, before_step=lambda t, p: walked.append(t),
+                until=lambda t, p: first.status.state == BOUNDARY_FOLLOWING and t - first.hit_t > 2.0)
+    snap = first.snapshot()
+    assert snap is not None and snap["state"] == BOUNDARY_FOLLOWING and snap["side"] == "left"
+    pose = run.poses[-1]
+    again = Bug2(ROBOT)  # the configured side is "right": the snapshot's wins
+    again.resume(snap, pose, walked[-1])
+    st = again.status
+    assert (st.state, st.goal_id, st.hit_points) == (BOUNDARY_FOLLOWING, 7, first.status.hit_points)
+    assert again.follower.params.side == "left" and np.allclose(again.start, START[:2])
+    drive(again, arena, pose, 200.0, until=lambda t, p: not again.active)
+    assert again.status.outcome == REACHED and len(again.status.hit_points) == 1
+    leave = np.array(again.status.leave_points[0])
+    assert leave[0] > 4.0 and abs(leave[1] - START[1]) < 0.1  # on the first run's M-line
+    assert again.snapshot() is None  # nothing left to resume
+
+
+def test_resume_refuses_what_is_not_a_snapshot() -> None:
+    bug = Bug2(ROBOT)
+    with pytest.raises(ValueError, match="not a Bug2 snapshot"):
+        bug.resume({"goal": [1.0, 2.0]}, START, 0.0)
+    assert bug.status.state == IDLE

@@ -187,3 +187,25 @@ def test_a_goal_in_an_unknown_frame_is_rejected_and_the_run_goes_on(make) -> Non
     odd.header.frame = "base_link"
     rig.probe.publish("goal", odd)
     assert rig.statuses[-1].goal_id == 1 and rig.statuses[-1].goal == pytest.approx([3.0, 0.0])
+
+
+def test_bug2_node_restarted_on_its_state_file_resumes_the_same_goal_only(make, tmp_path) -> None:
+    state = tmp_path / "bug2.state"
+    rig = make(Bug2Node, state_file=str(state))
+    rig.pose()
+    rig.goal(3.0, 0.0, goal_id=4)
+    rig.run(10.0, 10)
+    started = rig.node.bug.started_at
+    rig.node.close()  # the process dies; the supervisor starts a new one on the same file
+    again = make(Bug2Node, state_file=str(state))
+    again.pose((0.5, 0.0, 0.0))
+    again.goal(3.0, 0.0, goal_id=4)  # the runner sends the running goal again
+    again.run(11.0, 4)
+    bug = again.node.bug
+    assert bug.status.goal_id == 4 and bug.started_at == started and np.allclose(bug.start, [0.0, 0.0])
+    again.node.close()
+    third = make(Bug2Node, state_file=str(state))
+    third.pose((0.5, 0.0, 0.0))
+    third.goal(0.0, 3.0, goal_id=5)  # another goal: a run of its own, from where the robot is
+    third.run(12.0, 4)
+    assert third.node.bug.status.goal_id == 5 and np.allclose(third.node.bug.start, [0.5, 0.0])

@@ -105,7 +105,6 @@ class Chaos:
         self._down, self._down_ids = kill, {m for m in members if m.partition("/")[0] == name}
         return kill
 
-
     def judge(self, speeds: np.ndarray) -> None:
         """From the robot's true speed (rows: run time, speed m/s, |turn rate| rad/s), each
         kill's speed at the kill and the time until the robot stood still (before the node

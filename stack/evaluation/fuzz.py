@@ -197,28 +197,15 @@ _BLOCK = 64  # distinct random values in a generated array (bigger ones repeat t
 BAD_STAMPS: tuple[Any, ...] = (-1.0, -1e12, 1e12, 1e300, math.nan, math.inf, 0.0, 2**63, "now", None)
 
 
-class HostilePayloads:
-    """Seeded hostile payloads for one message type, built around a valid `template`.
+class _Families:
+    """An endless iterator of (family, bytes): the `FAMILIES` in turn, so every run of a few
+    hundred covers each many times; each family is made by the method `_<family>`, its choices
+    drawn from the seeded `rng`."""
 
-    `next()` returns (family, bytes). The families, in turn (`FAMILIES`), so every run of a
-    few hundred covers each many times; the choices inside a family come from the seed.
-    """
+    FAMILIES: tuple[str, ...] = ()
 
-    FAMILIES: tuple[str, ...] = (
-        "random_bytes", "wrong_msgpack", "nan_inf", "extreme_values", "empty_arrays", "huge_arrays",
-        "deep_nesting", "missing_field", "extra_field", "wrong_type_field", "other_type", "bit_flips",
-        "bad_stamp", "truncated",
-    )
-
-    def __init__(self, template: msgs.Message, seed: int = 0) -> None:
+    def __init__(self, seed: int) -> None:
         self.rng = random.Random(seed)
-        self.np_rng = np.random.default_rng(seed)
-        self.cls = type(template)
-        self.valid = template.encode()
-        self.body: dict[str, Any] = msgpack.unpackb(self.valid, raw=False)
-        self.arrays = {f.name: f.metadata["array"] for f in fields(self.cls) if "array" in f.metadata}
-        self.scalars = [k for k in self.body if k not in ("type", "v", "header") and k not in self.arrays]
-        self.floats = [k for k in self.scalars if isinstance(self.body[k], float)]
         self._i = 0
 
     def __iter__(self) -> Iterator[tuple[str, bytes]]:
@@ -228,6 +215,27 @@ class HostilePayloads:
         family = self.FAMILIES[self._i % len(self.FAMILIES)]
         self._i += 1
         return family, getattr(self, f"_{family}")()
+
+
+class HostilePayloads(_Families):
+    """Seeded hostile payloads for one message type, built around a valid `template`
+    (`next()`: (family, bytes); see `_Families`)."""
+
+    FAMILIES: tuple[str, ...] = (
+        "random_bytes", "wrong_msgpack", "nan_inf", "extreme_values", "empty_arrays", "huge_arrays",
+        "deep_nesting", "missing_field", "extra_field", "wrong_type_field", "other_type", "bit_flips",
+        "bad_stamp", "truncated",
+    )
+
+    def __init__(self, template: msgs.Message, seed: int = 0) -> None:
+        super().__init__(seed)
+        self.np_rng = np.random.default_rng(seed)
+        self.cls = type(template)
+        self.valid = template.encode()
+        self.body: dict[str, Any] = msgpack.unpackb(self.valid, raw=False)
+        self.arrays = {f.name: f.metadata["array"] for f in fields(self.cls) if "array" in f.metadata}
+        self.scalars = [k for k in self.body if k not in ("type", "v", "header") and k not in self.arrays]
+        self.floats = [k for k in self.scalars if isinstance(self.body[k], float)]
 
     # -- families ---------------------------------------------------------------------
     def _random_bytes(self) -> bytes:
@@ -644,25 +652,16 @@ class LinkResult:
         return not self.crashes and not self.violations and self.still_works
 
 
-class HostileFrames:
-    """Seeded hostile byte chunks for the driver's serial input (see `FAMILIES`)."""
+class HostileFrames(_Families):
+    """Seeded hostile byte chunks for the driver's serial input (see `FAMILIES`, `_Families`)."""
 
     FAMILIES: tuple[str, ...] = ("random_bytes", "truncated", "bad_crc", "unknown_id", "wrong_length",
                                  "absurd_values", "oversize", "no_delimiters")
 
     def __init__(self, spec: ProtocolSpec, seed: int = 0) -> None:
+        super().__init__(seed)
         self.spec = spec
-        self.rng = random.Random(seed)
-        self._i = 0
         self._from_fw = [m for m in spec.by_name.values() if not m.from_host and m.name != "hello_ack"]
-
-    def __iter__(self) -> Iterator[tuple[str, bytes]]:
-        return self
-
-    def __next__(self) -> tuple[str, bytes]:
-        family = self.FAMILIES[self._i % len(self.FAMILIES)]
-        self._i += 1
-        return family, getattr(self, f"_{family}")()
 
     def _random_bytes(self) -> bytes:
         return self.rng.randbytes(self.rng.choice((1, 8, 40, 300)))

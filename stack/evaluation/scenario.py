@@ -36,9 +36,9 @@ Chaos (`chaos`: a period in sim s; through processes, in lockstep): every period
 SIGKILLs a random node but the simulator and the observers, seeded by `seed`
 (`omnizen.stack.evaluation.chaos`), and the supervisor restarts it. The nodes the run may
 kill get a restart policy that survives every kill the run can make. What a restart loses
-comes back: the fusion node resumes from the state it kept in a file of the run (its
-`state_file`, set in every run through processes), the runner sends a restarted behaviour
-its goal again, and the kinematics node needs nothing. While a node is down, sim time runs
+comes back: the fusion and bug2 nodes resume from the state they kept in a file of the run
+(their `state_file`, set in every run through processes: STATE_FILES), the runner sends a
+restarted behaviour its goal again, and the kinematics node needs nothing. While a node is down, sim time runs
 at no more than real time (the simulator's `incomplete_speed`). The result counts the
 supervisor's `restarts` and lists the `kills`: which node, when, when it was back, and how
 long the robot took to stand still after it (from truth).

@@ -142,12 +142,6 @@ def group_processes(parent: int) -> dict[str, int]:
     return found
 
 
-def rss_kib(pid: int) -> int | None:
-    """The process's resident set size (VmRSS, KiB), None if it is gone."""
-    usage = process_usage(pid)
-    return None if usage is None else usage.rss_kib
-
-
 @dataclass(frozen=True)
 class Usage:
     """What a process holds at one moment (from /proc)."""

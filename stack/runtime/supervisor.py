@@ -150,6 +150,8 @@ class Supervisor:
         if self.group.router == "none" or not self.transport.connect:
             return
         endpoint = self.transport.connect[0] if self.group.router == "auto" else self.group.router
+        # refused before anything starts: a router beyond loopback needs security
+        check_exposure([endpoint], secure=self.transport.security is not None, insecure=self.transport.insecure)
         if self.group.router != "auto":
             self.transport = self.transport.with_overrides(connect=[endpoint])
         if tcp_endpoint_open(endpoint):
@@ -272,9 +274,6 @@ class Supervisor:
     def start_router(self) -> None:
         """Start the router if none listens, and watch the group's liveliness tokens.
         Raises ConfigError if the router would listen beyond loopback without security."""
-        if self.group.router != "none" and self.transport.connect:
-            endpoint = self.transport.connect[0] if self.group.router == "auto" else self.group.router
-            check_exposure([endpoint], secure=self.transport.security is not None, insecure=self.transport.insecure)
         self._ensure_router()
         self._watch_liveliness()
 

@@ -16,7 +16,6 @@ from omnizen.stack.evaluation.soak import (
     growth,
     process_name,
     process_usage,
-    rss_kib,
     slope_per_hour,
 )
 
@@ -73,11 +72,10 @@ def test_group_processes_finds_children_by_name() -> None:
                 break
             time.sleep(0.02)
         assert found["napper"] == child.pid
-        kib = rss_kib(child.pid)
         usage = process_usage(child.pid)
-        assert kib is not None and kib > 0
-        assert usage is not None and usage.threads >= 1 and usage.fds >= 3 and usage.cpu_s >= 0
+        assert usage is not None and usage.rss_kib > 0
+        assert usage.threads >= 1 and usage.fds >= 3 and usage.cpu_s >= 0
     finally:
         child.kill()
         child.wait()
-    assert rss_kib(child.pid) is None
+    assert process_usage(child.pid) is None

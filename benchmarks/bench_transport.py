@@ -56,6 +56,7 @@ import numpy as np
 import zenoh
 
 from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.lifecycle import StopFlag
 from omnizen.stack.runtime.node import Node
 from omnizen.stack.runtime.supervisor import dies_with_this_process
 from omnizen.stack.runtime.transport import (
@@ -259,7 +260,7 @@ class EchoNode(Node):
 
 def echo_main(system: str, ns: str, domain: int) -> int:
     """Child process: serve pings and count floods until stdin closes or SIGTERM/SIGINT."""
-    stop = threading.Event()
+    stop = StopFlag()
     counters: dict[str, Counter] = {c.key: Counter() for c in make_cases()}
     keep: list[Any] = []  # DDS entities live as long as their Python objects
     node: EchoNode | None = None

@@ -41,6 +41,7 @@ from omnizen.stack.core.geometry import rotate_xy, wrap_angle
 from omnizen.stack.core.kinematics import OmniKinematics
 from omnizen.stack.core.robot import RangeSensorSpec, RobotSpec, load_robot
 from omnizen.stack.core.sonar import fan_offsets, incidence, nearest_echo, sonar_timing
+from omnizen.stack.runtime.lifecycle import StopFlag
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -404,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     robot = load_robot(args.robot) if args.robot else None
     emu = FirmwareEmulator(robot=robot, link=args.link).start()
     print(f"emulator: port {emu.port}", flush=True)
-    stop = threading.Event()
+    stop = StopFlag()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     stop.wait()

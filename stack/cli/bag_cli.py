@@ -6,7 +6,6 @@ import argparse
 import json
 import signal
 import sys
-import threading
 import time
 from types import FrameType
 from typing import Any
@@ -17,6 +16,7 @@ from omnizen.stack.recording.bag import BagReader
 from omnizen.stack.recording.player_node import PlayerNode
 from omnizen.stack.recording.recorder_node import RecorderNode
 from omnizen.stack.runtime.errors import ConfigError
+from omnizen.stack.runtime.lifecycle import StopFlag
 from omnizen.stack.runtime.params import parse_node_overrides
 
 
@@ -24,7 +24,7 @@ class _Stop:
     """Set by SIGINT / SIGTERM: a recording or playback ends cleanly, its file complete."""
 
     def __init__(self) -> None:
-        self.event = threading.Event()
+        self.event = StopFlag()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
 

@@ -5,7 +5,9 @@ Kept free of heavy imports: the router imports it before it installs its signal 
 
 from __future__ import annotations
 
+import contextlib
 import os
+import queue
 import signal
 import threading
 import time
@@ -19,6 +21,38 @@ SHUTDOWN_DEADLINE_S = 3
 # in case the death signal was lost (a SIGTERM that lands between fork and exec is taken by
 # the supervisor's own handler, copied into the child, and never acted on).
 SUPERVISOR_PID_ENV = "OMNIZEN_SUPERVISOR_PID"
+
+
+class StopFlag:
+    """A stop request that signal handlers may set, and threads may wait for.
+
+    `threading.Event.set()` takes a lock: a handler that runs in the main thread while that
+    thread holds the same lock (inside `Event.wait`, or inside the handler itself when a second
+    signal lands) never returns. Here setting is a plain store and a `SimpleQueue.put`, which
+    CPython documents as reentrant.
+    """
+
+    def __init__(self) -> None:
+        self._set = False
+        self._wake: queue.SimpleQueue[None] = queue.SimpleQueue()
+
+    def set(self) -> None:
+        self._set = True
+        self._wake.put(None)
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until set (or `timeout` s pass); return whether it is set."""
+        if self._set:
+            return True
+        try:
+            self._wake.get(timeout=timeout)
+        except queue.Empty:
+            return self._set
+        self._wake.put(None)  # hand the wake-up on to the next waiter
+        return True
 
 
 def watch_parent(pid: int, on_gone: Callable[[], None], period: float = 0.2) -> threading.Thread:
@@ -49,14 +83,19 @@ class DeadlineShutdown:
         signal.signal(signal.SIGTERM, self.request)
 
     def request(self, *_signal: object) -> None:
-        """A signal handler (and safe from other threads): shut down, with a deadline."""
+        """A signal handler (and safe from other threads): shut down, with a deadline.
+
+        The deadline is armed before anything else runs, and only once: `stop` must be
+        signal-safe, but if it ever blocks, the kernel still ends the process on time."""
+        if self.armed:
+            return
+        self.armed = True
+        # SIGALRM's default action ends the process in the kernel, whatever its threads are
+        # doing: no Python needs to run, so a shutdown hung in a C call or a lock ends too.
+        signal.alarm(SHUTDOWN_DEADLINE_S)
         self.stop()
-        if not self.armed:
-            self.armed = True
-            # SIGALRM's default action ends the process in the kernel, whatever its threads
-            # are doing: no Python needs to run, so a shutdown hung in a C call ends too.
-            signal.alarm(SHUTDOWN_DEADLINE_S)
 
     def supervisor_gone(self) -> None:
-        self.say("supervisor gone: shutting down")
         self.request()
+        with contextlib.suppress(OSError):  # its stderr was a pipe to the supervisor
+            self.say("supervisor gone: shutting down")

@@ -6,6 +6,7 @@ Set OMNIZEN_LOG_FORMAT=json for one JSON object per line. OMNIZEN_LOG_LEVEL sets
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -35,7 +36,10 @@ class NodeLogger:
         else:
             extra = "".join(f" {k}={v}" for k, v in fields.items())
             line = f"{name:<5} t={self._now():.3f} {msg}{extra}"
-        print(line, file=sys.stderr, flush=True)
+        # A node outlives its supervisor briefly, and its stderr was a pipe to it: a log
+        # line must not raise into the shutdown that follows.
+        with contextlib.suppress(OSError):
+            print(line, file=sys.stderr, flush=True)
 
     def debug(self, msg: str, **fields: Any) -> None:
         self._emit(logging.DEBUG, msg, fields)

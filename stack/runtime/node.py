@@ -44,6 +44,7 @@ from omnizen.stack.runtime.bus import Bus, ZenohBus
 from omnizen.stack.runtime.clock import Clock
 from omnizen.stack.runtime.errors import DecodeError
 from omnizen.stack.runtime.exit_hooks import close_before_exit
+from omnizen.stack.runtime.lifecycle import StopFlag
 from omnizen.stack.runtime.lockstep import TIMER_SLACK, Go, LockstepPort
 from omnizen.stack.runtime.log import NodeLogger, RateLimited
 from omnizen.stack.runtime.params import Params
@@ -199,7 +200,7 @@ class Node(metaclass=_ClosesOnFailedInit):
         self._backlog_lock = threading.Lock()
         self._timers: list[Timer] = []
         self._closers: list[Callable[[], None]] = []
-        self._stop = threading.Event()
+        self._stop = StopFlag()  # set from signal handlers
         self._decode_log = RateLimited(2.0)
         self._reject_log = RateLimited(2.0)
         self._expectations: dict[str, Callable[[Any], str | None]] = {}

@@ -18,11 +18,15 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import threading
 
 from omnizen.stack.runtime.errors import ConfigError
 from omnizen.stack.runtime.keys import ROBOT
-from omnizen.stack.runtime.lifecycle import SUPERVISOR_PID_ENV, DeadlineShutdown, watch_parent
+from omnizen.stack.runtime.lifecycle import (
+    SUPERVISOR_PID_ENV,
+    DeadlineShutdown,
+    StopFlag,
+    watch_parent,
+)
 from omnizen.stack.runtime.security import Security
 from omnizen.stack.runtime.transport import DEFAULT_ROUTER, TransportConfig, open_session
 
@@ -50,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"error: router: {exc}", file=sys.stderr)
         return 2
-    stop = threading.Event()
+    stop = StopFlag()
     shutdown = DeadlineShutdown(stop.set, lambda line: print(f"router: {line}", file=sys.stderr, flush=True))
     shutdown.install()
     supervisor = os.environ.get(SUPERVISOR_PID_ENV, "")

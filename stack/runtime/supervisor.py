@@ -36,7 +36,7 @@ from typing import IO, Any
 import zenoh
 
 from omnizen.stack.runtime.group import GroupConfig, NodeConfig
-from omnizen.stack.runtime.lifecycle import SUPERVISOR_PID_ENV
+from omnizen.stack.runtime.lifecycle import SUPERVISOR_PID_ENV, StopFlag
 from omnizen.stack.runtime.node import node_token_key
 from omnizen.stack.runtime.security import check_exposure
 from omnizen.stack.runtime.transport import TransportConfig, open_session, tcp_endpoint_open
@@ -121,7 +121,7 @@ class Supervisor:
         self._alive_changed = threading.Condition()
         self._print_lock = threading.Lock()
         self._session: zenoh.Session | None = None
-        self._stop = threading.Event()
+        self._stop = StopFlag()  # set from signal handlers
         self.exit_code = 0
         self.on_event: Callable[[str, str], None] | None = None
 
@@ -401,8 +401,11 @@ class Supervisor:
 
     def run(self) -> int:
         """The CLI loop: start, supervise until a signal or a fatal failure, stop. Exit code."""
+        received: list[int] = []
+
         def on_signal(signum: int, _frame: Any) -> None:
-            self.say("supervisor", f"got {signal.Signals(signum).name}: stopping the group")
+            # Only signal-safe work here: say() takes a lock the interrupted thread may hold.
+            received.append(signum)
             self._stop.set()
 
         signal.signal(signal.SIGINT, on_signal)
@@ -418,6 +421,8 @@ class Supervisor:
                         self.exit_code = 1
                     break
                 self._stop.wait(0.1)
+            if received:
+                self.say("supervisor", f"got {signal.Signals(received[0]).name}: stopping the group")
         finally:
             self.stop()
         return self.exit_code

@@ -150,6 +150,40 @@ def test_a_node_whose_shutdown_hangs_is_ended_by_its_deadline(network, launch) -
 
 
 
+@pytest.mark.parametrize(("node", "hangs"), [("Relay", False), ("HangsOnShutdown", True)])
+def test_a_burst_of_signals_ends_a_node_on_time(network, node: str, hangs: bool) -> None:
+    # Several signals at once (a death signal, a supervisor's SIGTERM, a user's Ctrl-C) run the
+    # handler inside itself: it must neither deadlock nor skip the deadline. A clean node ends
+    # at once (the signals still in flight may land after Python restored their defaults); a
+    # hung one by its deadline.
+    router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.runtime.router", "--listen", *network.transport.connect],
+                              env=network.env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen([sys.executable, "-m", "omnizen.stack.runtime.noderun", f"tests.nodes:{node}",
+                             "--name", "burst", "--ns", network.ns],
+                            env=network.env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        with open_session(network.transport) as s:
+            Liveliness(s, network.ns).wait(("alive", "burst"))
+        time.sleep(0.3)  # past the constructor: spinning, its handlers installed
+        t0 = time.monotonic()
+        with contextlib.suppress(ProcessLookupError):
+            for i in range(400):
+                proc.send_signal(signal.SIGTERM if i % 2 else signal.SIGINT)
+        proc.wait(timeout=SHUTDOWN_DEADLINE_S + 5)
+        took = time.monotonic() - t0
+        if hangs:
+            assert proc.returncode == -signal.SIGALRM
+            assert SHUTDOWN_DEADLINE_S - 1 < took < SHUTDOWN_DEADLINE_S + 1.5
+        else:
+            assert proc.returncode in (0, -signal.SIGTERM, -signal.SIGINT)
+            assert took < SHUTDOWN_DEADLINE_S - 1
+    finally:
+        for p in (proc, router):
+            if p.poll() is None:
+                p.kill()
+            p.wait(10)
+
+
 def assert_gone_once_its_shell_dies(shell: subprocess.Popen[str], pid: int, within: float = 5.0) -> None:
     """Kill the shell standing in for a supervisor; the process `pid` it started must end by itself."""
     shell.kill()

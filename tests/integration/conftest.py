@@ -99,6 +99,19 @@ def process_state(pid: int) -> str:
     return f"pid {pid} [{read('cmdline')[:160]}] {state} wchan={read('wchan')}"
 
 
+def wait_until_it_handles(pid: int, sig: signal.Signals, timeout: float = 20.0) -> None:
+    """Wait until process `pid` has a handler for `sig` (its `SigCgt` mask in /proc): before
+    that, the signal's default action would end it at once."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        status = Path(f"/proc/{pid}/status").read_text()
+        caught = int(next(line for line in status.splitlines() if line.startswith("SigCgt:")).split()[1], 16)
+        if caught >> (sig - 1) & 1:
+            return
+        time.sleep(0.02)
+    raise AssertionError(f"{process_state(pid)} never installed a {sig.name} handler")
+
+
 def pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)

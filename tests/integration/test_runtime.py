@@ -20,7 +20,7 @@ from omnizen.stack.runtime.lifecycle import SHUTDOWN_DEADLINE_S, SUPERVISOR_PID_
 from omnizen.stack.runtime.node import node_token_key, topic_key
 from omnizen.stack.runtime.transport import tcp_endpoint_open
 
-from .conftest import REPO, pid_alive, process_state
+from .conftest import REPO, pid_alive, process_state, wait_until_it_handles
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -137,9 +137,8 @@ def test_a_node_whose_shutdown_hangs_is_ended_by_its_deadline(network, launch) -
         class = "tests.nodes:HangsOnShutdown"
     """)
     group.wait_for(r"started stubborn")
-    with open_session(network.transport) as s:
-        Liveliness(s, network.ns).wait(("alive", "stubborn"))  # spinning, its handlers in place
     pid = group.pids()["stubborn"]
+    wait_until_it_handles(pid, signal.SIGTERM)  # its token is up before its handlers are
     group.proc.kill()  # no supervisor left to escalate: the node gets SIGTERM and hangs
     group.proc.wait()
     t0 = time.monotonic()
@@ -164,7 +163,7 @@ def test_a_burst_of_signals_ends_a_node_on_time(network, node: str, hangs: bool)
     try:
         with open_session(network.transport) as s:
             Liveliness(s, network.ns).wait(("alive", "burst"))
-        time.sleep(0.3)  # past the constructor: spinning, its handlers installed
+        wait_until_it_handles(proc.pid, signal.SIGTERM)  # then SIGINT's handler is ours too
         t0 = time.monotonic()
         with contextlib.suppress(ProcessLookupError):
             for i in range(400):

@@ -86,6 +86,14 @@ def test_node_steps_applies_commands_and_stops_on_silence() -> None:
         node.close()
 
 
+def sim_time_passes(latest: dict[str, float], t: float, within: float) -> bool:
+    """Whether the latest clock reaches `t` within `within` wall s (slower on a loaded machine)."""
+    deadline = time.monotonic() + within
+    while latest["t"] <= t and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return latest["t"] > t
+
+
 @pytest.mark.timeout(60)
 def test_max_speed_sim_waits_for_a_slow_controller_and_runs_on_when_it_dies() -> None:
     port = free_tcp_port()
@@ -105,9 +113,7 @@ def test_max_speed_sim_waits_for_a_slow_controller_and_runs_on_when_it_dies() ->
     sub = session.declare_subscriber(topic_key(ns, "clock"), on_clock)
     try:
         spinner.start()
-        time.sleep(0.3)  # free running: no controller yet
-        free_run = latest["t"]
-        assert free_run > 0.5
+        assert sim_time_passes(latest, 0.5, within=5.0)  # free running: no controller yet
         # A controller that answers every ~20 ms of wall time, stamped with the sim time it saw.
         for _ in range(50):
             t = latest["t"]
@@ -120,9 +126,8 @@ def test_max_speed_sim_waits_for_a_slow_controller_and_runs_on_when_it_dies() ->
         advance = np.diff(lags[5:])
         lag, step = node.gate.max_control_lag, node.chunk
         assert advance.max() <= lag + 2 * step + 1e-9 and advance.sum() < 45 * (lag + step)
-        stalled_at = latest["t"]
-        time.sleep(1.0)  # controller died: after stream_timeout the sim runs again
-        assert latest["t"] > stalled_at + 1.0
+        # controller died: after stream_timeout the sim runs again
+        assert sim_time_passes(latest, latest["t"] + 1.0, within=5.0)
         assert np.allclose(node.sim.wheel_setpoints(), 0.0)  # and the deadman stopped the wheels
     finally:
         node.request_shutdown()

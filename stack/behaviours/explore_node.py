@@ -14,7 +14,9 @@ open after that is given up within `arrival_blacklist` of the target; a target t
 not be reached, or was pursued longer than `goal_timeout`, is given up whole. With frontiers
 left but none reachable it looks around (up to `max_look_arounds` times in a row).
 When no reachable frontier is left it sends a stop goal and reports state "done", outcome
-"reached" (or "unreachable" if it gave up boxed in). The maths is `omnizen.stack.behaviours.frontier`.
+"reached" (or "unreachable" if it gave up boxed in). It keeps looking at the map: when a
+reachable frontier appears again (a door opened, the robot was moved, the map was reset), it
+explores again, unless `resume` is false. Frontiers it gave up stay given up. The maths is `omnizen.stack.behaviours.frontier`.
 """
 
 from __future__ import annotations
@@ -63,6 +65,9 @@ class ExploreNode(Node):
         )
         self.arrival_blacklist = self.declare_param(
             "arrival_blacklist", 1.0, "m of a frontier given up when reaching it did not clear it"
+        )
+        self.resume = self.declare_param(
+            "resume", True, "explore again when a reachable frontier appears after it was done"
         )
         if not self.period > 0 or not self.goal_timeout > 0:
             raise ConfigError(f"node '{name}': period and goal_timeout must be > 0")
@@ -120,11 +125,16 @@ class ExploreNode(Node):
 
     # -- decisions ---------------------------------------------------------------------------
     def on_tick(self) -> None:
-        if self.grid is None or self.pose is None or self.done:
-            self._status(
-                "waiting for map and pose" if not self.done else "no reachable frontier left"
-            )
+        if self.grid is None or self.pose is None:
+            self._status("waiting for map and pose")
             return
+        if self.done:
+            if not (self.resume and self.explorer.step(self.grid, self.pose[:2]).best is not None):
+                self._status("no reachable frontier left")
+                return
+            self.done = False
+            self.looks_in_a_row = 0
+            self.log.info("a reachable frontier appeared: exploring again")
         if self.looks == 0:
             self.start_look_around()  # first look, before any decision
         if self.looking:

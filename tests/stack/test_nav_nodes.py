@@ -168,9 +168,9 @@ def _explore_world() -> GridMap:
 class Explore:
     """An explore node with a map and a pose, and what it sends."""
 
-    def __init__(self, probe: Probe, grid: GridMap) -> None:
+    def __init__(self, probe: Probe, grid: GridMap, **params: Any) -> None:
         self.probe = probe
-        self.node: ExploreNode = _start(probe, ExploreNode)
+        self.node: ExploreNode = _start(probe, ExploreNode, **params)
         self.goals, self.twists = probe.record("goal"), probe.record("cmd/twist")
         self._statuses = probe.record("behaviour/status")
         probe.publish("map", grid.to_msg())
@@ -232,6 +232,26 @@ def test_explore_node_is_done_at_once_on_a_complete_map(probe: Probe):
     ex = Explore(probe, walled_box(6.0, 4.0, 0.05))
     probe.tick(11.0)
     ex.run(10.0, until=lambda: ex.goals)
+    assert ex.node.done and [g.command for g in ex.goals] == ["stop"]
+
+
+def test_explore_node_explores_again_when_a_frontier_appears_after_it_was_done(probe: Probe):
+    ex = Explore(probe, walled_box(6.0, 4.0, 0.05))
+    probe.tick(11.0)
+    ex.run(10.0, until=lambda: ex.goals)
+    assert ex.node.done
+    probe.publish("map", _explore_world().to_msg())  # the far end is unknown again: a door opened
+    ex.run(3.0, until=lambda: ex.goals[-1].command == "go")
+    assert 3.0 < ex.goals[-1].x < 4.0 and ex.statuses[-1].state == "exploring"
+    assert not ex.node.done
+
+
+def test_explore_node_stays_done_without_resume(probe: Probe):
+    ex = Explore(probe, walled_box(6.0, 4.0, 0.05), resume=False)
+    probe.tick(11.0)
+    ex.run(10.0, until=lambda: ex.goals)
+    probe.publish("map", _explore_world().to_msg())
+    probe.advance(probe.time + 3.0, 0.1)
     assert ex.node.done and [g.command for g in ex.goals] == ["stop"]
 
 

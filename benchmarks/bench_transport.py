@@ -18,6 +18,9 @@ Systems:
            validation on the Zenoh thread, then the node's executor runs the callback (on
            that thread when the executor is idle, else queued). The echo republishes the
            decoded message, so a round trip encodes and decodes twice.
+  omnizen_tls  the same nodes as `omnizen run --secure`: mutual TLS and the access control,
+           through a second router of its own (keys made by `omnizen keys init` in a
+           temporary folder; both ends use the robot identity).
   zenoh    raw `put` / callback subscriber with the same msgpack bytes (plus an 8-byte ping id);
            the callbacks copy the payload out (`to_bytes()`) as any reader must.
   dds      Cyclone DDS Python with equivalent IDL structs (fixed arrays: `array[float32, 360]`;
@@ -56,8 +59,10 @@ import numpy as np
 import zenoh
 
 from omnizen.stack.runtime import msgs
+from omnizen.stack.runtime.keys import ROBOT, init_keys
 from omnizen.stack.runtime.lifecycle import StopFlag
 from omnizen.stack.runtime.node import Node
+from omnizen.stack.runtime.security import Security
 from omnizen.stack.runtime.supervisor import dies_with_this_process
 from omnizen.stack.runtime.transport import (
     TransportConfig,
@@ -73,7 +78,8 @@ except ImportError:  # pragma: no cover - reported in the results instead
     dds_idl = None
 
 RESULTS = Path(__file__).resolve().parent / "results"
-SYSTEMS = ("omnizen", "zenoh", "dds")
+SYSTEMS = ("omnizen", "omnizen_tls", "zenoh", "dds")
+OMNIZEN_SYSTEMS = ("omnizen", "omnizen_tls")  # the same Node classes, plain and over mutual TLS
 GRID_SIDE = 200
 SCAN_BEAMS = 360
 
@@ -265,8 +271,8 @@ def echo_main(system: str, ns: str, domain: int) -> int:
     keep: list[Any] = []  # DDS entities live as long as their Python objects
     node: EchoNode | None = None
     session: zenoh.Session | None = None
-    if system == "omnizen":
-        node = EchoNode(ns=ns)
+    if system in OMNIZEN_SYSTEMS:
+        node = EchoNode(ns=ns)  # its transport (plain or TLS) comes from the environment
         counters = node.counters
     elif system == "zenoh":
         session = open_session(TransportConfig.from_env().zenoh_config())
@@ -350,9 +356,11 @@ class Client:
 class OmnizenClient(Client):
     name = "omnizen"
 
-    def __init__(self, cases: list[Case], ns: str) -> None:
+    def __init__(self, cases: list[Case], ns: str, transport: TransportConfig | None = None,
+                 name: str = "omnizen") -> None:
         super().__init__(cases)
-        self.node = Node("bench_ping", ns=ns)
+        self.name = name
+        self.node = Node("bench_ping", ns=ns, transport=transport)
         self.pubs: dict[str, Any] = {}
         self.floods: dict[str, Any] = {}
         for c in cases:
@@ -508,13 +516,35 @@ class Echo:
                 self.proc.wait()
 
 
+@dataclass
+class Network:
+    ns: str
+    domain: int
+    echoes: dict[str, "Echo"]
+    tls: TransportConfig | None  # omnizen_tls's transport, when that system runs
+
+
+def start_router(endpoint: str, env: dict[str, str], *extra: str) -> subprocess.Popen[bytes]:
+    router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.runtime.router", "--listen", endpoint, *extra],
+                              env=env, stderr=subprocess.DEVNULL, preexec_fn=dies_with_this_process())
+    deadline = time.monotonic() + 20
+    while not tcp_endpoint_open(endpoint):
+        if time.monotonic() > deadline or router.poll() is not None:
+            router.kill()
+            raise RuntimeError(f"router on {endpoint} did not start")
+        time.sleep(0.1)
+    return router
+
+
 @contextlib.contextmanager
-def network(systems: list[str]) -> Iterator[tuple[str, int, dict[str, Echo]]]:
-    """A private router, a namespace, a DDS domain, and one echo child per system."""
-    port = free_tcp_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
+def network(systems: list[str]) -> Iterator[Network]:
+    """A private router (and one over mutual TLS for omnizen_tls), a namespace, a DDS domain,
+    and one echo child per system."""
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     ns = f"bench{uuid.uuid4().hex[:8]}"
     domain = random.randint(100, 200)  # keeps our DDS ports away from anyone else's domain 0
+    routers: list[subprocess.Popen[bytes]] = []
+    echoes: dict[str, Echo] = {}
     with tempfile.TemporaryDirectory() as tmp:
         cfg = Path(tmp) / "zenoh.json5"
         # Lossless floods: the publisher blocks instead of dropping when queues fill.
@@ -523,29 +553,31 @@ def network(systems: list[str]) -> Iterator[tuple[str, int, dict[str, Echo]]]:
         transport = TransportConfig(connect=[endpoint], config_file=str(cfg))
         env = {**os.environ, **transport.to_env(), "CYCLONEDDS_URI": dds_config(domain)}
         os.environ.update(env)  # this process's sessions join the same way
-        router = subprocess.Popen([sys.executable, "-m", "omnizen.stack.runtime.router", "--listen", endpoint],
-                                  env=env, stderr=subprocess.DEVNULL, preexec_fn=dies_with_this_process())
-        echoes: dict[str, Echo] = {}
+        tls: TransportConfig | None = None
         try:
-            deadline = time.monotonic() + 20
-            while not tcp_endpoint_open(endpoint):
-                if time.monotonic() > deadline or router.poll() is not None:
-                    raise RuntimeError("router did not start")
-                time.sleep(0.1)
+            routers.append(start_router(endpoint, env))
+            if "omnizen_tls" in systems:
+                keys = init_keys(Path(tmp) / "keys")
+                tls_endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"  # tls/ once secured
+                tls = TransportConfig(connect=[tls_endpoint], config_file=str(cfg),
+                                      security=Security.load(keys.folder, ROBOT, ns))
+                routers.append(start_router(tls_endpoint, env, "--secure", str(keys.folder), "--ns", ns))
             for system in systems:
-                echoes[system] = Echo(system, ns, domain, env)
+                echo_env = {**env, **tls.to_env()} if system == "omnizen_tls" and tls else env
+                echoes[system] = Echo(system, ns, domain, echo_env)
             for echo in echoes.values():
                 echo.reply()
-            yield ns, domain, echoes
+            yield Network(ns, domain, echoes, tls)
         finally:
             for echo in echoes.values():
                 echo.stop()
-            router.send_signal(signal.SIGINT)
-            try:
-                router.wait(10)
-            except subprocess.TimeoutExpired:
-                router.kill()
-                router.wait()
+            for router in routers:
+                router.send_signal(signal.SIGINT)
+                try:
+                    router.wait(10)
+                except subprocess.TimeoutExpired:
+                    router.kill()
+                    router.wait()
 
 
 # --------------------------------------------------------------------------- measurement
@@ -667,6 +699,11 @@ def ratios(lat: dict[str, Any], thr: dict[str, Any]) -> dict[str, dict[str, floa
         if "omnizen" not in lat[key]:
             continue
         o = lat[key]["omnizen"]["p50_us"]
+        if "omnizen_tls" in lat[key]:
+            r["p50_tls_over_omnizen"] = lat[key]["omnizen_tls"]["p50_us"] / o
+            plain_rate = thr.get(key, {}).get("omnizen", {}).get("recv_rate", 0.0)
+            if plain_rate:
+                r["throughput_tls_over_omnizen"] = thr[key]["omnizen_tls"]["recv_rate"] / plain_rate
         if "zenoh" in lat[key]:
             r["p50_omnizen_over_zenoh"] = o / lat[key]["zenoh"]["p50_us"]
         if "dds" in lat[key]:
@@ -759,11 +796,25 @@ def versions() -> dict[str, str]:
     return out
 
 
+def tls_cost_section(cases: list[dict[str, str]], rat: dict[str, dict[str, float]], ran: bool) -> list[str]:
+    """What `--secure` costs: the same nodes over mutual TLS against plain TCP, this run."""
+    if not ran:
+        return []
+    return [
+        "## What `--secure` costs (omnizen over mutual TLS ÷ plain omnizen, this run)", "",
+        "| payload | p50 latency | throughput |", "| --- | --- | --- |",
+        *[f"| {c['label']} | {rat[c['key']].get('p50_tls_over_omnizen', float('nan')):.2f} | "
+          f"{rat[c['key']].get('throughput_tls_over_omnizen', float('nan')):.2f} |" for c in cases],
+        "",
+    ]
+
+
 def write_results(res: dict[str, Any], path_md: Path, path_json: Path) -> str:
     meta, cases = res["meta"], res["cases"]
     lat, thr, rat, sizes, codec = res["latency"], res["throughput"], res["ratios"], res["sizes"], res["codec"]
     systems = [s for s in SYSTEMS if s in meta["systems"]]
-    names = {"omnizen": "omnizen Node", "zenoh": "raw Zenoh", "dds": "Cyclone DDS"}
+    names = {"omnizen": "omnizen Node", "omnizen_tls": "omnizen over mTLS", "zenoh": "raw Zenoh",
+             "dds": "Cyclone DDS"}
 
     def lat_cell(key: str, s: str) -> str:
         m = lat[key][s]
@@ -821,6 +872,7 @@ def write_results(res: dict[str, Any], path_md: Path, path_json: Path) -> str:
         *[f"| {t['payload']} | {t['target']} | {t['ratio']:.2f} | {'yes' if t['met'] else '**no**'} |"
           for t in res["targets"]],
         "",
+        *tls_cost_section(cases, rat, "omnizen_tls" in systems),
         "## omnizen codec cost per message (in-process, median µs)",
         "",
         "Back to back, and (CPU time) for a decode that follows 1 ms of sleep, as in a paced ping:",
@@ -865,15 +917,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         print("cyclonedds is not installed (pip install -e '.[bench]'): DDS skipped", flush=True)
     load_start = round(os.getloadavg()[0], 2)
     codec = codec_costs(cases)
-    with network(systems) as (ns, domain, echoes):
+    with network(systems) as net:
+        ns, echoes = net.ns, net.echoes
         clients: list[Client] = []
         try:
             if "omnizen" in systems:
                 clients.append(OmnizenClient(cases, ns))
+            if net.tls is not None:
+                clients.append(OmnizenClient(cases, ns, net.tls, name="omnizen_tls"))
             if "zenoh" in systems:
                 clients.append(ZenohClient(cases, ns))
             if "dds" in systems:
-                clients.append(DdsClient(cases, domain))
+                clients.append(DdsClient(cases, net.domain))
             print(f"latency ({args.samples} samples per system and payload) ...", flush=True)
             lat = measure_latency(clients, cases, args, deadline)
             print("throughput ...", flush=True)

@@ -177,9 +177,10 @@ class Bug2:
 
     def snapshot(self) -> dict[str, Any] | None:
         """What a restarted Bug2 needs to carry on with the running goal (JSON-friendly), or
-        None when no goal runs: the M-line, the state and, in a boundary walk, the hit point
-        and the wall side. What the sensors give back within a second (the obstacle memory,
-        the wall follower's contact) is not kept."""
+        None when no goal runs: the M-line, the state and, in a boundary walk, the hit point,
+        the wall side and the point of the obstacle it follows (odom: in a corner the nearest
+        wall is not always the one it was walking along). The obstacle memory, which the
+        sensors give back within a second, is not kept."""
         if not self.active:
             return None
         st = self.status
@@ -187,8 +188,10 @@ class Bug2:
                                 "state": st.state, "started_at": self.started_at,
                                 "hit_points": st.hit_points, "leave_points": st.leave_points}
         if st.state == BOUNDARY_FOLLOWING:
+            followed = self.follower.followed
             snap.update(hit_xy=self.hit_xy.tolist(), hit_distance=self.hit_distance, hit_t=self.hit_t,
-                        side=self.follower.params.side)
+                        side=self.follower.params.side,
+                        followed=None if followed is None else [float(v) for v in followed])
         return snap
 
     def resume(self, snap: dict[str, Any], pose: npt.ArrayLike, t: float) -> None:
@@ -208,7 +211,8 @@ class Bug2:
                 side = str(snap["side"])
                 self.follower.params = replace(self._follow_params, side=side)
                 self.loop.start(pose[:2])
-                self.follower.engage(pose)
+                followed = snap.get("followed")
+                self.follower.engage(pose, None if followed is None else np.asarray(followed, dtype=np.float64))
                 st.state = BOUNDARY_FOLLOWING
                 st.message = f"resumed the boundary walk, wall on the {side}"
             else:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from omnizen.stack.behaviours.behaviour_node import BehaviourNode
-from omnizen.stack.behaviours.bug2 import Bug2, Bug2Params
+from omnizen.stack.behaviours.bug2 import BOUNDARY_FOLLOWING, Bug2, Bug2Params
 from omnizen.stack.behaviours.limits import Twist
 from omnizen.stack.behaviours.ranges import ObstacleMemory
 from omnizen.stack.core.geometry import FloatArray
@@ -32,6 +32,7 @@ from omnizen.stack.runtime import msgs
 from omnizen.stack.runtime.state_file import read_state, write_state
 
 BEHAVIOUR = "bug2"
+STATE_PERIOD_S = 0.5  # s between state-file writes during a boundary walk
 
 
 class Bug2Node(BehaviourNode):
@@ -91,9 +92,11 @@ class Bug2Node(BehaviourNode):
             return False
 
     def _save_state(self) -> None:
-        """Write the running goal's snapshot when what it holds has changed (a goal, hit or leave)."""
+        """Write the running goal's snapshot when what it holds has changed (a goal, hit or
+        leave), and every STATE_PERIOD_S of a boundary walk (the obstacle followed moves on)."""
         st = self.bug.status
-        key = (st.state, st.goal_id, len(st.hit_points), len(st.leave_points))
+        walk = int(self.now() / STATE_PERIOD_S) if st.state == BOUNDARY_FOLLOWING else -1
+        key = (st.state, st.goal_id, len(st.hit_points), len(st.leave_points), walk)
         if key == self._saved_key:
             return
         self._saved_key = key

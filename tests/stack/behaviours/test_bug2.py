@@ -21,6 +21,7 @@ from omnizen.stack.behaviours.bug2 import (
     Bug2Params,
 )
 from omnizen.stack.behaviours.limits import Twist
+from omnizen.stack.core.geometry import wrap_angle
 from omnizen.stack.runtime.errors import ConfigError
 
 from .synthetic import ROBOT, Arena, drive, world
@@ -227,8 +228,12 @@ def test_a_resumed_run_keeps_its_m_line_hit_point_and_wall_side() -> None:
     snap = first.snapshot()
     assert snap is not None and snap["state"] == BOUNDARY_FOLLOWING and snap["side"] == "left"
     pose = run.poses[-1]
+    assert abs(snap["followed"][0] - 4.0) < 0.1  # the wall it walks along
     again = Bug2(ROBOT)  # the configured side is "right": the snapshot's wins
     again.resume(snap, pose, walked[-1])
+    # with an empty obstacle memory it still knows which wall, and which way along it
+    assert np.allclose(again.follower.followed, snap["followed"])
+    assert abs(wrap_angle(again.follower.travel - first.follower.travel)) < 0.3
     st = again.status
     assert (st.state, st.goal_id, st.hit_points) == (BOUNDARY_FOLLOWING, 7, first.status.hit_points)
     assert again.follower.params.side == "left" and np.allclose(again.start, START[:2])
